@@ -1,0 +1,46 @@
+"""The ``pepso`` console script: one entry point, one sub-command per job.
+
+Sub-commands are imported lazily so that ``pepso synth`` does not pay for importing Lightning.
+"""
+
+from __future__ import annotations
+
+import importlib
+import sys
+from collections.abc import Sequence
+
+# sub-command -> (module, function, one-line help). Each function takes argv and returns an exit code.
+_COMMANDS: dict[str, tuple[str, str, str]] = {
+    "synth": ("pepso_lightning.data.synth_cli", "main", "render a synthetic Soyuz dataset in URSO layout"),
+}
+
+
+def _usage() -> str:
+    lines = ["usage: pepso <command> [options]", "", "commands:"]
+    width = max(len(name) for name in _COMMANDS)
+    lines += [f"  {name:<{width}}  {help_}" for name, (_, _, help_) in _COMMANDS.items()]
+    lines.append("\n'pepso <command> --help' describes a command's options.")
+    return "\n".join(lines)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv[1:] if argv is None else argv)
+    if not args or args[0] in ("-h", "--help"):
+        print(_usage())
+        return 0
+    name, rest = args[0], args[1:]
+    if name not in _COMMANDS:
+        print(f"pepso: unknown command {name!r}; expected one of {sorted(_COMMANDS)}\n", file=sys.stderr)
+        print(_usage(), file=sys.stderr)
+        return 2
+    module, function, _ = _COMMANDS[name]
+    return int(getattr(importlib.import_module(module), function)(rest) or 0)
+
+
+def lightning_main(argv: Sequence[str] | None = None) -> int:
+    """The ``lightning`` console script (``lightning fit -c conf/soyuz.yaml``)."""
+    return main(argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
