@@ -1,0 +1,67 @@
+"""Hyper-parameters of the PE-PSO swarm, validated once."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+
+@dataclass(frozen=True)
+class SwarmConfig:
+    """The swarm's hyper-parameters (the paper's Eqs. 7-8).
+
+    The paper fixes ``omega`` (w) and ``omega_damp`` (w_damp) per test case and states neither the
+    learning coefficients nor the bounds; ``c1=1.5``, ``c2=2.0`` and ``[-20, 20]`` are the defaults of
+    the PSO template whose scheme it follows (see the README, "Where the paper is silent").
+
+    Args:
+        omega: initial inertia weight w (Eq. 7), ``>= 0``.
+        omega_damp: factor applied to w after each epoch, in ``(0, 1]``.
+        c1: cognitive (personal-best) coefficient, ``>= 0``.
+        c2: social (global-best) coefficient, ``>= 0``.
+        lower: lower bound LB of every position element.
+        upper: upper bound UB, ``> lower``.
+        velocity_fraction: velocity clamp as a fraction of ``upper - lower`` (Eq. 8), in ``(0, 1]``.
+
+    >>> SwarmConfig(omega=0.3, omega_damp=0.5).max_velocity
+    4.0
+    >>> SwarmConfig(omega_damp=0.0)
+    Traceback (most recent call last):
+    ...
+    ValueError: `omega_damp` must be in (0, 1], got 0.0
+    """
+
+    omega: float = 0.3
+    omega_damp: float = 0.5
+    c1: float = 1.5
+    c2: float = 2.0
+    lower: float = -20.0
+    upper: float = 20.0
+    velocity_fraction: float = 0.1
+
+    def __post_init__(self) -> None:
+        for name in ("omega", "omega_damp", "c1", "c2", "lower", "upper", "velocity_fraction"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"`{name}` must be a finite number, got {value!r}")
+        if self.omega < 0:
+            raise ValueError(f"`omega` must be >= 0, got {self.omega}")
+        if not 0 < self.omega_damp <= 1:
+            raise ValueError(f"`omega_damp` must be in (0, 1], got {self.omega_damp}")
+        if self.c1 < 0:
+            raise ValueError(f"`c1` must be >= 0, got {self.c1}")
+        if self.c2 < 0:
+            raise ValueError(f"`c2` must be >= 0, got {self.c2}")
+        if not self.lower < self.upper:
+            raise ValueError(f"`lower` must be < `upper`, got lower={self.lower}, upper={self.upper}")
+        if not 0 < self.velocity_fraction <= 1:
+            raise ValueError(f"`velocity_fraction` must be in (0, 1], got {self.velocity_fraction}")
+
+    @property
+    def max_velocity(self) -> float:
+        """The clamp of Eq. 8: ``velocity_fraction * (upper - lower)``."""
+        return self.velocity_fraction * (self.upper - self.lower)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {k: float(v) for k, v in asdict(self).items()}

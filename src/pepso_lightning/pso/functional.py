@@ -1,0 +1,112 @@
+"""Pure PSO update functions on tensors (no state, no Lightning, no host-device synchronisation).
+
+Every function works on a batch of particles: positions are ``[m, d]``, fitness values ``[m]``.
+Branching on tensor values is written with :func:`torch.where` so that nothing waits for the device.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor
+
+
+def velocity_update(
+    position: Tensor,
+    velocity: Tensor,
+    personal_best: Tensor,
+    global_best: Tensor,
+    r1: Tensor,
+    r2: Tensor,
+    *,
+    omega: float,
+    c1: float,
+    c2: float,
+    max_velocity: float,
+    has_global_best: Tensor,
+) -> Tensor:
+    """Eq. 7 then the clamp of Eq. 8.
+
+    ``v' = w v + c1 r1 (pbest - x) + c2 r2 (gbest - x)``, clamped to ``[-max_velocity, max_velocity]``.
+    The social term is dropped while no finite global best exists (``has_global_best`` is a 0-d
+    bool tensor), so that a swarm whose every evaluation so far was non-finite is not pulled
+    towards an arbitrary point.
+
+    >>> x = torch.zeros(1, 2); v = torch.ones(1, 2)
+    >>> velocity_update(x, v, x + 1, x - 1, torch.ones(1, 2), torch.ones(1, 2), omega=0.5, c1=1.0,
+    ...                 c2=1.0, max_velocity=10.0, has_global_best=torch.tensor(True))
+    tensor([[0.5000, 0.5000]])
+    """
+    cognitive = c1 * r1 * (personal_best - position)
+    social = torch.where(has_global_best, c2 * r2 * (global_best - position), 0.0)
+    return (omega * velocity + cognitive + social).clamp_(-max_velocity, max_velocity)
+
+
+def move(
+    position: Tensor,
+    velocity: Tensor,
+    personal_best: Tensor,
+    global_best: Tensor,
+    r1: Tensor,
+    r2: Tensor,
+    evaluated: Tensor,
+    *,
+    omega: float,
+    c1: float,
+    c2: float,
+    max_velocity: float,
+    lower: float,
+    upper: float,
+    has_global_best: Tensor,
+) -> tuple[Tensor, Tensor]:
+    """Moves particles one step; particles never evaluated (``evaluated[i]`` False) stay where they are.
+
+    Returns the new positions, clipped to ``[lower, upper]``, and the new velocities.
+    """
+    new_velocity = velocity_update(
+        position, velocity, personal_best, global_best, r1, r2,
+        omega=omega, c1=c1, c2=c2, max_velocity=max_velocity, has_global_best=has_global_best,
+    )
+    new_position = (position + new_velocity).clamp_(lower, upper)
+    keep = ~evaluated.unsqueeze(-1)
+    return torch.where(keep, position, new_position), torch.where(keep, velocity, new_velocity)
+
+
+def personal_best_update(
+    fitness: Tensor, position: Tensor, best_fitness: Tensor, best_position: Tensor
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Replaces a personal best on strict improvement by a finite fitness.
+
+    NaN and +-inf never become a best (a NaN comparison is False, and ``-inf`` is excluded
+    explicitly because it would win every later comparison). Returns
+    ``(best_fitness, best_position, improved)``.
+
+    >>> f, p, improved = personal_best_update(torch.tensor([1.0, float("nan"), 3.0]), torch.eye(3),
+    ...                                      torch.tensor([2.0, 2.0, 2.0]), torch.zeros(3, 3))
+    >>> f, improved
+    (tensor([1., 2., 2.]), tensor([ True, False, False]))
+    """
+    improved = torch.isfinite(fitness) & (fitness < best_fitness)
+    return (
+        torch.where(improved, fitness, best_fitness),
+        torch.where(improved.unsqueeze(-1), position, best_position),
+        improved,
+    )
+
+
+def global_best_update(
+    candidate_fitness: Tensor, candidate_position: Tensor, best_fitness: Tensor, best_position: Tensor
+) -> tuple[Tensor, Tensor]:
+    """Takes the best of ``candidate_fitness`` ``[m]`` if it strictly beats ``best_fitness`` (0-d).
+
+    Candidates are personal bests, which are finite or +inf, so no NaN reaches this point.
+
+    >>> global_best_update(torch.tensor([3.0, 1.0]), torch.tensor([[3.0], [1.0]]),
+    ...                    torch.tensor(2.0), torch.tensor([2.0]))
+    (tensor(1.), tensor([1.]))
+    """
+    best_index = torch.argmin(candidate_fitness)
+    improved = candidate_fitness[best_index] < best_fitness
+    return (
+        torch.where(improved, candidate_fitness[best_index], best_fitness),
+        torch.where(improved, candidate_position[best_index], best_position),
+    )
