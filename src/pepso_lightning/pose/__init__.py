@@ -1,0 +1,76 @@
+"""URSONet-style spacecraft pose estimation in PyTorch Lightning.
+
+Public API:
+
+- :class:`URSONet`, the LightningModule (reads ``batch["pso_slack"]`` when present);
+- :class:`PoseNet` and :func:`build_backbone`, the network alone;
+- :class:`OrientationBinCoder` and the quaternion helpers of :mod:`.orientation`;
+- the metrics :class:`PositionError`, :class:`OrientationError`, :class:`ESAScore`,
+  :class:`PaperOrientationError`, :class:`PaperTotalError` and :func:`pose_metric_collection`;
+- the per-sample losses of :mod:`.losses` and :func:`load_backbone_weights`.
+
+Nothing here imports the PSO code or the data package.
+"""
+
+from __future__ import annotations
+
+from pepso_lightning.pose.losses import (
+    quaternion_regression_loss,
+    relative_position_loss,
+    slack_loss_weights,
+    soft_classification_loss,
+)
+from pepso_lightning.pose.metrics import (
+    ESAScore,
+    OrientationError,
+    PaperOrientationError,
+    PaperTotalError,
+    PositionError,
+    esa_score,
+    orientation_error_deg,
+    paper_orientation_error,
+    paper_total_error,
+    pose_metric_collection,
+    position_error,
+)
+from pepso_lightning.pose.module import URSONet
+from pepso_lightning.pose.network import BACKBONES, PoseNet, build_backbone
+from pepso_lightning.pose.orientation import (
+    OrientationBinCoder,
+    canonicalize_quaternion,
+    quaternion_angle_deg,
+    quaternion_from_euler,
+    quaternion_to_matrix,
+    random_quaternions,
+)
+from pepso_lightning.pose.weights import load_backbone_weights, resolve_torchvision_weights
+
+__all__ = [
+    "BACKBONES",
+    "ESAScore",
+    "OrientationBinCoder",
+    "OrientationError",
+    "PaperOrientationError",
+    "PaperTotalError",
+    "PoseNet",
+    "PositionError",
+    "URSONet",
+    "build_backbone",
+    "canonicalize_quaternion",
+    "esa_score",
+    "load_backbone_weights",
+    "orientation_error_deg",
+    "paper_orientation_error",
+    "paper_total_error",
+    "pose_metric_collection",
+    "position_error",
+    "quaternion_angle_deg",
+    "quaternion_from_euler",
+    "quaternion_regression_loss",
+    "quaternion_to_matrix",
+    "random_quaternions",
+    "relative_position_loss",
+    "resolve_torchvision_weights",
+    "slack_loss_weights",
+    "soft_classification_loss",
+]

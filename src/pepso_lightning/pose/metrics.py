@@ -1,0 +1,286 @@
+"""Pose metrics: a functional core (per-sample errors) and thin torchmetrics classes.
+
+Every class keeps a sum and a count (``dist_reduce_fx="sum"``), so its value under DDP is the
+mean over all samples of all processes. All ``update`` methods take keyword-compatible
+arguments ``(position_pred, position_true, quaternion_pred, quaternion_true)`` (each class uses
+the ones it needs), so they sit together in one :class:`torchmetrics.MetricCollection`.
+
+Metrics:
+
+- :class:`PositionError`: ``||t_hat - t||`` in metres (also the paper's Eq. 10).
+- :class:`OrientationError`: ``2 * arccos(|q_hat . q|)`` in degrees.
+- :class:`ESAScore`: ``||t_hat - t|| / ||t|| + 2 * arccos(|q_hat . q|)`` (radians), optionally
+  with the SPEED+ rule that zeroes a position term below 0.002173 and an orientation term
+  below 0.169 deg.
+- :class:`PaperOrientationError`: the paper's Eq. 11, the Euclidean distance ``||q_hat - q||``
+  of the two quaternions (both on the ``w >= 0`` hemisphere first; see the note below).
+- :class:`PaperTotalError`: the paper's Eq. 12, Eq. 10 + Eq. 11.
+
+Note on the paper (Kamsing et al. 2025, Section 3.3): Eqs. 10-11 are printed as the
+"Euclidean distance" of positions and of quaternions, and Eq. 12 adds them (metres plus a
+unit-less quaternion distance). The text also says the orientation error is turned into
+Euler angles "for representation", and its test tables report orientation in degrees; the
+conversion is not given. We implement the equations as printed (Eq. 11 as a quaternion
+distance, sign fixed by the ``w >= 0`` convention, or sign-blind ``min(||q_hat - q||,
+||q_hat + q||)`` with ``sign_invariant=True``) and report degrees with :class:`OrientationError`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import torch
+from torch import Tensor
+from torchmetrics import Metric, MetricCollection
+
+from pepso_lightning.pose.orientation import canonicalize_quaternion, normalize_quaternion, quaternion_angle_deg
+
+__all__ = [
+    "SPEED_PLUS_POSITION_THRESHOLD",
+    "SPEED_PLUS_ORIENTATION_THRESHOLD_DEG",
+    "position_error",
+    "orientation_error_deg",
+    "esa_score",
+    "paper_orientation_error",
+    "paper_total_error",
+    "PositionError",
+    "OrientationError",
+    "ESAScore",
+    "PaperOrientationError",
+    "PaperTotalError",
+    "pose_metric_collection",
+]
+
+#: SPEED+ zeroes relative position errors below this value.
+SPEED_PLUS_POSITION_THRESHOLD = 0.002173
+#: SPEED+ zeroes orientation errors below this angle (degrees).
+SPEED_PLUS_ORIENTATION_THRESHOLD_DEG = 0.169
+
+
+# ----------------------------------------------------------------------------- functional core
+def position_error(position_pred: Tensor, position_true: Tensor) -> Tensor:
+    """Per-sample ``||t_hat - t||`` ``[B]`` (metres).
+
+    >>> position_error(torch.tensor([[3.0, 4.0, 10.0]]), torch.tensor([[0.0, 0.0, 10.0]])).tolist()
+    [5.0]
+    """
+    return (position_pred - position_true).norm(dim=-1)
+
+
+def orientation_error_deg(quaternion_pred: Tensor, quaternion_true: Tensor) -> Tensor:
+    """Per-sample ``2 * arccos(|q_hat . q|)`` ``[B]`` in degrees (dot clamped to [0, 1]).
+
+    >>> s = math.sqrt(0.5)
+    >>> orientation_error_deg(torch.tensor([[0.0, 0.0, s, s]]), torch.tensor([[0.0, 0.0, 0.0, 1.0]])).tolist()
+    [90.0]
+    """
+    return quaternion_angle_deg(quaternion_pred, quaternion_true)
+
+
+def esa_score(
+    position_pred: Tensor,
+    position_true: Tensor,
+    quaternion_pred: Tensor,
+    quaternion_true: Tensor,
+    speed_plus_thresholds: bool = False,
+) -> Tensor:
+    """Per-sample ESA pose score ``||t_hat - t|| / ||t|| + orientation error (rad)`` ``[B]``.
+
+    >>> s = math.sqrt(0.5)
+    >>> score = esa_score(torch.tensor([[0.0, 0.0, 11.0]]), torch.tensor([[0.0, 0.0, 10.0]]),
+    ...                   torch.tensor([[0.0, 0.0, s, s]]), torch.tensor([[0.0, 0.0, 0.0, 1.0]]))
+    >>> round(float(score), 4), round(0.1 + math.pi / 2, 4)
+    (1.6708, 1.6708)
+    """
+    position_term = position_error(position_pred, position_true) / position_true.norm(dim=-1).clamp_min(1e-12)
+    orientation_term = torch.deg2rad(orientation_error_deg(quaternion_pred, quaternion_true))
+    if speed_plus_thresholds:
+        position_term = torch.where(position_term < SPEED_PLUS_POSITION_THRESHOLD, 0.0, position_term)
+        orientation_term = torch.where(
+            orientation_term < math.radians(SPEED_PLUS_ORIENTATION_THRESHOLD_DEG), 0.0, orientation_term
+        )
+    return position_term + orientation_term
+
+
+def paper_orientation_error(quaternion_pred: Tensor, quaternion_true: Tensor, sign_invariant: bool = False) -> Tensor:
+    """The paper's Eq. 11 per sample: ``||q_hat - q||`` of unit quaternions on the ``w >= 0`` side.
+
+    >>> paper_orientation_error(torch.tensor([[0.0, 0.0, 1.0, 0.0]]), torch.tensor([[0.0, 0.0, 0.0, 1.0]])).tolist()
+    [1.4142135381698608]
+    """
+    q_pred = canonicalize_quaternion(normalize_quaternion(quaternion_pred))
+    q_true = canonicalize_quaternion(normalize_quaternion(quaternion_true))
+    distance = (q_pred - q_true).norm(dim=-1)
+    if sign_invariant:
+        distance = torch.minimum(distance, (q_pred + q_true).norm(dim=-1))
+    return distance
+
+
+def paper_total_error(
+    position_pred: Tensor,
+    position_true: Tensor,
+    quaternion_pred: Tensor,
+    quaternion_true: Tensor,
+    sign_invariant: bool = False,
+) -> Tensor:
+    """The paper's Eq. 12 per sample: Eq. 10 (metres) + Eq. 11 (quaternion distance).
+
+    >>> paper_total_error(torch.tensor([[0.0, 0.0, 12.0]]), torch.tensor([[0.0, 0.0, 10.0]]),
+    ...                   torch.tensor([[0.0, 0.0, 0.0, 1.0]]), torch.tensor([[0.0, 0.0, 0.0, 1.0]])).tolist()
+    [2.0]
+    """
+    return position_error(position_pred, position_true) + paper_orientation_error(
+        quaternion_pred, quaternion_true, sign_invariant
+    )
+
+
+def _mean_update(per_sample: Tensor) -> tuple[Tensor, int]:
+    # No finiteness check here: it would force a device sync per step; NaNs show in the result.
+    return per_sample.sum(), per_sample.numel()
+
+
+def _mean_compute(total: Tensor, count: Tensor) -> Tensor:
+    return total / count
+
+
+# --------------------------------------------------------------------------------- classes
+class _MeanPoseError(Metric):
+    """Mean of a per-sample error: sum and count states, summed across processes."""
+
+    is_differentiable = False
+    higher_is_better = False
+    full_state_update = False
+    total: Tensor
+    count: Tensor
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.add_state("total", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
+
+    def _accumulate(self, per_sample: Tensor) -> None:
+        total, count = _mean_update(per_sample.detach().to(torch.float64))
+        self.total += total
+        self.count += count
+
+    def compute(self) -> Tensor:
+        return _mean_compute(self.total, self.count).to(torch.float32)
+
+
+class PositionError(_MeanPoseError):
+    """Mean position error ``||t_hat - t||`` (metres); the paper's Eq. 10.
+
+    >>> metric = PositionError()
+    >>> metric.update(torch.tensor([[3.0, 4.0, 10.0], [0.0, 0.0, 11.0]]), torch.tensor([[0.0, 0.0, 10.0]] * 2))
+    >>> metric.compute().item()
+    3.0
+    """
+
+    def update(self, position_pred: Tensor, position_true: Tensor) -> None:  # type: ignore[override]
+        self._accumulate(position_error(position_pred, position_true))
+
+
+class OrientationError(_MeanPoseError):
+    """Mean orientation error ``2 * arccos(|q_hat . q|)`` (degrees).
+
+    >>> s = math.sqrt(0.5)
+    >>> metric = OrientationError()
+    >>> metric.update(torch.tensor([[0.0, 0.0, s, s], [0.0, 0.0, 0.0, -1.0]]), torch.tensor([[0.0, 0.0, 0.0, 1.0]] * 2))
+    >>> round(metric.compute().item(), 4)
+    45.0
+    """
+
+    def update(self, quaternion_pred: Tensor, quaternion_true: Tensor) -> None:  # type: ignore[override]
+        self._accumulate(orientation_error_deg(quaternion_pred, quaternion_true))
+
+
+class ESAScore(_MeanPoseError):
+    """Mean ESA pose score (relative position error + orientation error in radians).
+
+    Args:
+        speed_plus_thresholds: zero position terms below 0.002173 and orientation terms below
+            0.169 deg (the SPEED+ rule).
+
+    >>> metric = ESAScore(speed_plus_thresholds=True)
+    >>> q = torch.tensor([[0.0, 0.0, 0.0, 1.0]])
+    >>> metric.update(torch.tensor([[0.0, 0.0, 10.01]]), torch.tensor([[0.0, 0.0, 10.0]]), q, q)
+    >>> metric.compute().item()  # 0.001 relative error is under the threshold
+    0.0
+    """
+
+    def __init__(self, speed_plus_thresholds: bool = False, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.speed_plus_thresholds = bool(speed_plus_thresholds)
+
+    def update(  # type: ignore[override]
+        self, position_pred: Tensor, position_true: Tensor, quaternion_pred: Tensor, quaternion_true: Tensor
+    ) -> None:
+        self._accumulate(
+            esa_score(position_pred, position_true, quaternion_pred, quaternion_true, self.speed_plus_thresholds)
+        )
+
+
+class PaperOrientationError(_MeanPoseError):
+    """Mean of the paper's Eq. 11, ``||q_hat - q||`` (see the module note).
+
+    >>> metric = PaperOrientationError()
+    >>> metric.update(torch.tensor([[0.0, 0.0, 1.0, 0.0]]), torch.tensor([[0.0, 0.0, 0.0, 1.0]]))
+    >>> round(metric.compute().item(), 4)
+    1.4142
+    """
+
+    def __init__(self, sign_invariant: bool = False, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.sign_invariant = bool(sign_invariant)
+
+    def update(self, quaternion_pred: Tensor, quaternion_true: Tensor) -> None:  # type: ignore[override]
+        self._accumulate(paper_orientation_error(quaternion_pred, quaternion_true, self.sign_invariant))
+
+
+class PaperTotalError(_MeanPoseError):
+    """Mean of the paper's Eq. 12, position error (m) + Eq. 11 quaternion distance.
+
+    >>> metric = PaperTotalError()
+    >>> q = torch.tensor([[0.0, 0.0, 0.0, 1.0]])
+    >>> metric.update(torch.tensor([[0.0, 0.0, 12.0]]), torch.tensor([[0.0, 0.0, 10.0]]), q, q)
+    >>> metric.compute().item()
+    2.0
+    """
+
+    def __init__(self, sign_invariant: bool = False, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.sign_invariant = bool(sign_invariant)
+
+    def update(  # type: ignore[override]
+        self, position_pred: Tensor, position_true: Tensor, quaternion_pred: Tensor, quaternion_true: Tensor
+    ) -> None:
+        self._accumulate(
+            paper_total_error(position_pred, position_true, quaternion_pred, quaternion_true, self.sign_invariant)
+        )
+
+
+def pose_metric_collection(
+    prefix: str = "", speed_plus_thresholds: bool = False, sign_invariant_paper_error: bool = False
+) -> MetricCollection:
+    """All pose metrics in one collection, named ``<prefix>position_error_m`` etc.
+
+    Update it with keyword arguments ``position_pred=, position_true=, quaternion_pred=,
+    quaternion_true=``.
+
+    >>> metrics = pose_metric_collection("val/")
+    >>> sorted(metrics.keys())  # doctest: +NORMALIZE_WHITESPACE
+    ['val/esa_score', 'val/orientation_error_deg', 'val/paper_orientation_error',
+     'val/paper_total_error', 'val/position_error_m']
+    """
+    return MetricCollection(
+        {
+            "position_error_m": PositionError(),
+            "orientation_error_deg": OrientationError(),
+            "esa_score": ESAScore(speed_plus_thresholds=speed_plus_thresholds),
+            "paper_orientation_error": PaperOrientationError(sign_invariant=sign_invariant_paper_error),
+            "paper_total_error": PaperTotalError(sign_invariant=sign_invariant_paper_error),
+        },
+        prefix=prefix,
+        compute_groups=False,
+    )

@@ -1,0 +1,329 @@
+"""The URSONet pose LightningModule: network, losses, slack handling, metrics and optimiser.
+
+Batches are dicts in the team format (``image`` [B, 3, H, W] in [0, 1], ``position`` [B, 3] m,
+``quaternion`` [B, 4] scalar-last with w >= 0, optional ``sample_id`` list of str). The only
+link to PE-PSO is the optional ``batch[slack_key]`` float tensor [B] (``"pso_slack"`` by
+default, injected by ``PSOSlackCallback``); this module imports nothing from the PSO code.
+
+Slack modes (``slack_mode``):
+
+- ``"input"`` (the paper's Eq. 6): ``slack * slack_scale`` is one extra input feature of both
+  heads, beside the flattened image features. Default ``slack_scale = 0.05`` = 1/20 maps the
+  PSO bounds +-20 to +-1. No slack in the batch -> zeros (the neutral value, the centre of
+  the PSO range).
+- ``"loss_weight"``: the per-sample losses are weighted by ``B * softmax(slack /
+  slack_temperature)`` (positive, batch mean exactly 1, larger slack -> larger weight). No
+  slack -> all weights 1.
+- ``"none"``: any slack in the batch is ignored; the conventional method.
+
+At validation, test and predict time ``eval_slack="neutral"`` (default) uses no slack (zeros
+in input mode, weights 1 in loss-weight mode) whatever the batch holds; ``eval_slack="batch"``
+uses ``batch[slack_key]`` when present (neutral otherwise). Training always uses the batch's
+slack when present.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any, Literal
+
+import lightning.pytorch as pl
+import torch
+from torch import Tensor
+
+from pepso_lightning.pose.losses import (
+    quaternion_regression_loss,
+    relative_position_loss,
+    slack_loss_weights,
+    soft_classification_loss,
+    weighted_mean,
+)
+from pepso_lightning.pose.metrics import pose_metric_collection
+from pepso_lightning.pose.network import BACKBONES, PoseNet
+from pepso_lightning.pose.orientation import OrientationBinCoder, canonicalize_quaternion
+from pepso_lightning.pose.weights import load_backbone_weights
+
+__all__ = ["URSONet"]
+
+_SLACK_MODES = ("input", "loss_weight", "none")
+_EVAL_SLACK = ("neutral", "batch")
+_ORIENTATIONS = ("soft_classification", "regression")
+_SCHEDULERS = ("none", "cosine", "step")
+
+
+def _check_choice(name: str, value: Any, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name} must be one of {allowed}, got {value!r}")
+
+
+def _check_positive(name: str, value: float, allow_zero: bool = False) -> None:
+    if not (value >= 0 if allow_zero else value > 0):
+        raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
+
+
+class URSONet(pl.LightningModule):
+    """URSONet-style spacecraft pose estimation (Proenca & Gao 2020) with PE-PSO slack support.
+
+    Args:
+        backbone: ``resnet18|34|50|101``, ``mobilenet_v3_small`` or ``resnet18_half``.
+        weights: ``None``, a torchvision weight name (``"IMAGENET1K_V1"``,
+            ``"ResNet50_Weights.IMAGENET1K_V2"``) or a checkpoint/state-dict path; backbone only.
+        image_size: ``(width, height)`` of the images served.
+        bottleneck_width: channels of the 3x3 stride-2 bottleneck conv (URSONet: 32-128).
+        bottleneck_batch_norm: BatchNorm after the bottleneck conv.
+        head_width: hidden width of each head.
+        orientation: ``"soft_classification"`` (N**3 Euler bins) or ``"regression"`` (quaternion).
+        num_bins: Euler bins per axis N.
+        beta: soft assignment width (variance ``(beta/N)**2/12``).
+        bin_decoding: ``"volume_weighted"`` (default) or ``"plain"`` (reference URSONet).
+        position_weight, orientation_weight: ``loss = position_weight * loss_position +
+            orientation_weight * loss_orientation``.
+        slack_mode, slack_key, slack_scale, slack_temperature, eval_slack: see the module docstring.
+        lr, momentum, weight_decay: SGD settings (URSONet: 1e-3, 0.9, 1e-4).
+        gradient_clip_val: gradient-norm clip applied by :meth:`configure_gradient_clipping`
+            when the Trainer sets none (URSONet: 5); ``None`` or 0 disables. A Trainer
+            ``gradient_clip_val`` takes precedence (clipping happens once either way).
+        freeze_bn: keep the backbone's BatchNorm layers in eval mode and their affine
+            parameters frozen.
+        lr_scheduler: ``"none"``, ``"cosine"`` (per epoch over ``trainer.max_epochs``) or
+            ``"step"`` (``lr_step_size`` epochs, factor ``lr_gamma``).
+        speed_plus_thresholds: apply the SPEED+ zeroing in the logged ESA score.
+        log_train_metrics: also compute and log the pose metrics on training batches.
+    """
+
+    def __init__(
+        self,
+        backbone: str = "resnet50",
+        weights: str | None = None,
+        image_size: tuple[int, int] = (640, 480),
+        bottleneck_width: int = 32,
+        bottleneck_batch_norm: bool = False,
+        head_width: int = 1024,
+        orientation: Literal["soft_classification", "regression"] = "soft_classification",
+        num_bins: int = 24,
+        beta: float = 6.0,
+        bin_decoding: Literal["volume_weighted", "plain"] = "volume_weighted",
+        position_weight: float = 1.0,
+        orientation_weight: float = 1.0,
+        slack_mode: Literal["input", "loss_weight", "none"] = "input",
+        slack_key: str = "pso_slack",
+        slack_scale: float = 0.05,
+        slack_temperature: float = 10.0,
+        eval_slack: Literal["neutral", "batch"] = "neutral",
+        lr: float = 1e-3,
+        momentum: float = 0.9,
+        weight_decay: float = 1e-4,
+        gradient_clip_val: float | None = 5.0,
+        freeze_bn: bool = False,
+        lr_scheduler: Literal["none", "cosine", "step"] = "none",
+        lr_step_size: int = 30,
+        lr_gamma: float = 0.1,
+        speed_plus_thresholds: bool = False,
+        log_train_metrics: bool = True,
+    ) -> None:
+        super().__init__()
+        _check_choice("backbone", backbone, BACKBONES)
+        _check_choice("orientation", orientation, _ORIENTATIONS)
+        _check_choice("slack_mode", slack_mode, _SLACK_MODES)
+        _check_choice("eval_slack", eval_slack, _EVAL_SLACK)
+        _check_choice("lr_scheduler", lr_scheduler, _SCHEDULERS)
+        _check_choice("bin_decoding", bin_decoding, ("volume_weighted", "plain"))
+        image_size = tuple(int(v) for v in image_size)  # type: ignore[assignment]
+        if len(image_size) != 2 or min(image_size) < 1:
+            raise ValueError(f"image_size must be (width, height) with positive ints, got {image_size!r}")
+        _check_positive("lr", lr)
+        _check_positive("slack_temperature", slack_temperature)
+        _check_positive("momentum", momentum, allow_zero=True)
+        _check_positive("weight_decay", weight_decay, allow_zero=True)
+        _check_positive("position_weight", position_weight, allow_zero=True)
+        _check_positive("orientation_weight", orientation_weight, allow_zero=True)
+        if gradient_clip_val is not None:
+            _check_positive("gradient_clip_val", gradient_clip_val, allow_zero=True)
+        if not isinstance(slack_key, str) or not slack_key:
+            raise ValueError(f"slack_key must be a non-empty str, got {slack_key!r}")
+        self.save_hyperparameters()
+
+        self.coder: OrientationBinCoder | None = None
+        if orientation == "soft_classification":
+            self.coder = OrientationBinCoder(num_bins=num_bins, beta=beta, decoding=bin_decoding)
+            outputs = self.coder.total_bins
+        else:
+            outputs = 4
+        self.net = PoseNet(
+            backbone=backbone,
+            image_size=image_size,
+            bottleneck_width=bottleneck_width,
+            bottleneck_batch_norm=bottleneck_batch_norm,
+            head_width=head_width,
+            orientation_outputs=outputs,
+            slack_input=slack_mode == "input",
+            slack_scale=slack_scale,
+        )
+        self.loaded_weights = load_backbone_weights(self.net.backbone, weights, backbone)
+        if freeze_bn:
+            for module in self.net.batch_norm_modules():
+                for parameter in module.parameters():
+                    parameter.requires_grad_(False)
+                module.eval()
+        self.train_metrics = pose_metric_collection("train/", speed_plus_thresholds)
+        self.val_metrics = pose_metric_collection("val/", speed_plus_thresholds)
+        self.test_metrics = pose_metric_collection("test/", speed_plus_thresholds)
+
+    # ------------------------------------------------------------------------- model
+    def train(self, mode: bool = True) -> URSONet:
+        super().train(mode)
+        if self.hparams.freeze_bn:
+            for module in self.net.batch_norm_modules():
+                module.eval()  # frozen BN keeps its ImageNet running statistics
+        return self
+
+    def forward(self, image: Tensor, slack: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Raw outputs: position ``[B, 3]`` and orientation logits ``[B, N**3]`` or quaternion ``[B, 4]``."""
+        return self.net(image, slack if self.hparams.slack_mode == "input" else None)
+
+    def decode_orientation(self, orientation_output: Tensor) -> Tensor:
+        """Unit quaternions ``[B, 4]`` (w >= 0) of the orientation head's output."""
+        if self.coder is not None:
+            return self.coder.decode_logits(orientation_output)
+        return canonicalize_quaternion(orientation_output)
+
+    @torch.no_grad()
+    def predict_pose(self, image: Tensor, slack: Tensor | None = None) -> dict[str, Tensor]:
+        """``{"position": [B, 3], "quaternion": [B, 4]}`` of ``[0, 1]`` images."""
+        position, orientation = self(image, slack)
+        return {"position": position, "quaternion": self.decode_orientation(orientation)}
+
+    # ------------------------------------------------------------------------- slack
+    def batch_slack(self, batch: Mapping[str, Any], stage: str) -> Tensor | None:
+        """The slack ``[B]`` this stage uses, or None for "neutral" (see the module docstring)."""
+        if self.hparams.slack_mode == "none":
+            return None
+        if stage != "train" and self.hparams.eval_slack == "neutral":
+            return None
+        slack = batch.get(self.hparams.slack_key)
+        if slack is None:
+            return None
+        image = batch["image"]
+        slack = torch.as_tensor(slack, dtype=torch.float32, device=image.device)
+        if slack.shape != (image.shape[0],):
+            raise ValueError(
+                f"batch[{self.hparams.slack_key!r}] must be a float tensor of shape [B] = [{image.shape[0]}], "
+                f"got shape {tuple(slack.shape)}"
+            )
+        return slack
+
+    # ------------------------------------------------------------------------- steps
+    @staticmethod
+    def _require(batch: Any, keys: tuple[str, ...]) -> None:
+        if not isinstance(batch, Mapping):
+            raise TypeError(f"URSONet expects dict batches, got {type(batch).__name__}")
+        missing = [k for k in keys if k not in batch]
+        if missing:
+            raise KeyError(f"batch lacks key(s) {missing}; it has {sorted(batch)}")
+
+    def compute_losses(
+        self, batch: Mapping[str, Any], slack: Tensor | None
+    ) -> tuple[dict[str, Tensor], Tensor, Tensor]:
+        """Losses dict (``loss``, ``loss_position``, ``loss_orientation``), predicted positions and quaternions."""
+        self._require(batch, ("image", "position", "quaternion"))
+        position, orientation = self(batch["image"], slack)
+        position_true = batch["position"].to(position.dtype)
+        quaternion_true = batch["quaternion"].to(position.dtype)
+        per_sample_position = relative_position_loss(position, position_true)
+        if self.coder is not None:
+            targets = self.coder.encode_kept(quaternion_true)
+            per_sample_orientation = soft_classification_loss(self.coder.log_probabilities(orientation), targets)
+        else:
+            per_sample_orientation = quaternion_regression_loss(orientation, quaternion_true)
+        weights = None
+        if self.hparams.slack_mode == "loss_weight" and slack is not None:
+            weights = slack_loss_weights(slack, self.hparams.slack_temperature)
+        loss_position = weighted_mean(per_sample_position, weights)
+        loss_orientation = weighted_mean(per_sample_orientation, weights)
+        loss = self.hparams.position_weight * loss_position + self.hparams.orientation_weight * loss_orientation
+        with torch.no_grad():
+            quaternion = self.decode_orientation(orientation.detach())
+        losses = {"loss": loss, "loss_position": loss_position, "loss_orientation": loss_orientation}
+        return losses, position.detach(), quaternion
+
+    def _shared_step(self, batch: Mapping[str, Any], stage: str) -> dict[str, Tensor]:
+        losses, position, quaternion = self.compute_losses(batch, self.batch_slack(batch, stage))
+        batch_size = int(batch["image"].shape[0])
+        self.log_dict(
+            {f"{stage}/{name}": value.detach() for name, value in losses.items()},
+            on_step=False,
+            on_epoch=True,
+            batch_size=batch_size,
+            prog_bar=stage != "train",
+        )
+        metrics = {"train": self.train_metrics, "val": self.val_metrics, "test": self.test_metrics}[stage]
+        if stage != "train" or self.hparams.log_train_metrics:
+            metrics.update(
+                position_pred=position,
+                position_true=batch["position"],
+                quaternion_pred=quaternion,
+                quaternion_true=batch["quaternion"],
+            )
+            self.log_dict(metrics, on_step=False, on_epoch=True, batch_size=batch_size)
+        return losses
+
+    def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> dict[str, Tensor]:
+        # loss keeps its graph; loss_position / loss_orientation are returned detached so the
+        # PSO callback can read the three terms of the paper's Eq. 5 fitness.
+        losses = self._shared_step(batch, "train")
+        return {
+            "loss": losses["loss"],
+            "loss_position": losses["loss_position"].detach(),
+            "loss_orientation": losses["loss_orientation"].detach(),
+        }
+
+    def validation_step(self, batch: Mapping[str, Any], batch_idx: int) -> dict[str, Tensor]:
+        return self._shared_step(batch, "val")
+
+    def test_step(self, batch: Mapping[str, Any], batch_idx: int) -> dict[str, Tensor]:
+        return self._shared_step(batch, "test")
+
+    def predict_step(self, batch: Any, batch_idx: int, dataloader_idx: int = 0) -> dict[str, Any]:
+        """``{"position": [B, 3], "quaternion": [B, 4]}`` plus ``"sample_id"`` when the batch has one."""
+        if isinstance(batch, Tensor):
+            batch = {"image": batch}
+        self._require(batch, ("image",))
+        pose: dict[str, Any] = dict(self.predict_pose(batch["image"], self.batch_slack(batch, "predict")))
+        if "sample_id" in batch:
+            pose["sample_id"] = batch["sample_id"]
+        return pose
+
+    # ------------------------------------------------------------------------- optimisation
+    def configure_optimizers(self) -> Any:
+        parameters = [p for p in self.parameters() if p.requires_grad]
+        optimizer = torch.optim.SGD(
+            parameters, lr=self.hparams.lr, momentum=self.hparams.momentum, weight_decay=self.hparams.weight_decay
+        )
+        if self.hparams.lr_scheduler == "none":
+            return optimizer
+        if self.hparams.lr_scheduler == "cosine":
+            max_epochs = self.trainer.max_epochs if self.trainer.max_epochs and self.trainer.max_epochs > 0 else 1
+            scheduler: Any = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max_epochs)
+        else:
+            scheduler = torch.optim.lr_scheduler.StepLR(
+                optimizer, step_size=self.hparams.lr_step_size, gamma=self.hparams.lr_gamma
+            )
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
+
+    def configure_gradient_clipping(
+        self,
+        optimizer: torch.optim.Optimizer,
+        gradient_clip_val: int | float | None = None,
+        gradient_clip_algorithm: str | None = None,
+    ) -> None:
+        # The Trainer's clip value (when set) wins; otherwise the module's URSONet default.
+        if gradient_clip_val is None:
+            own = self.hparams.gradient_clip_val
+            if not own:
+                return
+            self.clip_gradients(optimizer, gradient_clip_val=own, gradient_clip_algorithm="norm")
+            return
+        self.clip_gradients(
+            optimizer, gradient_clip_val=gradient_clip_val, gradient_clip_algorithm=gradient_clip_algorithm
+        )
+

@@ -1,0 +1,146 @@
+"""Initial weights of the pose network's backbone: none, a torchvision weight name, or a file.
+
+``weights`` may be:
+
+- ``None``: random initialisation;
+- a torchvision weight name: the full enum string (``"ResNet50_Weights.IMAGENET1K_V2"``) or
+  just the member (``"IMAGENET1K_V1"``, ``"DEFAULT"``), resolved for the backbone's architecture
+  with :func:`torchvision.models.get_weight`; the file comes from torchvision's download cache
+  (``TORCH_HOME``), downloaded if it is not there;
+- a path to a ``.pt``/``.pth``/``.ckpt`` file holding a Lightning checkpoint (its
+  ``state_dict``, keys possibly prefixed, e.g. ``net.backbone.``), a plain torchvision model
+  state dict (``conv1.weight``, ``fc.weight``, ...) or a state dict of our backbone.
+
+Only the backbone is loaded. The key prefix is found by matching the backbone's own key
+names as suffixes of the file's keys; every backbone key must be found with the right shape,
+otherwise a ``KeyError``/``ValueError`` names the file, the key, and the expected and found
+shapes. Extra keys (a classifier, our heads) are ignored.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import Counter
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+import torchvision
+from torch import Tensor, nn
+
+__all__ = ["resolve_torchvision_weights", "load_backbone_weights", "extract_backbone_state_dict"]
+
+_ARCH_WEIGHTS = {"resnet18_half": None}
+_FILE_SUFFIXES = (".pt", ".pth", ".ckpt", ".bin", ".tar")
+
+
+def _looks_like_path(spec: str) -> bool:
+    return os.sep in spec or "/" in spec or spec.lower().endswith(_FILE_SUFFIXES) or Path(spec).exists()
+
+
+def resolve_torchvision_weights(spec: str, backbone: str) -> torchvision.models.WeightsEnum:
+    """The torchvision weights enum member named by ``spec`` for architecture ``backbone``.
+
+    >>> resolve_torchvision_weights("IMAGENET1K_V1", "resnet18").url
+    'https://download.pytorch.org/models/resnet18-f37072fd.pth'
+    >>> resolve_torchvision_weights("ResNet50_Weights.IMAGENET1K_V2", "resnet50").url
+    'https://download.pytorch.org/models/resnet50-11ad3fa6.pth'
+    """
+    if backbone in _ARCH_WEIGHTS:
+        raise ValueError(f"backbone {backbone!r} has no torchvision weights; weights={spec!r} must be a file path or None")
+    enum_class = torchvision.models.get_model_weights(backbone)
+    if "." in spec:
+        try:
+            member = torchvision.models.get_weight(spec)
+        except (ValueError, KeyError, AttributeError) as error:
+            raise ValueError(f"weights={spec!r} is neither an existing file nor a torchvision weight name") from error
+        if not isinstance(member, enum_class):
+            raise ValueError(
+                f"weights={spec!r} are {type(member).__name__} weights, but backbone {backbone!r} takes "
+                f"{enum_class.__name__} (one of {[m.name for m in enum_class]})"
+            )
+        return member
+    try:
+        return enum_class[spec] if spec != "DEFAULT" else enum_class.DEFAULT
+    except KeyError as error:
+        raise ValueError(
+            f"weights={spec!r} is neither an existing file nor a weight of {enum_class.__name__} "
+            f"(one of {[m.name for m in enum_class]} or 'DEFAULT')"
+        ) from error
+
+
+def _load_file(path: Path) -> Mapping[str, Any]:
+    if not path.is_file():
+        raise FileNotFoundError(f"weights file {str(path)!r} does not exist")
+    try:
+        obj = torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as error:  # torch raises several types for non-checkpoint / unsafe files
+        raise ValueError(f"weights file {str(path)!r} could not be read as a torch state dict: {error}") from error
+    if isinstance(obj, Mapping) and "state_dict" in obj and isinstance(obj["state_dict"], Mapping):
+        obj = obj["state_dict"]  # Lightning checkpoint
+    if not isinstance(obj, Mapping) or not all(isinstance(v, Tensor) for v in obj.values()):
+        raise ValueError(f"weights file {str(path)!r} holds no state dict (a mapping of names to tensors)")
+    return obj
+
+
+def extract_backbone_state_dict(
+    source: Mapping[str, Tensor], backbone: nn.Module, origin: str = "state dict"
+) -> dict[str, Tensor]:
+    """The backbone's entries of ``source``, with the key prefix found automatically.
+
+    Raises ``KeyError`` if some backbone key is missing and ``ValueError`` on a shape mismatch,
+    naming ``origin``, the key and the shapes.
+
+    >>> from pepso_lightning.pose.network import build_backbone
+    >>> net, _ = build_backbone("resnet18_half")
+    >>> wrapped = {"net.backbone." + k: v for k, v in net.state_dict().items()}
+    >>> len(extract_backbone_state_dict(wrapped, net)) == len(net.state_dict())
+    True
+    """
+    expected = backbone.state_dict()
+    expected_keys = list(expected)
+    # Candidate prefixes: what is left in front of a source key that ends with a backbone key.
+    votes: Counter[str] = Counter()
+    wanted = set(expected_keys)
+    for key in source:
+        for cut in [0] + [i + 1 for i, c in enumerate(key) if c == "."]:
+            if key[cut:] in wanted:
+                votes[key[:cut]] += 1
+    if not votes:
+        raise KeyError(
+            f"{origin} has none of the backbone's keys (e.g. {expected_keys[0]!r}); "
+            f"its first keys are {list(source)[:5]}"
+        )
+    prefix, _ = votes.most_common(1)[0]
+    result: dict[str, Tensor] = {}
+    missing = [k for k in expected_keys if prefix + k not in source]
+    if missing:
+        raise KeyError(
+            f"{origin} lacks {len(missing)} backbone key(s) under prefix {prefix!r}, e.g. {missing[:3]}"
+        )
+    for key in expected_keys:
+        found = source[prefix + key]
+        if found.shape != expected[key].shape:
+            raise ValueError(
+                f"{origin}: key {prefix + key!r} has shape {tuple(found.shape)}, but the backbone's "
+                f"{key!r} expects {tuple(expected[key].shape)}"
+            )
+        result[key] = found
+    return result
+
+
+def load_backbone_weights(backbone: nn.Module, weights: str | os.PathLike[str] | None, backbone_name: str) -> str:
+    """Load ``weights`` (see the module docstring) into ``backbone``; returns what was loaded."""
+    if weights is None:
+        return "random initialisation"
+    if isinstance(weights, os.PathLike) or _looks_like_path(str(weights)):
+        path = Path(weights)
+        state = extract_backbone_state_dict(_load_file(path), backbone, origin=f"weights file {str(path)!r}")
+        backbone.load_state_dict(state)
+        return str(path)
+    member = resolve_torchvision_weights(str(weights), backbone_name)
+    source = member.get_state_dict(progress=False, check_hash=True)
+    state = extract_backbone_state_dict(source, backbone, origin=f"torchvision weights {member} ({member.url})")
+    backbone.load_state_dict(state)
+    return f"{type(member).__name__}.{member.name}"
