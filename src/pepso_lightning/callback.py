@@ -1,0 +1,441 @@
+"""PE-PSO as a Lightning callback: the swarm's state machine glued to the training loop.
+
+One particle per training-batch index; each epoch is one PSO iteration (Algorithm 1 of Kamsing et
+al., 2025). The callback knows nothing of spacecraft: it writes a slack vector into the batch and
+reads the step's losses back.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Mapping, MutableMapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from lightning.pytorch.callbacks import Callback
+from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
+from torch import Tensor
+from typing_extensions import override
+
+from pepso_lightning.pso import Swarm, SwarmConfig
+
+_STATE_VERSION = 1
+
+
+class PSOSlackCallback(Callback):
+    r"""Runs PE-PSO alongside training: one particle per training batch, one PSO iteration per epoch.
+
+    At each training batch ``k`` the particle of that batch is moved (Eqs. 7-8) and its position,
+    the slack vector :math:`\xi` (Eq. 4), is written into the batch under ``slack_key`` as a float
+    tensor ``[B]`` on the batch's device and dtype; the model reads it (Eq. 6). After the step the
+    particle is scored by the step's loss (Eq. 5) and the personal and global bests are updated.
+    After each epoch the inertia weight is damped: ``w <- w * omega_damp``.
+
+    The model adopts PE-PSO by returning dict batches and reading ``batch["pso_slack"]``::
+
+        trainer = Trainer(callbacks=[PSOSlackCallback(omega=0.3, omega_damp=0.5)])
+
+    Args:
+        omega: initial inertia weight w (paper's Table 1: 0.5, 0.3, 0.2, 0.1), ``>= 0``.
+        omega_damp: inertia damping per epoch, in ``(0, 1]`` (paper: 0.5).
+        c1: cognitive coefficient, ``>= 0`` (paper silent; PSO-template default 1.5).
+        c2: social coefficient, ``>= 0`` (paper silent; PSO-template default 2.0).
+        lower: lower bound of every slack value (paper's LB = -20).
+        upper: upper bound (UB = 20), ``> lower``.
+        velocity_fraction: velocity clamp as a fraction of ``upper - lower`` (Eq. 8: 0.1).
+        fitness_keys: keys of the ``training_step`` output whose mean is the fitness. ``("loss",)``
+            scores by the optimised loss; ``("loss", "loss_position", "loss_orientation")`` is the
+            paper's Eq. 5. Lightning's division of ``"loss"`` by ``accumulate_grad_batches`` is undone.
+        slack_key: the batch key the slack is written to.
+        seed: seed of the swarm's own random generator (initial positions, r1, r2). ``None`` takes
+            ``torch.initial_seed()``, i.e. the seed of ``seed_everything``; the global random stream
+            is never drawn from, so adding the callback does not change the model's random numbers.
+        dimension: slack values per particle; ``None`` takes the train loader's batch size.
+        history_file: file name, in the run's log directory, of the per-epoch record of every
+            particle's position and fitness (for the paper's Figure 5); ``None`` writes nothing.
+        log_slack_stats: log the mean and standard deviation of each slack element over the
+            particles at every epoch end (the paper's Table 4).
+
+    Raises:
+        ValueError: if an argument is outside its allowed range.
+
+    In distributed training particles are global: batch ``k`` on rank ``r`` is particle
+    ``k * world_size + r``. Each rank moves and scores its own particles during the epoch; at the
+    epoch end the ranks exchange them, so every rank holds the same swarm from then on.
+    """
+
+    def __init__(
+        self,
+        omega: float = 0.3,
+        omega_damp: float = 0.5,
+        c1: float = 1.5,
+        c2: float = 2.0,
+        lower: float = -20.0,
+        upper: float = 20.0,
+        velocity_fraction: float = 0.1,
+        fitness_keys: Sequence[str] = ("loss",),
+        slack_key: str = "pso_slack",
+        seed: int | None = None,
+        dimension: int | None = None,
+        history_file: str | None = "pso_history.pt",
+        log_slack_stats: bool = True,
+    ) -> None:
+        super().__init__()
+        self.config = SwarmConfig(
+            omega=omega, omega_damp=omega_damp, c1=c1, c2=c2, lower=lower, upper=upper,
+            velocity_fraction=velocity_fraction,
+        )
+        if isinstance(fitness_keys, str):
+            fitness_keys = (fitness_keys,)
+        if not fitness_keys or not all(isinstance(k, str) and k for k in fitness_keys):
+            raise ValueError(f"`fitness_keys` must be a non-empty sequence of non-empty strings, got {fitness_keys!r}")
+        if not isinstance(slack_key, str) or not slack_key:
+            raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+            raise ValueError(f"`seed` must be an int or None, got {seed!r}")
+        if dimension is not None and (isinstance(dimension, bool) or not isinstance(dimension, int) or dimension < 1):
+            raise ValueError(f"`dimension` must be a positive int or None, got {dimension!r}")
+        if history_file is not None and (not isinstance(history_file, str) or not history_file
+                                         or os.sep in history_file):
+            raise ValueError(f"`history_file` must be a plain file name or None, got {history_file!r}")
+        self.fitness_keys = tuple(fitness_keys)
+        self.slack_key = slack_key
+        self.seed = seed
+        self.dimension = dimension
+        self.history_file = history_file
+        self.log_slack_stats = log_slack_stats
+
+        self.swarm: Swarm | None = None
+        self._restored: dict[str, Any] | None = None
+        self._resolved_seed: int | None = None
+        self._current_batch: int | None = None
+        self._epoch_in_progress: int | None = None  # trainer epoch whose particles moved, not yet finished
+        self._epoch_fitness: Tensor | None = None  # fitness of every particle in the current epoch
+        self._nonfinite_at_epoch_start: Tensor | None = None
+        self._history: dict[str, list[Tensor]] = {"positions": [], "fitness": [], "global_best_fitness": [],
+                                                  "omega": [], "epoch": []}
+        self._warned_no_output = False
+
+    @property
+    @override
+    def state_key(self) -> str:
+        return self._generate_state_key(
+            omega=self.config.omega, omega_damp=self.config.omega_damp, c1=self.config.c1, c2=self.config.c2,
+            lower=self.config.lower, upper=self.config.upper, velocity_fraction=self.config.velocity_fraction,
+            fitness_keys=self.fitness_keys, slack_key=self.slack_key,
+        )
+
+    # ------------------------------------------------------------------ set-up
+    @override
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        num_particles = self._num_particles(trainer)
+        if num_particles == 0:
+            return
+        dim = self.dimension or _loader_batch_size(trainer.train_dataloader)
+        if self._restored is not None:
+            self._load_restored(self._restored, pl_module.device)
+            self._restored = None
+            self._ensure_size(trainer, dim)
+        elif dim is not None:
+            self._create(trainer, num_particles, dim, pl_module.device)
+        # else: created at the first batch, from its size
+
+    @override
+    def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if self.swarm is not None:
+            # A checkpoint written after the last batch but before the epoch end (e.g. by a
+            # ModelCheckpoint monitoring a validation metric) resumes here with that epoch unfinished.
+            if self._epoch_in_progress is not None and self._epoch_in_progress != trainer.current_epoch:
+                self._finish_epoch(trainer, None)
+            self._ensure_size(trainer, self.swarm.dim)
+            self._nonfinite_at_epoch_start = self.swarm.nonfinite_count.clone()
+
+    def _num_particles(self, trainer: pl.Trainer) -> int:
+        batches = trainer.num_training_batches
+        if batches == float("inf"):
+            raise ValueError(
+                "PSOSlackCallback needs a known number of training batches per epoch (one particle per batch), "
+                "but the train dataloader has no length; set `Trainer(limit_train_batches=<int>)`."
+            )
+        return int(batches) * trainer.world_size
+
+    def _create(self, trainer: pl.Trainer, num_particles: int, dim: int, device: torch.device) -> None:
+        seed = self.seed if self.seed is not None else torch.initial_seed() % (2**63)
+        if trainer.world_size > 1:
+            seed = trainer.strategy.broadcast(seed, src=0)  # every rank must build the same swarm
+        self._resolved_seed = int(seed)
+        self.swarm = Swarm(num_particles, dim, self.config, seed=self._resolved_seed, device=device)
+        self._epoch_fitness = torch.full((num_particles,), float("nan"), device=device)
+        self._nonfinite_at_epoch_start = self.swarm.nonfinite_count.clone()
+        rank_zero_info(
+            f"PSOSlackCallback: {num_particles} particles x {dim} slack values, w={self.config.omega}, "
+            f"w_damp={self.config.omega_damp}, c1={self.config.c1}, c2={self.config.c2}, "
+            f"bounds [{self.config.lower}, {self.config.upper}], seed {self._resolved_seed}"
+        )
+
+    def _ensure_size(self, trainer: pl.Trainer, dim: int) -> None:
+        """Applies the documented policy when the batch count or batch size changed: keep and extend."""
+        assert self.swarm is not None
+        num_particles = self._num_particles(trainer)
+        if (num_particles, dim) == (self.swarm.num_particles, self.swarm.dim):
+            return
+        rank_zero_warn(
+            f"PSOSlackCallback: the swarm has {self.swarm.num_particles} particles x {self.swarm.dim} values but "
+            f"this run has {num_particles} batches per epoch (all ranks) x batch size {dim}; keeping the first "
+            "particles and values, starting new ones fresh and dropping the rest."
+        )
+        self.swarm.resize(num_particles, dim)
+        old = self._epoch_fitness
+        self._epoch_fitness = torch.full((num_particles,), float("nan"), device=self.swarm.device)
+        if old is not None:
+            n = min(old.numel(), num_particles)
+            self._epoch_fitness[:n] = old[:n]
+
+    # ------------------------------------------------------------------ per batch
+    @override
+    def on_train_batch_start(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int
+    ) -> None:
+        if not isinstance(batch, MutableMapping):
+            raise TypeError(
+                f"PSOSlackCallback writes the slack into the batch, so training batches must be dicts (mutable "
+                f"mappings); got {type(batch).__name__}. Return dicts from your Dataset (or collate_fn), e.g. "
+                f"{{'image': x, 'target': y}}, and read batch[{self.slack_key!r}] in training_step."
+            )
+        size = _batch_size(batch)
+        if self.swarm is None:
+            if self._num_particles(trainer) == 0:
+                return
+            self._create(trainer, self._num_particles(trainer), size or 1, pl_module.device)
+        assert self.swarm is not None
+        if size is not None and size > self.swarm.dim:
+            rank_zero_warn(f"PSOSlackCallback: batch {batch_idx} has {size} samples, more than the swarm's "
+                           f"{self.swarm.dim} slack values; extending every particle.")
+            self.swarm.resize(dim=size)
+        world = trainer.world_size
+        if (batch_idx + 1) * world > self.swarm.num_particles:
+            raise IndexError(f"PSOSlackCallback: batch index {batch_idx} has no particle; the swarm has "
+                             f"{self.swarm.num_particles // world} per rank. Did the dataloader grow mid-epoch?")
+        # Every rank moves the particles of all ranks for this batch index, so that all ranks draw the
+        # same random numbers and keep one generator state; each rank keeps only its own row.
+        moved = self.swarm.ask(slice(batch_idx * world, (batch_idx + 1) * world))
+        slack = moved[trainer.global_rank, : size or self.swarm.dim]
+        like = _first_float_tensor(batch)
+        if like is not None:
+            slack = slack.to(device=like.device, dtype=like.dtype, copy=True)
+        else:
+            slack = slack.to(device=pl_module.device, copy=True)
+        batch[self.slack_key] = slack
+        self._current_batch = batch_idx
+        self._epoch_in_progress = trainer.current_epoch
+
+    @override
+    def on_train_batch_end(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any, batch_idx: int
+    ) -> None:
+        if self.swarm is None or self._current_batch != batch_idx:
+            return
+        self._current_batch = None
+        fitness = self._fitness(outputs, trainer, pl_module)
+        if fitness is None:
+            return
+        particle = batch_idx * trainer.world_size + trainer.global_rank
+        self.swarm.tell(fitness, particle)
+        assert self._epoch_fitness is not None
+        self._epoch_fitness[particle] = fitness.to(self._epoch_fitness.device, self._epoch_fitness.dtype)
+
+    def _fitness(self, outputs: Any, trainer: pl.Trainer, pl_module: pl.LightningModule) -> Tensor | None:
+        if outputs is None:
+            if not self._warned_no_output:
+                rank_zero_warn("PSOSlackCallback: training_step returned None (step skipped); the particle of "
+                               "such a batch is moved but not scored.")
+                self._warned_no_output = True
+            return None
+        if isinstance(outputs, Tensor):
+            outputs = {"loss": outputs}
+        if not isinstance(outputs, Mapping):
+            raise TypeError(f"PSOSlackCallback: training_step must return a loss tensor or a dict of losses, "
+                            f"got {type(outputs).__name__}")
+        missing = [k for k in self.fitness_keys if k not in outputs]
+        if missing:
+            raise KeyError(
+                f"PSOSlackCallback: fitness_keys {list(self.fitness_keys)} are not all in the training_step "
+                f"output; missing {missing}, present {sorted(map(str, outputs))}."
+            )
+        terms = []
+        for key in self.fitness_keys:
+            value = torch.as_tensor(outputs[key]).detach()
+            value = value.to(self.swarm.device if self.swarm is not None else value.device).float().mean()
+            if key == "loss" and pl_module.automatic_optimization:
+                value = value * trainer.accumulate_grad_batches  # Lightning divided it; score the true loss
+            terms.append(value)
+        return torch.stack(terms).mean()
+
+    # ------------------------------------------------------------------ per epoch
+    @override
+    def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if self.swarm is not None and self._epoch_in_progress is not None:
+            self._finish_epoch(trainer, pl_module)
+
+    def _finish_epoch(self, trainer: pl.Trainer, pl_module: pl.LightningModule | None) -> None:
+        """Synchronises ranks, logs, records the epoch and damps w: once per epoch that moved particles."""
+        swarm = self.swarm
+        assert swarm is not None and self._epoch_in_progress is not None
+        epoch = self._epoch_in_progress
+        if trainer.world_size > 1:
+            self._synchronise(trainer)
+        assert self._epoch_fitness is not None and self._nonfinite_at_epoch_start is not None
+        metrics: dict[str, Tensor] = {
+            "pso/omega": torch.tensor(swarm.omega),
+            "pso/global_best_fitness": swarm.global_best_fitness,
+            "pso/nonfinite_fitness": (swarm.nonfinite_count - self._nonfinite_at_epoch_start).float(),
+            "pso/nonfinite_fitness_total": swarm.nonfinite_count.float(),
+        }
+        if self.log_slack_stats:
+            mean, std = swarm.position.mean(0), swarm.position.std(0) if swarm.num_particles > 1 else None
+            for i in range(swarm.dim):
+                metrics[f"pso/slack_mean/{i}"] = mean[i]
+                if std is not None:
+                    metrics[f"pso/slack_std/{i}"] = std[i]
+        if pl_module is not None:
+            pl_module.log_dict({k: v.float() for k, v in metrics.items()}, on_step=False, on_epoch=True,
+                               sync_dist=False, rank_zero_only=False)
+        self._record_history(trainer, epoch)
+        swarm.end_epoch()
+        self._epoch_fitness = torch.full_like(self._epoch_fitness, float("nan"))
+        self._epoch_in_progress = None
+
+    def _record_history(self, trainer: pl.Trainer, epoch: int) -> None:
+        assert self.swarm is not None and self._epoch_fitness is not None
+        history = self._history
+        history["positions"].append(self.swarm.position.detach().cpu().clone())
+        history["fitness"].append(self._epoch_fitness.detach().cpu().clone())
+        history["global_best_fitness"].append(self.swarm.global_best_fitness.detach().cpu().clone())
+        history["omega"].append(torch.tensor(self.swarm.omega, dtype=torch.float64))
+        history["epoch"].append(torch.tensor(epoch))
+        if self.history_file is None:
+            return
+        log_dir = trainer.log_dir  # a collective in DDP: every rank asks, rank 0 writes
+        if trainer.is_global_zero:
+            path = Path(log_dir or trainer.default_root_dir) / self.history_file
+            _atomic_save(self.history(), path)
+
+    def history(self) -> dict[str, Tensor]:
+        """Every finished epoch so far: ``positions [E, N, D]``, ``fitness [E, N]`` (the loss each particle
+        scored in that epoch, NaN where none), ``global_best_fitness [E]``, ``omega [E]`` (the inertia
+        weight used in the epoch) and ``epoch [E]``. After a swarm resize, missing entries are NaN."""
+        if not self._history["epoch"]:
+            return {}
+        out = {}
+        for key, values in self._history.items():
+            shape = tuple(max(sizes) for sizes in zip(*(v.shape for v in values)))
+            if any(tuple(v.shape) != shape for v in values):
+                padded = [torch.full(shape, float("nan"), dtype=v.dtype) for v in values]
+                for p, v in zip(padded, values):
+                    p[tuple(slice(0, n) for n in v.shape)] = v
+                values = padded
+            out[key] = torch.stack(values)
+        return out
+
+    def _synchronise(self, trainer: pl.Trainer) -> None:
+        """Merges the ranks' swarms: each particle from the rank that owns it, the best global best."""
+        swarm = self.swarm
+        assert swarm is not None and self._epoch_fitness is not None and self._nonfinite_at_epoch_start is not None
+        strategy, world = trainer.strategy, trainer.world_size
+        owner = torch.arange(swarm.num_particles, device=swarm.device) % world
+        index = torch.arange(swarm.num_particles, device=swarm.device)
+
+        def merge(t: Tensor) -> Tensor:
+            gathered = strategy.all_gather(t)  # [world, N, ...]
+            return gathered[owner, index]
+
+        swarm.position = merge(swarm.position)
+        swarm.velocity = merge(swarm.velocity)
+        swarm.best_position = merge(swarm.best_position)
+        swarm.best_fitness = merge(swarm.best_fitness)
+        swarm.evaluated = merge(swarm.evaluated.to(torch.uint8)).bool()
+        self._epoch_fitness = merge(self._epoch_fitness)
+        fitness = strategy.all_gather(swarm.global_best_fitness)  # [world]
+        positions = strategy.all_gather(swarm.global_best_position)  # [world, D]
+        best = torch.argmin(fitness)
+        swarm.global_best_fitness, swarm.global_best_position = fitness[best].clone(), positions[best].clone()
+        new = strategy.all_gather(swarm.nonfinite_count - self._nonfinite_at_epoch_start).sum()
+        swarm.nonfinite_count = self._nonfinite_at_epoch_start + new
+
+    # ------------------------------------------------------------------ state
+    @override
+    def state_dict(self) -> dict[str, Any]:
+        if self.swarm is None:
+            return dict(self._restored) if self._restored is not None else {}
+        assert self._epoch_fitness is not None
+        return {
+            "version": _STATE_VERSION,
+            "swarm": self.swarm.state_dict(),
+            "seed": self._resolved_seed,
+            "epoch_fitness": self._epoch_fitness.detach().cpu().clone(),
+            "nonfinite_at_epoch_start": int(self._nonfinite_at_epoch_start.item())
+            if self._nonfinite_at_epoch_start is not None else 0,
+            "history": {k: [v.clone() for v in vs] for k, vs in self._history.items()},
+            "epoch_in_progress": self._epoch_in_progress,
+        }
+
+    @override
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        if not state_dict:
+            return
+        if state_dict.get("version", 1) > _STATE_VERSION:
+            raise ValueError(f"PSOSlackCallback state version {state_dict['version']} is newer than this code")
+        if "swarm" not in state_dict:
+            raise KeyError(f"PSOSlackCallback state has no 'swarm' entry; keys: {sorted(state_dict)}")
+        # Materialised at on_train_start, on the module's device (loading runs before that hook).
+        self._restored = dict(state_dict)
+
+    def _load_restored(self, state: dict[str, Any], device: torch.device) -> None:
+        self.swarm = Swarm.from_state_dict(state["swarm"], device=device)
+        restored_config = self.swarm.config
+        if restored_config != self.config:
+            rank_zero_warn(f"PSOSlackCallback: the checkpoint's swarm config {restored_config} differs from the "
+                           f"callback's {self.config}; continuing with the callback's.")
+            self.swarm.config = self.config
+        self._resolved_seed = state.get("seed")
+        self._epoch_fitness = state["epoch_fitness"].to(device)
+        self._nonfinite_at_epoch_start = torch.tensor(int(state.get("nonfinite_at_epoch_start", 0)), device=device)
+        self._history = {k: list(v) for k, v in state.get("history", self._history).items()}
+        self._epoch_in_progress = state.get("epoch_in_progress")
+
+
+def _first_float_tensor(batch: Mapping[str, Any]) -> Tensor | None:
+    for value in batch.values():
+        if isinstance(value, Tensor) and value.is_floating_point():
+            return value
+    return None
+
+
+def _batch_size(batch: Mapping[str, Any]) -> int | None:
+    for value in batch.values():
+        if isinstance(value, Tensor) and value.dim() > 0:
+            return int(value.shape[0])
+    return None
+
+
+def _loader_batch_size(loader: Any) -> int | None:
+    size = getattr(loader, "batch_size", None)
+    if size is None:
+        size = getattr(getattr(loader, "batch_sampler", None), "batch_size", None)
+    return int(size) if isinstance(size, int) and size > 0 else None
+
+
+def _atomic_save(obj: Any, path: Path) -> None:
+    """Writes next to ``path`` and renames, so a kill mid-write never leaves a truncated file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            torch.save(obj, f)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise

@@ -1,0 +1,50 @@
+"""Run by test_distributed.py in a subprocess: 2-process CPU DDP (gloo) training with PSOSlackCallback.
+
+Each rank saves its swarm at every epoch end to OUT/rank{r}_epoch{e}.pt; rank 0 saves a checkpoint.
+Usage: python ddp_run.py OUT DEVICES MAX_EPOCHS [CKPT]
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import lightning.pytorch as pl
+import torch
+from lightning.pytorch.callbacks import Callback, ModelCheckpoint
+
+sys.path.insert(0, str(Path(__file__).parent))
+from toys import RecordingModel, loader  # noqa: E402
+
+from pepso_lightning import PSOSlackCallback  # noqa: E402
+
+
+class DumpSwarm(Callback):
+    def __init__(self, pso: PSOSlackCallback, out: Path) -> None:
+        self.pso, self.out = pso, out
+
+    def on_train_epoch_end(self, trainer, pl_module):  # runs after the PSO callback's epoch end
+        torch.save(self.pso.swarm.state_dict(), self.out / f"rank{trainer.global_rank}_epoch{trainer.current_epoch}.pt")
+
+
+def main() -> None:
+    out, devices, max_epochs = Path(sys.argv[1]), int(sys.argv[2]), int(sys.argv[3])
+    ckpt = sys.argv[4] if len(sys.argv) > 4 else None
+    out.mkdir(parents=True, exist_ok=True)
+    pl.seed_everything(0, verbose=False)
+    pso = PSOSlackCallback(seed=3)
+    trainer = pl.Trainer(
+        accelerator="cpu", devices=devices, strategy="ddp" if devices > 1 else "auto", max_epochs=max_epochs,
+        callbacks=[pso, DumpSwarm(pso, out), ModelCheckpoint(dirpath=out / "ckpt", save_last=True, save_top_k=0)],
+        logger=False, enable_progress_bar=False, enable_model_summary=False, default_root_dir=str(out),
+    )
+    model = RecordingModel()
+    trainer.fit(model, loader(n=32, batch_size=4), ckpt_path=ckpt)
+    steps = torch.tensor([(e, k, float(s.sum())) for e, k, s in model.seen_slack])
+    torch.save(steps, out / f"rank{trainer.global_rank}_slack.pt")
+    metric = trainer.callback_metrics["pso/global_best_fitness"]
+    torch.save(metric, out / f"rank{trainer.global_rank}_metric.pt")
+
+
+if __name__ == "__main__":
+    main()
