@@ -1,0 +1,46 @@
+"""Spacecraft pose data: URSO and SPEED readers, a procedural Soyuz renderer, augmentation and a
+LightningDataModule. The pose convention is written down in :mod:`pepso_lightning.data.conventions`.
+
+The DataModule (and with it Lightning) is imported lazily, so that ``pepso synth`` stays light.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from .augment import URSONetAugment, rotate_camera
+from .conventions import (
+    canonical_quaternion,
+    project_points,
+    quaternion_to_matrix,
+    scale_camera_matrix,
+    urso_camera_matrix,
+)
+from .formats import DatasetFormatError, DatasetIndex, PoseSample, open_dataset, read_speed, read_urso
+from .mesh import TriangleMesh, soyuz_mesh
+from .render import NOMINAL_ATTITUDE, ensure_dataset, render_dataset, render_image
+
+if TYPE_CHECKING:
+    from .datamodule import SpacecraftDataModule, UrsoDataModule
+    from .dataset import SeededEpochSampler, SpacecraftPoseDataset
+
+_LAZY = {
+    "SpacecraftDataModule": "datamodule", "UrsoDataModule": "datamodule",
+    "SpacecraftPoseDataset": "dataset", "SeededEpochSampler": "dataset",
+}
+
+__all__ = [
+    "DatasetFormatError", "DatasetIndex", "NOMINAL_ATTITUDE", "PoseSample", "SeededEpochSampler",
+    "SpacecraftDataModule", "SpacecraftPoseDataset", "TriangleMesh", "URSONetAugment", "UrsoDataModule",
+    "canonical_quaternion", "ensure_dataset", "open_dataset", "project_points", "quaternion_to_matrix",
+    "read_speed", "read_urso", "render_dataset", "render_image", "rotate_camera", "scale_camera_matrix",
+    "soyuz_mesh", "urso_camera_matrix",
+]
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

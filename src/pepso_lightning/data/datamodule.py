@@ -1,0 +1,173 @@
+"""LightningDataModule over an URSO or SPEED folder (train / val / test / predict, K folds)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import lightning.pytorch as pl
+import numpy as np
+import torch
+from torch.utils.data import DataLoader
+
+from .augment import URSONetAugment
+from .dataset import CACHE_MODES, SeededEpochSampler, SpacecraftPoseDataset
+from .formats import SPLITS, DatasetFormatError, DatasetIndex, PoseSample, open_dataset
+
+SPLIT_MODES = ("auto", "files", "random")
+
+
+class SpacecraftDataModule(pl.LightningDataModule):
+    """Spacecraft pose data for Lightning.
+
+    Args:
+        data_dir: an URSO folder (``gt.csv`` ...) or a SPEED folder (label JSONs + ``camera.json``).
+        image_size: (width, height) served to the model (intrinsics scaled); None = as the files.
+        batch_size: 4 as in the PE-PSO paper.
+        num_workers, pin_memory, persistent_workers: DataLoader settings (persistent by default
+            when num_workers > 0, so that the per-worker memory cache survives epochs).
+        seed: seeds the random split, the K-fold assignment, the shuffling (a torch.Generator per
+            epoch) and the augmentation draws.
+        split: "files" = the folder's split files; "random" = a seeded split of all samples by
+            ``split_fractions``; "auto" = files if the folder has them, else random.
+        num_folds, fold: K-fold cross-validation: the train+val samples are dealt into
+            ``num_folds`` seeded folds; fold ``fold`` is validation, the rest training; test unchanged.
+        augment: URSONet augmentation on the training split only, with probability ``augment_p``.
+        cache: "memory" (default), "disk" (``cache_dir`` needed, .npy per split) or "none".
+        predict_split: the split ``predict_dataloader`` serves (test by default).
+        urso_y_up: URSO files hold y-up poses (see :mod:`.conventions`).
+    """
+
+    def __init__(self, data_dir: str | Path, image_size: tuple[int, int] | None = None, batch_size: int = 4,
+                 num_workers: int = 0, pin_memory: bool = False, seed: int = 0, split: str = "auto",
+                 split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1), num_folds: int | None = None,
+                 fold: int = 0, augment: bool = False, augment_p: float = 0.5, max_rotation_deg: float = 10.0,
+                 max_roll_deg: float = 85.0, cache: str = "memory", cache_dir: str | Path | None = None,
+                 predict_split: str = "test", drop_last: bool = False, persistent_workers: bool | None = None,
+                 urso_y_up: bool = True) -> None:
+        super().__init__()
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size={batch_size!r}: expected a positive integer")
+        if not isinstance(num_workers, int) or num_workers < 0:
+            raise ValueError(f"num_workers={num_workers!r}: expected an integer >= 0")
+        if split not in SPLIT_MODES:
+            raise ValueError(f"split={split!r}: expected one of {SPLIT_MODES}")
+        fr = tuple(float(f) for f in split_fractions)
+        if len(fr) != 3 or min(fr) < 0 or abs(sum(fr) - 1.0) > 1e-6 or fr[0] == 0:
+            raise ValueError(f"split_fractions={split_fractions!r}: expected 3 non-negative fractions "
+                             "(train, val, test) summing to 1, train > 0")
+        if num_folds is not None and (not isinstance(num_folds, int) or num_folds < 2):
+            raise ValueError(f"num_folds={num_folds!r}: expected None or an integer >= 2")
+        if num_folds is not None and not (isinstance(fold, int) and 0 <= fold < num_folds):
+            raise ValueError(f"fold={fold!r}: expected an integer in [0, {num_folds - 1}] for num_folds={num_folds}")
+        if cache not in CACHE_MODES:
+            raise ValueError(f"cache={cache!r}: expected one of {CACHE_MODES}")
+        if cache == "disk" and cache_dir is None:
+            raise ValueError("cache='disk' needs cache_dir")
+        if predict_split not in SPLITS:
+            raise ValueError(f"predict_split={predict_split!r}: expected one of {SPLITS}")
+        if image_size is not None and (len(image_size) != 2 or min(int(s) for s in image_size) < 1):
+            raise ValueError(f"image_size={image_size!r}: expected None or (width, height)")
+        self.save_hyperparameters()
+        self.data_dir = Path(data_dir)
+        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+        self.batch_size, self.num_workers, self.pin_memory = batch_size, num_workers, pin_memory
+        self.seed, self.split, self.split_fractions = int(seed), split, fr
+        self.num_folds, self.fold = num_folds, fold
+        self.augmentation = URSONetAugment(augment_p, max_rotation_deg, max_roll_deg) if augment else None
+        self.cache, self.cache_dir = cache, cache_dir
+        self.predict_split, self.drop_last = predict_split, drop_last
+        self.persistent_workers = (num_workers > 0) if persistent_workers is None else bool(persistent_workers)
+        self.urso_y_up = urso_y_up
+        self.index: DatasetIndex | None = None
+        self.splits: dict[str, list[PoseSample]] = {}
+        self._datasets: dict[str, SpacecraftPoseDataset] = {}
+
+    # --- splitting -------------------------------------------------------------------------------
+    def _generator(self, salt: int) -> torch.Generator:
+        g = torch.Generator()
+        g.manual_seed(self.seed * 7919 + salt)
+        return g
+
+    def _make_splits(self, index: DatasetIndex) -> dict[str, list[PoseSample]]:
+        use_files = self.split == "files" or (self.split == "auto" and bool(index.splits))
+        if use_files:
+            if not index.splits:
+                raise DatasetFormatError(f"{index.root}: split='files' but the folder has no split files")
+            splits = dict(index.splits)
+        else:
+            n = len(index.samples)
+            order = torch.randperm(n, generator=self._generator(1)).tolist()
+            fr = self.split_fractions
+            n_val = max(int(fr[1] > 0), int(round(fr[1] * n)))
+            n_test = max(int(fr[2] > 0), int(round(fr[2] * n)))
+            n_train = n - n_val - n_test
+            if n_train < 1:
+                raise ValueError(f"{index.root}: {n} samples are too few for split_fractions={fr}")
+            parts = {"train": order[:n_train], "val": order[n_train:n_train + n_val], "test": order[n_train + n_val:]}
+            splits = {k: [index.samples[i] for i in sorted(v)] for k, v in parts.items() if v}
+        if self.num_folds is not None:
+            pool = splits.get("train", []) + splits.get("val", [])
+            if len(pool) < self.num_folds:
+                raise ValueError(f"num_folds={self.num_folds}: only {len(pool)} train+val samples to deal into folds")
+            order = torch.randperm(len(pool), generator=self._generator(2)).numpy()
+            folds = np.array_split(order, self.num_folds)
+            val_ids = set(folds[self.fold].tolist())
+            splits["val"] = [pool[i] for i in sorted(val_ids)]
+            splits["train"] = [pool[i] for i in range(len(pool)) if i not in val_ids]
+        return splits
+
+    # --- Lightning hooks ---------------------------------------------------------------------------
+    def setup(self, stage: str | None = None) -> None:
+        if self.index is None:
+            self.index = open_dataset(self.data_dir, y_up=self.urso_y_up)
+            self.splits = self._make_splits(self.index)
+
+    def dataset(self, split: str) -> SpacecraftPoseDataset:
+        """The dataset of ``split`` ("train", "val" or "test"), built on first use."""
+        self.setup()
+        if split not in self._datasets:
+            samples = self.splits.get(split)
+            if not samples:
+                raise DatasetFormatError(f"{self.data_dir}: no {split!r} split (available: {sorted(self.splits)})")
+            assert self.index is not None
+            self._datasets[split] = SpacecraftPoseDataset(
+                samples, self.index.camera_matrix, self.index.image_size, self.image_size,
+                augment=self.augmentation if split == "train" else None, seed=self.seed, cache=self.cache,
+                cache_dir=None if self.cache_dir is None else Path(self.cache_dir), name=split)
+        return self._datasets[split]
+
+    @property
+    def camera_matrix(self) -> np.ndarray:
+        """Intrinsics of the images as served (float64 [3, 3])."""
+        self.setup()
+        assert self.index is not None
+        from .conventions import scale_camera_matrix
+
+        size = self.image_size or self.index.image_size
+        return scale_camera_matrix(self.index.camera_matrix, self.index.image_size, size)
+
+    def _loader(self, split: str, train: bool) -> DataLoader:
+        ds = self.dataset(split)
+        return DataLoader(
+            ds, batch_size=self.batch_size,
+            sampler=SeededEpochSampler(len(ds), seed=self.seed, shuffle=train),
+            num_workers=self.num_workers, pin_memory=self.pin_memory,
+            drop_last=self.drop_last if train else False,
+            persistent_workers=self.persistent_workers and self.num_workers > 0,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader("train", train=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self._loader("val", train=False)
+
+    def test_dataloader(self) -> DataLoader:
+        return self._loader("test", train=False)
+
+    def predict_dataloader(self) -> DataLoader:
+        return self._loader(self.predict_split, train=False)
+
+
+#: The issue's name for it; URSO and SPEED folders alike.
+UrsoDataModule = SpacecraftDataModule

@@ -1,0 +1,181 @@
+"""A torch Dataset of pose samples (decode, resize, cache, augment) and a seeded epoch sampler.
+
+A sample is the dict of the team convention (:mod:`.conventions`): ``image`` float32 [3, H, W] RGB
+in [0, 1], ``position`` float32 [3], ``quaternion`` float32 [4] (x, y, z, w), ``camera_matrix``
+float32 [3, 3] of the image as served, ``sample_id`` str.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import tempfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import cv2
+import numpy as np
+import torch
+from torch.utils.data import Dataset, Sampler
+
+from . import conventions as cv
+from .augment import URSONetAugment
+from .formats import DatasetFormatError, PoseSample
+
+CACHE_MODES = ("none", "memory", "disk")
+_CACHE_VERSION = 1
+
+
+def decode_image(sample: PoseSample, source_size: tuple[int, int], image_size: tuple[int, int]) -> np.ndarray:
+    """uint8 RGB [H, W, 3] of ``sample`` resized to ``image_size``; errors name the file and label row."""
+    bgr = cv2.imread(str(sample.image_path), cv2.IMREAD_COLOR)
+    if bgr is None:
+        what = "not found" if not sample.image_path.exists() else "not a readable image"
+        raise DatasetFormatError(f"{sample.image_path} ({sample.origin}): {what}; expected an image OpenCV can decode")
+    height, width = bgr.shape[:2]
+    if (width, height) != tuple(source_size):
+        raise DatasetFormatError(
+            f"{sample.image_path} ({sample.origin}): image is {width}x{height}; expected {source_size[0]}x"
+            f"{source_size[1]} as the dataset's camera says (camera.json, or URSO's 1280x960 without one)"
+        )
+    if (width, height) != tuple(image_size):
+        shrink = image_size[0] < width
+        bgr = cv2.resize(bgr, tuple(image_size), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    return np.ascontiguousarray(bgr[..., ::-1])
+
+
+def cache_key(samples: Sequence[PoseSample], image_size: tuple[int, int]) -> str:
+    """Hash of the image files (path, byte size, mtime) and the output size: a disk cache is reused
+    only while neither changes."""
+    h = hashlib.sha1(f"v{_CACHE_VERSION} {image_size[0]}x{image_size[1]}".encode())
+    for s in samples:
+        st = s.image_path.stat()
+        h.update(f"\n{s.image_path.resolve()} {st.st_size} {st.st_mtime_ns}".encode())
+    return h.hexdigest()[:20]
+
+
+class SpacecraftPoseDataset(Dataset):
+    """Pose samples of one split.
+
+    Args:
+        samples: the labelled images (from a reader), served in this order.
+        camera_matrix: intrinsics of the image files, ``source_size`` = their (width, height).
+        image_size: (width, height) to serve; None = as the files are. ``camera_matrix`` is scaled.
+        augment: an :class:`URSONetAugment` or None. Its randomness comes from the index key: the
+            :class:`SeededEpochSampler` yields ``(index, seed)`` keys; a plain int index ``i`` uses
+            the fixed seed ``(seed, i)``.
+        cache: "none", "memory" (decoded, resized images kept per process after first use) or
+            "disk" (all images decoded once into ``cache_dir/<name>-<W>x<H>-<key>.npy``, memory-mapped).
+    """
+
+    def __init__(self, samples: Sequence[PoseSample], camera_matrix: np.ndarray, source_size: tuple[int, int],
+                 image_size: tuple[int, int] | None = None, augment: URSONetAugment | None = None,
+                 seed: int = 0, cache: str = "memory", cache_dir: str | Path | None = None,
+                 name: str = "split") -> None:
+        if cache not in CACHE_MODES:
+            raise ValueError(f"cache={cache!r}: expected one of {CACHE_MODES}")
+        if cache == "disk" and cache_dir is None:
+            raise ValueError("cache='disk' needs cache_dir (a folder for the .npy cache files)")
+        if len(samples) == 0:
+            raise ValueError(f"{name}: no samples; expected a non-empty split")
+        self.samples = list(samples)
+        self.source_size = (int(source_size[0]), int(source_size[1]))
+        self.image_size = self.source_size if image_size is None else (int(image_size[0]), int(image_size[1]))
+        if min(self.image_size) < 1:
+            raise ValueError(f"image_size={image_size!r}: expected positive (width, height)")
+        self.camera_matrix = cv.scale_camera_matrix(camera_matrix, self.source_size, self.image_size)
+        self.augment = augment
+        self.seed = int(seed)
+        self.cache = cache
+        self.name = name
+        self._memory: dict[int, np.ndarray] = {}
+        self._disk: np.ndarray | None = None
+        self.cache_path: Path | None = None
+        if cache == "disk":
+            self.cache_path = self._build_disk_cache(Path(cache_dir))
+
+    def __len__(self) -> int:
+        return len(self.samples)
+
+    def _build_disk_cache(self, cache_dir: Path) -> Path:
+        cache_dir.mkdir(parents=True, exist_ok=True)
+        w, h = self.image_size
+        path = cache_dir / f"{self.name}-{w}x{h}-{cache_key(self.samples, self.image_size)}.npy"
+        if not path.is_file():
+            fd, tmp = tempfile.mkstemp(prefix=path.name + ".tmp-", dir=cache_dir)
+            os.close(fd)
+            try:
+                arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(len(self), h, w, 3))
+                for i in range(len(self)):
+                    arr[i] = decode_image(self.samples[i], self.source_size, self.image_size)
+                arr.flush()
+                del arr
+                os.replace(tmp, path)  # atomic: a half-built cache is never picked up
+            except BaseException:
+                Path(tmp).unlink(missing_ok=True)
+                raise
+        return path
+
+    def image_uint8(self, index: int) -> np.ndarray:
+        """The decoded, resized RGB image [H, W, 3] (before augmentation)."""
+        if self.cache == "disk":
+            if self._disk is None:  # opened lazily so that each worker process maps it itself
+                self._disk = np.load(self.cache_path, mmap_mode="r")
+            return np.array(self._disk[index])  # a writable copy of the mapped page
+        if self.cache == "memory":
+            image = self._memory.get(index)
+            if image is None:
+                image = self._memory[index] = decode_image(self.samples[index], self.source_size, self.image_size)
+            return image
+        return decode_image(self.samples[index], self.source_size, self.image_size)
+
+    def __getitem__(self, key: int | tuple[int, int]) -> dict:
+        if isinstance(key, (tuple, list)):
+            index, aug_seed = int(key[0]), int(key[1])
+        else:
+            index, aug_seed = int(key), None
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"index {index} out of range for {len(self)} samples")
+        index %= len(self)
+        sample = self.samples[index]
+        image = self.image_uint8(index)
+        position, quaternion = sample.position, sample.quaternion
+        if self.augment is not None:
+            rng = np.random.default_rng([self.seed, index] if aug_seed is None else [aug_seed])
+            image, position, quaternion = self.augment(image, position, quaternion, self.camera_matrix, rng)
+        tensor = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div_(255.0)
+        return {
+            "image": tensor,
+            "position": torch.as_tensor(position, dtype=torch.float32),
+            "quaternion": torch.as_tensor(quaternion, dtype=torch.float32),
+            "camera_matrix": torch.as_tensor(self.camera_matrix, dtype=torch.float32),
+            "sample_id": sample.sample_id,
+        }
+
+
+class SeededEpochSampler(Sampler):
+    """Yields ``(index, augmentation_seed)`` keys: a new seeded permutation each epoch (if ``shuffle``).
+
+    The order and the augmentation seeds depend only on (seed, epoch), never on the worker count.
+    Lightning calls :meth:`set_epoch` before each epoch; without it the epoch advances by one per pass.
+    """
+
+    def __init__(self, num_samples: int, seed: int = 0, shuffle: bool = True) -> None:
+        if num_samples < 1:
+            raise ValueError(f"num_samples={num_samples}: expected >= 1")
+        self.num_samples, self.seed, self.shuffle = int(num_samples), int(seed), bool(shuffle)
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = int(epoch)
+
+    def __len__(self) -> int:
+        return self.num_samples
+
+    def __iter__(self) -> Iterator[tuple[int, int]]:
+        g = torch.Generator()
+        g.manual_seed((self.seed * 1_000_003 + self.epoch) % (2**63))
+        order = torch.randperm(self.num_samples, generator=g) if self.shuffle else torch.arange(self.num_samples)
+        seeds = torch.randint(0, 2**62, (self.num_samples,), generator=g)
+        self.epoch += 1
+        return iter(list(zip(order.tolist(), seeds.tolist())))

@@ -1,0 +1,399 @@
+"""Procedural Soyuz renderer that writes URSO-layout datasets (``pepso synth``).
+
+Each image is drawn with OpenCV: the mesh's vertices are transformed at once, back faces culled,
+the rest shaded (Lambert under a sun plus ambient) and painted far to near with
+``cv2.fillConvexPoly`` (painter's algorithm on triangle centroid depth). Backgrounds: a star field
+(``easy``), or an Earth limb with cloud texture, an atmosphere glow, optical blur and sensor noise
+(``hard``).
+
+Every random choice of image ``i`` comes from ``numpy.random.SeedSequence(seed, spawn_key=(i,))``,
+so a dataset depends only on (seed, options), never on the number of worker processes.
+The output folder is rendered as a sibling ``DIR.tmp-XXXX`` and renamed into place at the end, so an
+interrupted run never leaves a folder that looks complete.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import multiprocessing
+import os
+import shutil
+import tempfile
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from . import conventions as cv
+from .mesh import TriangleMesh, soyuz_mesh
+
+RENDERER_VERSION = 1
+VARIANTS = ("easy", "hard")
+SUN_MODES = ("camera_side", "any")
+DEPTH_RANGE = (10.0, 40.0)
+SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
+#: Oblique default attitude for ``max_angle_deg`` (scalar-last, body -> camera): the long axis runs
+#: across the image, tilted, and the wings' cell side is turned towards the camera.
+NOMINAL_ATTITUDE = tuple(
+    float(v) for v in cv.matrix_to_quaternion(
+        cv.quaternion_to_matrix(np.array([math.sin(math.radians(-35) / 2), 0, 0, math.cos(math.radians(-35) / 2)]))
+        @ cv.quaternion_to_matrix(np.array([0, math.sin(math.radians(25) / 2), 0, math.cos(math.radians(25) / 2)]))
+        @ cv.quaternion_to_matrix(np.array([0, 0, math.sin(math.radians(20) / 2), math.cos(math.radians(20) / 2)]))
+        @ np.diag([1.0, -1.0, -1.0])  # body z (cell side) -> camera -z (towards the camera)
+    ).round(12)
+)
+# PNG settings per variant, the fastest of those measured at 320x240 (zlib level 1; black star fields
+# compress best unfiltered, noisy Earth images with SUB filtering and Huffman-only coding).
+PNG_PARAMS = {
+    "easy": [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE],
+    "hard": [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+             cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB],
+}
+_AMBIENT = 0.12
+_SUN_STRENGTH = 0.95
+
+
+def image_seed(seed: int, index: int) -> np.random.SeedSequence:
+    """The seed sequence of image ``index`` (independent streams per image)."""
+    return np.random.SeedSequence(seed, spawn_key=(index,))
+
+
+# --- random pose, sun --------------------------------------------------------------------------
+
+def _random_unit_quaternion(rng: np.random.Generator) -> np.ndarray:
+    q = rng.standard_normal(4)  # isotropic in R^4 -> uniform on S^3 -> uniform on SO(3)
+    return cv.canonical_quaternion(q)
+
+
+def _random_rotation_within(rng: np.random.Generator, max_angle_deg: float) -> np.ndarray:
+    """A rotation uniformly (Haar measure) distributed over the ball of angle <= max_angle_deg."""
+    cap = math.radians(max_angle_deg)
+    # Haar density of the rotation angle is proportional to (1 - cos theta); rejection sampling.
+    while True:
+        theta = rng.uniform(0.0, cap)
+        if rng.uniform() * (1.0 - math.cos(cap)) <= 1.0 - math.cos(theta):
+            break
+    axis = rng.standard_normal(3)
+    axis /= np.linalg.norm(axis)
+    return np.append(axis * math.sin(theta / 2), math.cos(theta / 2))
+
+
+def sample_pose(rng: np.random.Generator, k: np.ndarray, size: tuple[int, int], max_angle_deg: float | None,
+                nominal: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """(position, quaternion): depth uniform in DEPTH_RANGE, the hull's projection in the frame."""
+    if max_angle_deg is None:
+        q = _random_unit_quaternion(rng)
+    else:
+        q = cv.canonical_quaternion(cv.quaternion_multiply(_random_rotation_within(rng, max_angle_deg),
+                                                           np.asarray(nominal, float)))
+    depth = rng.uniform(*DEPTH_RANGE)
+    width, height = size
+    # Keep the body centre far enough from the edges that the hull (half length 3.7 m) stays in view.
+    half_px = k[0, 0] * 3.7 / depth
+    lo_u, hi_u = min(half_px, 0.4 * width), max(width - half_px, 0.6 * width)
+    lo_v, hi_v = min(half_px * k[1, 1] / k[0, 0], 0.4 * height), max(height - half_px * k[1, 1] / k[0, 0], 0.6 * height)
+    u, v = rng.uniform(lo_u, hi_u), rng.uniform(lo_v, hi_v)
+    t = depth * np.linalg.solve(k, np.array([u, v, 1.0]))
+    return t, q
+
+
+def sample_sun(rng: np.random.Generator, position: np.ndarray, mode: str) -> np.ndarray:
+    """Unit vector towards the sun, camera frame. camera_side: within 80 deg of the object->camera ray."""
+    to_camera = -position / np.linalg.norm(position)
+    while True:
+        s = rng.standard_normal(3)
+        s /= np.linalg.norm(s)
+        if mode == "any" or np.dot(s, to_camera) > math.cos(math.radians(80)):
+            return s
+
+
+# --- backgrounds -------------------------------------------------------------------------------
+
+def star_field(rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
+    width, height = size
+    img = np.zeros((height, width, 3), np.uint8)
+    n = max(1, int(width * height / 500))
+    ys, xs = rng.integers(0, height, n), rng.integers(0, width, n)
+    brightness = 30 + 225 * rng.random(n) ** 4  # most stars faint, a few bright
+    tint = 1.0 - 0.25 * rng.random((n, 3))
+    img[ys, xs] = np.clip(brightness[:, None] * tint, 0, 255).astype(np.uint8)
+    return img
+
+
+def _smooth_noise(rng: np.random.Generator, size: tuple[int, int], cells: Sequence[int]) -> np.ndarray:
+    width, height = size
+    out = np.zeros((height, width), np.float32)
+    total = 0.0
+    for i, c in enumerate(cells):
+        grid = rng.random((max(2, c * height // width), c)).astype(np.float32)
+        out += cv2.resize(grid, (width, height), interpolation=cv2.INTER_CUBIC) * 0.5 ** i
+        total += 0.5 ** i
+    return out / total
+
+
+def earth_limb(rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
+    """An Earth limb: textured disc (ocean, land, clouds), day-night shading, atmosphere glow.
+
+    Computed at half resolution and upscaled: the texture is smooth and the optics blur follows.
+    """
+    width, height = size
+    w2, h2 = max(4, width // 2), max(4, height // 2)
+    diag = math.hypot(w2, h2)
+    radius = diag * rng.uniform(1.5, 4.0)
+    phi = rng.uniform(0, 2 * math.pi)
+    # Distance of the limb from the image centre, negative = the centre is over the Earth.
+    offset = rng.uniform(-0.35, 0.35) * diag
+    centre = np.array([w2 / 2, h2 / 2]) + (radius + offset) * np.array([math.cos(phi), math.sin(phi)])
+    xx = np.arange(w2, dtype=np.float32)[None, :] - np.float32(centre[0])
+    yy = np.arange(h2, dtype=np.float32)[:, None] - np.float32(centre[1])
+    dist = np.sqrt(xx * xx + yy * yy) - np.float32(radius)  # < 0 inside the Earth
+    land = (_smooth_noise(rng, (w2, h2), (4, 9)) > 0.58)[..., None]
+    clouds = np.clip((_smooth_noise(rng, (w2, h2), (6, 14, 30)) - 0.45) * 3.0, 0.0, 1.0)[..., None]
+    ground = np.where(land, np.array([60, 95, 110], np.float32), np.array([105, 55, 18], np.float32))  # BGR
+    surface = ground + (np.array([235, 232, 228], np.float32) - ground) * clouds
+    # Brighter towards the day side, darker at the limb where the view is grazing.
+    sun_phi = rng.uniform(0, 2 * math.pi)
+    across = ((xx + np.float32(centre[0] - w2 / 2)) * math.cos(sun_phi)
+              + (yy + np.float32(centre[1] - h2 / 2)) * math.sin(sun_phi)) / np.float32(diag)
+    day = np.clip(0.8 + 1.2 * across, 0.25, 1.0) * np.clip(-dist / np.float32(0.15 * diag), 0.0, 1.0) ** 0.5
+    glow = np.exp(-np.abs(dist) / np.float32(0.02 * diag))
+    img = surface * np.maximum(day, 0.0)[..., None] + glow[..., None] * np.array([204, 136, 72], np.float32)
+    img = cv2.resize(np.clip(img, 0, 255).astype(np.uint8), (width, height), interpolation=cv2.INTER_LINEAR)
+    return img
+
+
+# --- drawing -----------------------------------------------------------------------------------
+
+@dataclass
+class RenderedImage:
+    image: np.ndarray  # uint8 [H, W, 3], BGR (what cv2.imwrite takes)
+    mask: np.ndarray  # bool [H, W]: pixels the spacecraft covers
+    position: np.ndarray  # internal convention
+    quaternion: np.ndarray
+
+
+def draw_spacecraft(image: np.ndarray, mesh: TriangleMesh, position: np.ndarray, quaternion: np.ndarray,
+                    k: np.ndarray, sun: np.ndarray, mask: np.ndarray | None = None) -> None:
+    """Paint the mesh into ``image`` (BGR, in place); also into ``mask`` (uint8) when given."""
+    r = cv.quaternion_to_matrix(quaternion)
+    tris = mesh.triangles @ r.T + position  # [T, 3, 3] camera frame
+    normals = mesh.normals @ r.T
+    centroids = tris.mean(axis=1)
+    visible = ((normals * centroids).sum(1) < 0) & (tris[:, :, 2].min(1) > 0.05)
+    tris, normals, centroids = tris[visible], normals[visible], centroids[visible]
+    lambert = np.clip(normals @ sun, 0.0, None)
+    shade = _AMBIENT + _SUN_STRENGTH * lambert
+    colour = np.clip(mesh.albedo[visible][:, ::-1] * shade[:, None] * 255.0, 0, 255)  # RGB -> BGR
+    order = np.argsort(-centroids[:, 2], kind="stable")  # far first
+    uvw = tris[order] @ k.T
+    pts = np.round(uvw[..., :2] / uvw[..., 2:3] * 16.0)  # 4 fractional bits (shift=4)
+    limit = 16.0 * 4 * max(image.shape)
+    pts = np.clip(pts, -limit, limit).astype(np.int32)
+    colours = colour[order].round().tolist()
+    fill = cv2.fillConvexPoly
+    for p, c in zip(pts, colours):
+        fill(image, p, c, cv2.LINE_8, 4)
+    if mask is not None:
+        cv2.fillPoly(mask, list(pts), 255, cv2.LINE_8, 4)
+
+
+def render_image(rng: np.random.Generator, k: np.ndarray, size: tuple[int, int], variant: str = "easy",
+                 max_angle_deg: float | None = None, nominal: Sequence[float] = NOMINAL_ATTITUDE,
+                 sun: str = "camera_side", with_mask: bool = False, mesh: TriangleMesh | None = None) -> RenderedImage:
+    """Draw one random image; all randomness comes from ``rng``."""
+    mesh = soyuz_mesh() if mesh is None else mesh
+    position, quaternion = sample_pose(rng, k, size, max_angle_deg, nominal)
+    sun_dir = sample_sun(rng, position, sun)
+    if variant == "easy":
+        image = star_field(rng, size)
+    else:
+        image = earth_limb(rng, size)
+    mask = np.zeros(image.shape[:2], np.uint8) if with_mask else None
+    draw_spacecraft(image, mesh, position, quaternion, k, sun_dir, mask)
+    if variant == "hard":
+        sigma = rng.uniform(0.5, 1.3)
+        image = cv2.GaussianBlur(image, (0, 0), sigma)
+        # Sensor noise: one Gaussian value per pixel (luma), added to the three channels, saturating.
+        noise = rng.standard_normal(image.shape[:2], dtype=np.float32)
+        noise *= np.float32(rng.uniform(2.0, 7.0))
+        image = cv2.add(image, cv2.merge([noise, noise, noise]), dtype=cv2.CV_8U)
+    return RenderedImage(image, (mask > 0) if mask is not None else np.zeros(0, bool), position, quaternion)
+
+
+# --- datasets ----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class RenderOptions:
+    n: int
+    variant: str = "easy"
+    size: tuple[int, int] = (320, 240)
+    seed: int = 0
+    max_angle_deg: float | None = None
+    nominal_attitude: tuple[float, ...] = NOMINAL_ATTITUDE
+    sun: str = "camera_side"
+
+    def validate(self) -> None:
+        if not isinstance(self.n, int) or self.n < 1:
+            raise ValueError(f"n={self.n!r}: expected a positive integer number of images")
+        if self.variant not in VARIANTS:
+            raise ValueError(f"variant={self.variant!r}: expected one of {VARIANTS}")
+        if len(self.size) != 2 or min(self.size) < 8:
+            raise ValueError(f"size={self.size!r}: expected (width, height), each >= 8 pixels")
+        if self.sun not in SUN_MODES:
+            raise ValueError(f"sun={self.sun!r}: expected one of {SUN_MODES}")
+        if self.max_angle_deg is not None and not 0 < self.max_angle_deg <= 180:
+            raise ValueError(f"max_angle_deg={self.max_angle_deg!r}: expected None or 0 < angle <= 180")
+        q = np.asarray(self.nominal_attitude, float)
+        if q.shape != (4,) or abs(np.linalg.norm(q) - 1) > 1e-6:
+            raise ValueError(f"nominal_attitude={self.nominal_attitude!r}: expected a unit quaternion (x, y, z, w)")
+
+    def metadata(self) -> dict:
+        return {
+            "generator": "pepso_lightning.data.render", "renderer_version": RENDERER_VERSION,
+            "n": self.n, "variant": self.variant, "size": list(self.size), "seed": self.seed,
+            "max_angle_deg": self.max_angle_deg, "nominal_attitude": list(self.nominal_attitude),
+            "sun": self.sun, "depth_range": list(DEPTH_RANGE), "split_fractions": list(SPLIT_FRACTIONS),
+        }
+
+
+_WORKER: dict = {}
+
+
+def _worker_init(options: RenderOptions, out_dir: str) -> None:
+    cv2.setNumThreads(1)  # one process per core already
+    _WORKER.update(options=options, out_dir=out_dir, mesh=soyuz_mesh(), k=cv.urso_camera_matrix(options.size))
+
+
+def _render_one(index: int) -> tuple[int, np.ndarray, np.ndarray]:
+    o: RenderOptions = _WORKER["options"]
+    rng = np.random.default_rng(image_seed(o.seed, index))
+    out = render_image(rng, _WORKER["k"], o.size, o.variant, o.max_angle_deg, o.nominal_attitude, o.sun,
+                       mesh=_WORKER["mesh"])
+    path = os.path.join(_WORKER["out_dir"], f"{index}_rgb.png")
+    if not cv2.imwrite(path, out.image, PNG_PARAMS[o.variant]):
+        raise OSError(f"could not write {path}")
+    return index, out.position, out.quaternion
+
+
+def _pose_rows(poses: list[tuple[np.ndarray, np.ndarray]]) -> list[str]:
+    rows = []
+    for t, q in poses:
+        tu, qu = cv.internal_to_urso(t, q)
+        rows.append(",".join(f"{v:.9g}" for v in (*tu, *qu)))  # 9 digits: float32-exact, float64 to ~1e-9
+    return rows
+
+
+def _write_layout(tmp: Path, options: RenderOptions, poses: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    header = ",".join(("x", "y", "z", "q1", "q2", "q3", "q4"))
+    rows = _pose_rows(poses)
+    (tmp / "gt.csv").write_text("\n".join([header, *rows]) + "\n")
+    rng = np.random.default_rng(np.random.SeedSequence(options.seed, spawn_key=(2**32 - 1,)))
+    order = rng.permutation(options.n)
+    n_train = int(round(SPLIT_FRACTIONS[0] * options.n))
+    n_val = int(round(SPLIT_FRACTIONS[1] * options.n))
+    if options.n >= 3:  # every split non-empty
+        n_train = min(max(n_train, 1), options.n - 2)
+        n_val = min(max(n_val, 1), options.n - n_train - 1)
+    groups = {"train": order[:n_train], "val": order[n_train:n_train + n_val], "test": order[n_train + n_val:]}
+    for name, ids in groups.items():
+        ids = np.sort(ids)
+        (tmp / f"{name}_images.csv").write_text("".join(f"{i}_rgb.png\n" for i in ids))
+        (tmp / f"{name}_poses_gt.csv").write_text("\n".join([header, *(rows[i] for i in ids)]) + "\n")
+    k = cv.urso_camera_matrix(options.size)
+    camera = {"width": options.size[0], "height": options.size[1], "fx": k[0, 0], "fy": k[1, 1],
+              "cx": k[0, 2], "cy": k[1, 2],
+              "note": "OpenCV pixel convention (pixel centres at integers), fy > 0; gt.csv poses are URSO y-up"}
+    (tmp / "camera.json").write_text(json.dumps(camera, indent=1) + "\n")
+    (tmp / "dataset.json").write_text(json.dumps(options.metadata(), indent=1) + "\n")
+
+
+def render_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tuple[int, int] = (320, 240),
+                   seed: int = 0, max_angle_deg: float | None = None,
+                   nominal_attitude: Sequence[float] = NOMINAL_ATTITUDE, sun: str = "camera_side",
+                   workers: int | None = None, progress: bool = True, overwrite: bool = False) -> Path:
+    """Render ``n`` images into a complete URSO-layout folder ``out_dir`` and return its path.
+
+    Writes ``<i>_rgb.png``, ``gt.csv``, ``{train,val,test}_images.csv`` and ``_poses_gt.csv``
+    (seeded 80/10/10 split), ``camera.json`` and ``dataset.json`` (the options, for cache reuse).
+    ``workers`` = processes (default ``os.cpu_count()``); the output does not depend on it.
+    Refuses an existing non-empty ``out_dir`` unless ``overwrite``.
+    """
+    options = RenderOptions(n, variant, (int(size[0]), int(size[1])), int(seed),
+                            None if max_angle_deg is None else float(max_angle_deg),
+                            tuple(float(v) for v in nominal_attitude), sun)
+    options.validate()
+    workers = (os.cpu_count() or 1) if workers is None else int(workers)
+    if workers < 1:
+        raise ValueError(f"workers={workers}: expected >= 1")
+    out_dir = Path(out_dir)
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())) and not overwrite:
+        raise FileExistsError(f"{out_dir} exists and is not empty; pass overwrite=True (--overwrite) to replace it")
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f"{out_dir.name}.tmp-", dir=out_dir.parent))
+    try:
+        poses: list = [None] * n
+        bar = _progress(n, f"pepso synth {variant}", progress)
+        if workers == 1 or n < 8:
+            _worker_init(options, str(tmp))
+            results = map(_render_one, range(n))
+            pool = None
+        else:
+            ctx = multiprocessing.get_context()
+            pool = ctx.Pool(min(workers, n), initializer=_worker_init, initargs=(options, str(tmp)))
+            results = pool.imap_unordered(_render_one, range(n), chunksize=max(1, min(32, n // (4 * workers))))
+        try:
+            for index, t, q in results:
+                poses[index] = (t, q)
+                bar.update(1)
+        finally:
+            if pool is not None:
+                pool.terminate()
+                pool.join()
+            bar.close()
+        _write_layout(tmp, options, poses)
+        if out_dir.exists():
+            old = Path(tempfile.mkdtemp(prefix=f"{out_dir.name}.old-", dir=out_dir.parent))
+            out_dir.rename(old / "previous")
+            tmp.rename(out_dir)
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            tmp.rename(out_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out_dir
+
+
+def ensure_dataset(out_dir: str | Path, n: int, **options) -> Path:
+    """Reuse ``out_dir`` if its dataset.json matches these options, else render it (replacing it)."""
+    out_dir = Path(out_dir)
+    wanted = RenderOptions(n, **{k: v for k, v in options.items() if k in RenderOptions.__dataclass_fields__})
+    if "size" in options:
+        wanted = RenderOptions(**{**wanted.__dict__, "size": tuple(int(s) for s in options["size"])})
+    meta = out_dir / "dataset.json"
+    if meta.is_file():
+        try:
+            if json.loads(meta.read_text()) == json.loads(json.dumps(wanted.metadata())):
+                return out_dir
+        except json.JSONDecodeError:
+            pass
+    return render_dataset(out_dir, n, overwrite=True, **options)
+
+
+class _NoBar:
+    def update(self, _n: int) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+
+def _progress(total: int, desc: str, enabled: bool):
+    if not enabled:
+        return _NoBar()
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, desc=desc, unit="img")
