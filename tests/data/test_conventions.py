@@ -1,0 +1,88 @@
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from pepso_lightning.data import conventions as cv
+
+
+def _random_q(rng):
+    return cv.canonical_quaternion(rng.standard_normal(4))
+
+
+def test_matrix_quaternion_round_trip():
+    rng = np.random.default_rng(0)
+    for _ in range(50):
+        q = _random_q(rng)
+        r = cv.quaternion_to_matrix(q)
+        assert np.allclose(r @ r.T, np.eye(3), atol=1e-12) and np.isclose(np.linalg.det(r), 1.0)
+        assert np.allclose(cv.matrix_to_quaternion(r), q, atol=1e-12)
+
+
+def test_hamilton_product_composes_matrices():
+    rng = np.random.default_rng(1)
+    a, b = _random_q(rng), _random_q(rng)
+    assert np.allclose(cv.quaternion_to_matrix(cv.quaternion_multiply(a, b)),
+                       cv.quaternion_to_matrix(a) @ cv.quaternion_to_matrix(b), atol=1e-12)
+
+
+def test_urso_flip_is_the_y_mirror_of_camera_and_body():
+    rng = np.random.default_rng(2)
+    f = cv.URSO_FLIP
+    points_ours = rng.uniform(-3, 3, (20, 3))
+    for _ in range(10):
+        t_u, q_u = rng.uniform(-2, 2, 3) + [0, 0, 20], _random_q(rng)
+        t, q = cv.urso_to_internal(t_u, q_u)
+        assert q[3] >= 0
+        assert np.allclose(cv.quaternion_to_matrix(q), f @ cv.quaternion_to_matrix(q_u) @ f, atol=1e-12)
+        # A point of the (mirrored) URSO model, seen by URSO's y-up camera, then mirrored into ours.
+        p_urso_cam = (points_ours @ f) @ cv.quaternion_to_matrix(q_u).T + t_u
+        p_ours_cam = points_ours @ cv.quaternion_to_matrix(q).T + t
+        assert np.allclose(p_ours_cam, p_urso_cam @ f, atol=1e-9)
+        # The reference code's negative fy on URSO values gives our pixels.
+        k_ref = np.array([[640.0, 0, 640], [0, -cv.URSO_FY, 480], [0, 0, 1]])
+        uvw = p_urso_cam @ k_ref.T
+        assert np.allclose(uvw[:, :2] / uvw[:, 2:], cv.project_points(points_ours, t, q, cv.urso_camera_matrix()))
+        t2, q2 = cv.internal_to_urso(t, q)
+        assert np.allclose(t2, t_u) and np.allclose(q2, cv.canonical_quaternion(q_u))
+
+
+def test_urso_camera_matches_field_of_view():
+    k = cv.urso_camera_matrix()
+    assert k[0, 0] == 640.0 and abs(k[1, 1] - 640.46) < 0.01
+    assert math.isclose(2 * math.degrees(math.atan(480 / k[1, 1])), 73.7, abs_tol=1e-9)
+
+
+def test_scaled_intrinsics_follow_cv2_resize():
+    """A bright pixel at a projected point stays at the scaled projection after cv2.resize."""
+    k = cv.camera_matrix(400.0, 380.0, 199.5, 149.5)
+    img = np.zeros((300, 400), np.float32)
+    u, v = 236, 121
+    img[v - 2:v + 2, u - 2:u + 2] = 1.0  # 4x4 block centred on (u - 0.5, v - 0.5)
+    small = cv2.resize(img, (100, 75), interpolation=cv2.INTER_AREA)
+    ys, xs = np.nonzero(small)
+    w = small[ys, xs]
+    centroid = np.array([(xs * w).sum() / w.sum(), (ys * w).sum() / w.sum()])
+    k2 = cv.scale_camera_matrix(k, (400, 300), (100, 75))
+    # Map the block centre with the same affine map the intrinsics use.
+    expected = np.array([(u - 0.5 + 0.5) * 0.25 - 0.5, (v - 0.5 + 0.5) * 0.25 - 0.5])
+    assert np.allclose(centroid, expected, atol=1e-6)
+    point = np.array([0.3, -0.2, 5.0])
+    uv = k @ point / point[2]
+    uv2 = k2 @ point / point[2]
+    assert np.allclose(uv2[:2], (uv[:2] + 0.5) * 0.25 - 0.5)
+
+
+def test_speed_conversion_is_reorder_only():
+    q_wxyz = np.array([0.5, -0.5, 0.5, 0.5])
+    t, q = cv.speed_to_internal([1, 2, 3], q_wxyz)
+    assert np.allclose(q, [-0.5, 0.5, 0.5, 0.5]) and np.allclose(t, [1, 2, 3])
+    r, q_back = cv.internal_to_speed(t, q)
+    assert np.allclose(q_back, q_wxyz)
+
+
+@pytest.mark.parametrize("q", [[0, 0, 0, -1.0], [0.1, 0.2, 0.3, -0.9]])
+def test_canonical_hemisphere(q):
+    c = cv.canonical_quaternion(np.array(q))
+    assert c[3] >= 0 and np.isclose(np.linalg.norm(c), 1.0)
