@@ -1,0 +1,169 @@
+import csv
+import json
+import os
+
+import cv2
+import numpy as np
+import pytest
+
+from pepso_lightning.data import conventions as cv
+from pepso_lightning.data import ensure_dataset, open_dataset, render_dataset, soyuz_mesh
+from pepso_lightning.data import render as render_mod
+
+
+def _csv_rows(path):
+    with open(path) as f:
+        return [[float(v) for v in row] for row in list(csv.reader(f))[1:]]
+
+
+@pytest.mark.parametrize("which", ["easy_dataset", "hard_dataset"])
+def test_reader_loads_exactly_the_poses_written(request, which):
+    root = request.getfixturevalue(which)
+    index = open_dataset(root)
+    rows = _csv_rows(root / "gt.csv")
+    assert len(index) == len(rows) and index.format == "urso"
+    for i, (sample, row) in enumerate(zip(index.samples, rows)):
+        assert sample.sample_id == str(i) and sample.image_path.name == f"{i}_rgb.png"
+        t, q = cv.urso_to_internal(row[:3], np.array(row[3:]) / np.linalg.norm(row[3:]))
+        assert np.array_equal(sample.position, t) and np.allclose(sample.quaternion, q, atol=1e-15, rtol=0)
+    # ...and those are the renderer's own poses, to the 9 digits written.
+    meta = json.loads((root / "dataset.json").read_text())
+    k = cv.urso_camera_matrix(tuple(meta["size"]))
+    for i in (0, len(rows) - 1):
+        rng = np.random.default_rng(render_mod.image_seed(meta["seed"], i))
+        t, q = render_mod.sample_pose(rng, k, tuple(meta["size"]), None, render_mod.NOMINAL_ATTITUDE)
+        assert np.allclose(index.samples[i].position, t, rtol=1e-8, atol=0)
+        assert np.allclose(index.samples[i].quaternion, q, rtol=0, atol=1e-8)
+    assert np.allclose(index.camera_matrix, k)
+    assert sum(len(s) for s in index.splits.values()) == len(index)
+    ids = sorted(int(s.sample_id) for split in index.splits.values() for s in split)
+    assert ids == list(range(len(index)))
+
+
+def test_layout_and_metadata(easy_dataset):
+    names = set(os.listdir(easy_dataset))
+    for f in ("gt.csv", "camera.json", "dataset.json", "train_images.csv", "val_poses_gt.csv", "19_rgb.png"):
+        assert f in names
+    meta = json.loads((easy_dataset / "dataset.json").read_text())
+    assert meta["variant"] == "easy" and meta["n"] == 20 and meta["size"] == [64, 48] and meta["seed"] == 7
+    assert not [p for p in os.listdir(easy_dataset.parent) if ".tmp-" in p]
+    img = cv2.imread(str(easy_dataset / "0_rgb.png"))
+    assert img.shape == (48, 64, 3)
+
+
+def test_mesh_vertices_land_on_the_rendered_spacecraft(easy_dataset):
+    """Vertices projected with the pose the reader returns fall on the silhouette in the PNG."""
+    index = open_dataset(easy_dataset)
+    verts = soyuz_mesh().vertices
+    hits, total = 0, 0
+    for sample in index.samples:
+        img = cv2.imread(str(sample.image_path)).max(axis=2)
+        # Star field pixels are isolated; the spacecraft is a blob: keep components of >= 6 pixels.
+        n, labels, stats, _ = cv2.connectedComponentsWithStats((img > 8).astype(np.uint8), connectivity=8)
+        big = np.isin(labels, [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= 6])
+        big = cv2.dilate(big.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        uv = cv.project_points(verts, sample.position, sample.quaternion, index.camera_matrix)
+        inside = (uv[:, 0] >= 0) & (uv[:, 0] <= 63) & (uv[:, 1] >= 0) & (uv[:, 1] <= 47)
+        px = np.round(uv[inside]).astype(int)
+        hits += big[px[:, 1], px[:, 0]].sum()
+        total += len(px)
+        centre = cv.project_points(np.zeros((1, 3)), sample.position, sample.quaternion, index.camera_matrix)[0]
+        c = np.round(centre).astype(int)
+        assert 0 <= c[0] < 64 and 0 <= c[1] < 48, "the body centre is in view"
+    assert total > 0 and hits / total > 0.9, hits / total
+
+
+def test_mask_matches_projection_and_mirror_would_not():
+    size = (96, 72)
+    k = cv.urso_camera_matrix(size)
+    verts = soyuz_mesh().vertices
+    good, mirrored = [], []
+    for i in range(6):
+        out = render_mod.render_image(np.random.default_rng(i), k, size, "easy", with_mask=True)
+        mask = cv2.dilate(out.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+        for q, acc in ((out.quaternion, good), (out.quaternion * [-1, 1, -1, 1], mirrored)):
+            uv = np.round(cv.project_points(verts, out.position, q, k)).astype(int)
+            ok = (uv[:, 0] >= 0) & (uv[:, 0] < size[0]) & (uv[:, 1] >= 0) & (uv[:, 1] < size[1])
+            acc.append(mask[uv[ok, 1], uv[ok, 0]].mean())
+    assert min(good) > 0.97 and np.mean(mirrored) < np.mean(good) - 0.1
+
+
+def test_deterministic_whatever_the_worker_count(tmp_path):
+    a = render_dataset(tmp_path / "a", 12, variant="hard", size=(40, 30), seed=3, workers=1, progress=False)
+    b = render_dataset(tmp_path / "b", 12, variant="hard", size=(40, 30), seed=3, workers=2, progress=False)
+    c = render_dataset(tmp_path / "c", 12, variant="hard", size=(40, 30), seed=4, workers=1, progress=False)
+    for name in ("gt.csv", "train_images.csv", "test_poses_gt.csv", "camera.json", "dataset.json", "5_rgb.png"):
+        assert (a / name).read_bytes() == (b / name).read_bytes(), name
+    assert (a / "gt.csv").read_bytes() != (c / "gt.csv").read_bytes()
+
+
+def test_refuses_non_empty_folder_unless_overwrite(tmp_path):
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / "keep.txt").write_text("x")
+    with pytest.raises(FileExistsError, match="not empty"):
+        render_dataset(out, 2, size=(32, 24), workers=1, progress=False)
+    assert (out / "keep.txt").exists()
+    render_dataset(out, 2, size=(32, 24), workers=1, progress=False, overwrite=True)
+    assert not (out / "keep.txt").exists() and (out / "gt.csv").exists()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["d"]
+
+
+def test_interrupted_run_leaves_no_folder(tmp_path, monkeypatch):
+    calls = {"n": 0}
+    real = render_mod._render_one
+
+    def flaky(index):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return real(index)
+
+    monkeypatch.setattr(render_mod, "_render_one", flaky)
+    with pytest.raises(KeyboardInterrupt):
+        render_dataset(tmp_path / "d", 5, size=(32, 24), workers=1, progress=False)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_max_angle_and_sun_options():
+    size = (64, 48)
+    k = cv.urso_camera_matrix(size)
+    nominal = np.array(render_mod.NOMINAL_ATTITUDE)
+    for i in range(30):
+        rng = np.random.default_rng(i)
+        t, q = render_mod.sample_pose(rng, k, size, 20.0, nominal)
+        assert cv.rotation_angle_deg(q, nominal) <= 20.0 + 1e-9
+        assert render_mod.DEPTH_RANGE[0] <= t[2] <= render_mod.DEPTH_RANGE[1]
+        s = render_mod.sample_sun(rng, t, "camera_side")
+        assert np.dot(s, -t) > 0
+    angles = [cv.rotation_angle_deg(render_mod.sample_pose(np.random.default_rng(i), k, size, None, nominal)[1],
+                                    nominal) for i in range(200)]
+    assert max(angles) > 120  # uniform over SO(3) reaches far from the nominal attitude
+
+
+def test_images_look_lit_not_noise(easy_dataset, hard_dataset):
+    # Easy: mostly black with a lit object; hard: a textured background that is not white noise.
+    easy = np.stack([cv2.imread(str(easy_dataset / f"{i}_rgb.png")) for i in range(20)]).astype(float)
+    assert np.median(easy) < 5 and (easy.max(axis=(1, 2, 3)) > 60).all()
+    hard = cv2.imread(str(hard_dataset / "0_rgb.png")).astype(float).mean(axis=2)
+    neighbour_corr = np.corrcoef(hard[:, :-1].ravel(), hard[:, 1:].ravel())[0, 1]
+    assert neighbour_corr > 0.8
+
+
+def test_bad_options(tmp_path):
+    for kwargs, needle in (({"variant": "medium"}, "variant"), ({"size": (4, 4)}, "size"),
+                           ({"sun": "behind"}, "sun"), ({"max_angle_deg": 0}, "max_angle_deg")):
+        with pytest.raises(ValueError, match=needle):
+            render_dataset(tmp_path / "x", 2, progress=False, **kwargs)
+    with pytest.raises(ValueError, match="n="):
+        render_dataset(tmp_path / "x", 0, progress=False)
+    assert not (tmp_path / "x").exists()
+
+
+def test_ensure_dataset_reuses_only_matching_options(tmp_path):
+    out = ensure_dataset(tmp_path / "d", 3, size=(32, 24), seed=1, workers=1, progress=False)
+    stamp = (out / "gt.csv").stat().st_mtime_ns
+    assert ensure_dataset(out, 3, size=(32, 24), seed=1, workers=1, progress=False) == out
+    assert (out / "gt.csv").stat().st_mtime_ns == stamp
+    ensure_dataset(out, 3, size=(32, 24), seed=2, workers=1, progress=False)
+    assert json.loads((out / "dataset.json").read_text())["seed"] == 2
