@@ -1,0 +1,201 @@
+import shutil
+
+import lightning.pytorch as pl
+import numpy as np
+import pytest
+import torch
+
+from pepso_lightning.data import DatasetFormatError, SeededEpochSampler, SpacecraftDataModule, UrsoDataModule
+from pepso_lightning.data import conventions as cv
+from pepso_lightning.data import dataset as dataset_mod
+
+
+class _TinyPoseModel(pl.LightningModule):
+    """Just enough model to drive the loops: mean colour -> position; records what it was served."""
+
+    def __init__(self):
+        super().__init__()
+        self.head = torch.nn.Linear(3, 3)
+        self.seen = {"train": [], "val": [], "test": []}
+
+    def _step(self, batch, stage):
+        assert batch["image"].dtype == torch.float32 and batch["image"].max() <= 1.0
+        assert batch["quaternion"].shape[-1] == 4 and batch["camera_matrix"].shape[-2:] == (3, 3)
+        self.seen[stage] += list(batch["sample_id"])
+        pred = self.head(batch["image"].mean(dim=(2, 3)))
+        return torch.nn.functional.mse_loss(pred, batch["position"])
+
+    def training_step(self, batch, batch_idx):
+        return self._step(batch, "train")
+
+    def validation_step(self, batch, batch_idx):
+        self._step(batch, "val")
+
+    def test_step(self, batch, batch_idx):
+        self._step(batch, "test")
+
+    def predict_step(self, batch, batch_idx):
+        return batch["sample_id"]
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=1e-3)
+
+
+def _trainer(**kw):
+    return pl.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                      enable_model_summary=False, **kw)
+
+
+def test_fit_validate_test_predict(easy_dataset):
+    dm = UrsoDataModule(easy_dataset, image_size=(32, 24), batch_size=4, augment=True, seed=1)
+    model = _TinyPoseModel()
+    trainer = _trainer(max_epochs=2)
+    trainer.fit(model, datamodule=dm)
+    n_train = len(dm.splits["train"])
+    assert trainer.num_training_batches == len(dm.train_dataloader()) == -(-n_train // 4)
+    assert sorted(model.seen["train"][:n_train]) == sorted(s.sample_id for s in dm.splits["train"])
+    # Two epochs, two different seeded orders.
+    assert model.seen["train"][:n_train] != model.seen["train"][n_train:]
+    trainer.validate(model, datamodule=dm)
+    trainer.test(model, datamodule=dm)
+    assert set(model.seen["test"]) == {s.sample_id for s in dm.splits["test"]}
+    predicted = [i for batch in trainer.predict(model, datamodule=dm) for i in batch]
+    assert predicted == [s.sample_id for s in dm.splits["test"]]  # in split order
+
+
+def test_batches_scale_intrinsics_and_follow_split_files(easy_dataset):
+    dm = SpacecraftDataModule(easy_dataset, image_size=(32, 24))
+    dm.setup("fit")
+    assert dm.splits["val"] == dm.index.splits["val"]
+    batch = next(iter(dm.val_dataloader()))
+    assert batch["image"].shape == (len(dm.splits["val"]), 3, 24, 32)
+    k = cv.scale_camera_matrix(dm.index.camera_matrix, (64, 48), (32, 24))
+    assert torch.allclose(batch["camera_matrix"][0], torch.tensor(k, dtype=torch.float32))
+    assert np.allclose(dm.camera_matrix, k)
+    first = dm.splits["val"][0]
+    assert batch["sample_id"][0] == first.sample_id
+    assert torch.allclose(batch["position"][0], torch.tensor(first.position, dtype=torch.float32))
+
+
+def test_shuffling_is_seeded_and_reproducible():
+    a = SeededEpochSampler(10, seed=3)
+    b = SeededEpochSampler(10, seed=3)
+    first, second = list(a), list(a)
+    assert first == list(b) and second == list(b)
+    assert first != second and sorted(i for i, _ in first) == list(range(10))
+    a.set_epoch(0)
+    assert list(a) == first
+    assert [i for i, _ in SeededEpochSampler(5, shuffle=False)] == [0, 1, 2, 3, 4]
+    assert list(SeededEpochSampler(10, seed=4)) != first
+
+
+def test_augmented_batches_are_reproducible_across_worker_counts(easy_dataset):
+    def epoch(workers):
+        dm = SpacecraftDataModule(easy_dataset, image_size=(32, 24), augment=True, augment_p=1.0,
+                                  num_workers=workers, seed=5)
+        dm.setup("fit")
+        return [b for b in dm.train_dataloader()]
+
+    a, b = epoch(0), epoch(2)
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        assert x["sample_id"] == y["sample_id"]
+        assert torch.equal(x["image"], y["image"]) and torch.equal(x["quaternion"], y["quaternion"])
+    dm = SpacecraftDataModule(easy_dataset, image_size=(32, 24), augment=True, augment_p=1.0, seed=5)
+    val = next(iter(dm.val_dataloader()))  # no augmentation outside training
+    assert torch.allclose(val["quaternion"][0], torch.tensor(dm.splits["val"][0].quaternion, dtype=torch.float32))
+
+
+def test_k_folds_partition_train_and_val(easy_dataset):
+    pools, vals = None, []
+    for fold in range(4):
+        dm = SpacecraftDataModule(easy_dataset, num_folds=4, fold=fold, seed=2)
+        dm.setup("fit")
+        train_ids = {s.sample_id for s in dm.splits["train"]}
+        val_ids = {s.sample_id for s in dm.splits["val"]}
+        assert not train_ids & val_ids
+        pool = train_ids | val_ids
+        pools = pool if pools is None else pools
+        assert pool == pools
+        assert dm.splits["test"] == dm.index.splits["test"]
+        vals.append(val_ids)
+    assert set().union(*vals) == pools and sum(len(v) for v in vals) == len(pools)
+    with pytest.raises(ValueError, match="fold=4"):
+        SpacecraftDataModule(easy_dataset, num_folds=4, fold=4)
+
+
+def test_seeded_random_split_without_split_files(easy_dataset, tmp_path):
+    root = tmp_path / "nosplit"
+    shutil.copytree(easy_dataset, root)
+    for split in ("train", "val", "test"):
+        (root / f"{split}_images.csv").unlink()
+        (root / f"{split}_poses_gt.csv").unlink()
+    a = SpacecraftDataModule(root, seed=9)
+    a.setup()
+    b = SpacecraftDataModule(root, seed=9)
+    b.setup()
+    c = SpacecraftDataModule(root, seed=10)
+    c.setup()
+    sizes = {k: len(v) for k, v in a.splits.items()}
+    assert sizes == {"train": 16, "val": 2, "test": 2}
+    assert [s.sample_id for s in a.splits["val"]] == [s.sample_id for s in b.splits["val"]]
+    assert [s.sample_id for s in a.splits["train"]] != [s.sample_id for s in c.splits["train"]]
+    ids = sorted(int(s.sample_id) for v in a.splits.values() for s in v)
+    assert ids == list(range(20))
+    with pytest.raises(DatasetFormatError, match="no split files"):
+        SpacecraftDataModule(root, split="files").setup()
+
+
+def test_memory_cache_decodes_each_image_once(easy_dataset, monkeypatch):
+    calls = []
+    real = dataset_mod.decode_image
+    monkeypatch.setattr(dataset_mod, "decode_image", lambda *a: calls.append(a[0].sample_id) or real(*a))
+    dm = SpacecraftDataModule(easy_dataset, image_size=(32, 24))
+    for _ in range(3):
+        list(dm.train_dataloader())
+    assert sorted(calls) == sorted(s.sample_id for s in dm.splits["train"])
+
+
+def test_disk_cache_is_reused_and_keyed_by_files(easy_dataset, tmp_path, monkeypatch):
+    root = tmp_path / "ds"
+    shutil.copytree(easy_dataset, root)
+    cache = tmp_path / "cache"
+    dm = SpacecraftDataModule(root, image_size=(32, 24), cache="disk", cache_dir=cache)
+    ref = next(iter(SpacecraftDataModule(root, image_size=(32, 24), cache="none").val_dataloader()))
+    got = next(iter(dm.val_dataloader()))
+    assert torch.equal(ref["image"], got["image"])
+    files = sorted(p.name for p in cache.iterdir())
+    assert len(files) == 1 and files[0].startswith("val-32x24-") and files[0].endswith(".npy")
+    monkeypatch.setattr(dataset_mod, "decode_image", lambda *a: (_ for _ in ()).throw(AssertionError("decoded")))
+    again = next(iter(SpacecraftDataModule(root, image_size=(32, 24), cache="disk", cache_dir=cache).val_dataloader()))
+    assert torch.equal(again["image"], got["image"])
+    monkeypatch.undo()
+    # Another size, or a changed image file, gets a new cache file.
+    list(SpacecraftDataModule(root, image_size=(16, 12), cache="disk", cache_dir=cache).val_dataloader())
+    val0 = dm.splits["val"][0].image_path
+    val0.write_bytes(val0.read_bytes())  # same content, new mtime
+    import os
+    os.utime(val0, ns=(1, 1))
+    list(SpacecraftDataModule(root, image_size=(32, 24), cache="disk", cache_dir=cache).val_dataloader())
+    assert len(list(cache.iterdir())) == 3 and not [p for p in cache.iterdir() if ".tmp-" in p.name]
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"batch_size": 0}, "batch_size"), ({"num_workers": -1}, "num_workers"), ({"split": "x"}, "split="),
+    ({"split_fractions": (0.5, 0.5, 0.5)}, "split_fractions"), ({"num_folds": 1}, "num_folds"),
+    ({"cache": "gpu"}, "cache="), ({"cache": "disk"}, "cache_dir"), ({"predict_split": "all"}, "predict_split"),
+    ({"image_size": (0, 3)}, "image_size"),
+])
+def test_bad_arguments(tmp_path, kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
+        SpacecraftDataModule(tmp_path, **kwargs)
+
+
+def test_missing_split_is_a_clear_error(hard_dataset, tmp_path):
+    root = tmp_path / "h"
+    shutil.copytree(hard_dataset, root)
+    for name in ("test_images.csv", "test_poses_gt.csv"):
+        (root / name).unlink()
+    dm = SpacecraftDataModule(root)
+    with pytest.raises(DatasetFormatError, match="no 'test' split"):
+        dm.test_dataloader()
