@@ -145,8 +145,17 @@ def _mean_compute(total: Tensor, count: Tensor) -> Tensor:
 
 
 # --------------------------------------------------------------------------------- classes
+def _f64(*tensors: Tensor) -> tuple[Tensor, ...]:
+    # Errors are computed in float64: in float32, 2 * arccos(dot) cannot resolve angles below
+    # about 0.03 deg, which matters for the 0.169 deg SPEED+ threshold.
+    return tuple(t.detach().to(torch.float64) for t in tensors)
+
+
 class _MeanPoseError(Metric):
-    """Mean of a per-sample error: sum and count states, summed across processes."""
+    """Mean of a per-sample error: sum and count states, summed across processes.
+
+    Inputs are converted to float64 before the error is computed.
+    """
 
     is_differentiable = False
     higher_is_better = False
@@ -160,7 +169,7 @@ class _MeanPoseError(Metric):
         self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
 
     def _accumulate(self, per_sample: Tensor) -> None:
-        total, count = _mean_update(per_sample.detach().to(torch.float64))
+        total, count = _mean_update(per_sample)
         self.total += total
         self.count += count
 
@@ -178,7 +187,7 @@ class PositionError(_MeanPoseError):
     """
 
     def update(self, position_pred: Tensor, position_true: Tensor) -> None:  # type: ignore[override]
-        self._accumulate(position_error(position_pred, position_true))
+        self._accumulate(position_error(*_f64(position_pred, position_true)))
 
 
 class OrientationError(_MeanPoseError):
@@ -192,7 +201,7 @@ class OrientationError(_MeanPoseError):
     """
 
     def update(self, quaternion_pred: Tensor, quaternion_true: Tensor) -> None:  # type: ignore[override]
-        self._accumulate(orientation_error_deg(quaternion_pred, quaternion_true))
+        self._accumulate(orientation_error_deg(*_f64(quaternion_pred, quaternion_true)))
 
 
 class ESAScore(_MeanPoseError):
@@ -217,7 +226,9 @@ class ESAScore(_MeanPoseError):
         self, position_pred: Tensor, position_true: Tensor, quaternion_pred: Tensor, quaternion_true: Tensor
     ) -> None:
         self._accumulate(
-            esa_score(position_pred, position_true, quaternion_pred, quaternion_true, self.speed_plus_thresholds)
+            esa_score(
+                *_f64(position_pred, position_true, quaternion_pred, quaternion_true), self.speed_plus_thresholds
+            )
         )
 
 
@@ -235,7 +246,7 @@ class PaperOrientationError(_MeanPoseError):
         self.sign_invariant = bool(sign_invariant)
 
     def update(self, quaternion_pred: Tensor, quaternion_true: Tensor) -> None:  # type: ignore[override]
-        self._accumulate(paper_orientation_error(quaternion_pred, quaternion_true, self.sign_invariant))
+        self._accumulate(paper_orientation_error(*_f64(quaternion_pred, quaternion_true), self.sign_invariant))
 
 
 class PaperTotalError(_MeanPoseError):
@@ -256,7 +267,9 @@ class PaperTotalError(_MeanPoseError):
         self, position_pred: Tensor, position_true: Tensor, quaternion_pred: Tensor, quaternion_true: Tensor
     ) -> None:
         self._accumulate(
-            paper_total_error(position_pred, position_true, quaternion_pred, quaternion_true, self.sign_invariant)
+            paper_total_error(
+                *_f64(position_pred, position_true, quaternion_pred, quaternion_true), self.sign_invariant
+            )
         )
 
 
