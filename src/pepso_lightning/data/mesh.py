@@ -97,27 +97,30 @@ def _box(lo, hi, albedo_top, albedo_other, part: int):
     return np.array(tris), np.array(normals), np.array(colours, dtype=np.float64), np.full(len(tris), part)
 
 
-@lru_cache(maxsize=1)
-def soyuz_mesh() -> TriangleMesh:
-    """The Soyuz-like mesh (cached; treat the arrays as read-only).
+@lru_cache(maxsize=4)
+def soyuz_mesh(segments: int = 20) -> TriangleMesh:
+    """The Soyuz-like mesh (cached; treat the arrays as read-only). ``segments`` = facets around the
+    hull: 20 (about 1100 triangles) by default; the renderer uses 10 for distant, small views.
 
     >>> m = soyuz_mesh()
     >>> 1000 <= len(m) <= 1500, round(float(np.ptp(m.triangles[..., 0])), 1)
     (True, 7.4)
     """
+    if segments < 6:
+        raise ValueError(f"segments={segments}: expected >= 6")
     parts = []
     # Orbital module: a slightly elongated sphere at the front.
-    n_lat = 11
+    n_lat = max(5, round(segments * 0.55))
     om = [(2.35 + 1.05 * math.cos(th), 1.0 * math.sin(th)) for th in np.linspace(math.pi, 0.0, n_lat + 1)]
-    parts.append(_lathe(om, 20, _OLIVE, 0))
+    parts.append(_lathe(om, segments, _OLIVE, 0))
     # Descent module: the bell-shaped capsule between orbital and service modules.
     dm = [(0.15, 0.0), (0.15, 1.12), (0.45, 1.10), (0.80, 1.00), (1.10, 0.84), (1.35, 0.62), (1.45, 0.45), (1.45, 0.0)]
-    parts.append(_lathe(dm, 20, _OLIVE_DARK, 1, stripe=[(0.15, 0.40, _GREY_DARK)]))
+    parts.append(_lathe(dm, segments, _OLIVE_DARK, 1, stripe=[(0.15, 0.40, _GREY_DARK)]))
     # Service module: instrument compartment, main cylinder and the flared skirt at the back.
     sm = [(-3.35, 0.0), (-3.35, 1.36), (-2.95, 1.36), (-2.75, 1.12), (-0.75, 1.12), (-0.55, 0.98), (0.15, 0.98), (0.15, 0.0)]
-    parts.append(_lathe(sm, 20, _GREY, 2, stripe=[(-0.75, 0.15, _GREY_DARK), (-3.35, -2.75, _GREY_DARK)]))
+    parts.append(_lathe(sm, segments, _GREY, 2, stripe=[(-0.75, 0.15, _GREY_DARK), (-3.35, -2.75, _GREY_DARK)]))
     # Main engine nozzle.
-    parts.append(_lathe([(-3.75, 0.0), (-3.75, 0.42), (-3.35, 0.22), (-3.35, 0.0)], 12, (0.25, 0.24, 0.23), 3))
+    parts.append(_lathe([(-3.75, 0.0), (-3.75, 0.42), (-3.35, 0.22), (-3.35, 0.0)], max(6, segments * 3 // 5), (0.25, 0.24, 0.23), 3))
     # Two solar wings, each four panels with small gaps, on the service module.
     for side in (-1.0, 1.0):
         for k in range(4):

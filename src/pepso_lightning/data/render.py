@@ -53,6 +53,10 @@ PNG_PARAMS = {
              cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB],
 }
 _AMBIENT = 0.12
+# Level of detail: a view whose hull spans fewer pixels than this is drawn with the coarse mesh
+# (10 facets around instead of 20; the facet error is then under a quarter of a pixel).
+LOD_PIXELS = 64.0
+LOD_SEGMENTS = 10
 _SUN_STRENGTH = 0.95
 
 
@@ -203,9 +207,11 @@ def draw_spacecraft(image: np.ndarray, mesh: TriangleMesh, position: np.ndarray,
 def render_image(rng: np.random.Generator, k: np.ndarray, size: tuple[int, int], variant: str = "easy",
                  max_angle_deg: float | None = None, nominal: Sequence[float] = NOMINAL_ATTITUDE,
                  sun: str = "camera_side", with_mask: bool = False, mesh: TriangleMesh | None = None) -> RenderedImage:
-    """Draw one random image; all randomness comes from ``rng``."""
-    mesh = soyuz_mesh() if mesh is None else mesh
+    """Draw one random image; all randomness comes from ``rng``. ``mesh`` overrides the level of detail."""
     position, quaternion = sample_pose(rng, k, size, max_angle_deg, nominal)
+    if mesh is None:
+        small = k[0, 0] * 7.4 / position[2] < LOD_PIXELS
+        mesh = soyuz_mesh(LOD_SEGMENTS) if small else soyuz_mesh()
     sun_dir = sample_sun(rng, position, sun)
     if variant == "easy":
         image = star_field(rng, size)
@@ -264,14 +270,13 @@ _WORKER: dict = {}
 
 def _worker_init(options: RenderOptions, out_dir: str) -> None:
     cv2.setNumThreads(1)  # one process per core already
-    _WORKER.update(options=options, out_dir=out_dir, mesh=soyuz_mesh(), k=cv.urso_camera_matrix(options.size))
+    _WORKER.update(options=options, out_dir=out_dir, k=cv.urso_camera_matrix(options.size))
 
 
 def _render_one(index: int) -> tuple[int, np.ndarray, np.ndarray]:
     o: RenderOptions = _WORKER["options"]
     rng = np.random.default_rng(image_seed(o.seed, index))
-    out = render_image(rng, _WORKER["k"], o.size, o.variant, o.max_angle_deg, o.nominal_attitude, o.sun,
-                       mesh=_WORKER["mesh"])
+    out = render_image(rng, _WORKER["k"], o.size, o.variant, o.max_angle_deg, o.nominal_attitude, o.sun)
     path = os.path.join(_WORKER["out_dir"], f"{index}_rgb.png")
     if not cv2.imwrite(path, out.image, PNG_PARAMS[o.variant]):
         raise OSError(f"could not write {path}")
