@@ -52,7 +52,7 @@ def test_fit_validate_test_predict(easy_dataset):
     trainer = _trainer(max_epochs=2)
     trainer.fit(model, datamodule=dm)
     n_train = len(dm.splits["train"])
-    assert trainer.num_training_batches == len(dm.train_dataloader()) == -(-n_train // 4)
+    assert trainer.num_training_batches == len(dm.train_dataloader()) == dm.train_batches_per_epoch == -(-n_train // 4)
     assert sorted(model.seen["train"][:n_train]) == sorted(s.sample_id for s in dm.splits["train"])
     # Two epochs, two different seeded orders.
     assert model.seen["train"][:n_train] != model.seen["train"][n_train:]

@@ -146,6 +146,12 @@ class SpacecraftDataModule(pl.LightningDataModule):
         size = self.image_size or self.index.image_size
         return scale_camera_matrix(self.index.camera_matrix, self.index.image_size, size)
 
+    @property
+    def train_batches_per_epoch(self) -> int:
+        """Batches of one training epoch (what the PE-PSO swarm size is, one particle per batch)."""
+        n = len(self.dataset("train"))
+        return n // self.batch_size if self.drop_last else -(-n // self.batch_size)
+
     def _loader(self, split: str, train: bool) -> DataLoader:
         ds = self.dataset(split)
         return DataLoader(

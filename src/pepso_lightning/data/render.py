@@ -372,12 +372,16 @@ def render_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
     return out_dir
 
 
-def ensure_dataset(out_dir: str | Path, n: int, **options) -> Path:
-    """Reuse ``out_dir`` if its dataset.json matches these options, else render it (replacing it)."""
+def ensure_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tuple[int, int] = (320, 240),
+                   seed: int = 0, max_angle_deg: float | None = None,
+                   nominal_attitude: Sequence[float] = NOMINAL_ATTITUDE, sun: str = "camera_side",
+                   workers: int | None = None, progress: bool = True) -> Path:
+    """Reuse ``out_dir`` if its dataset.json says it was rendered with exactly these options (and this
+    renderer version); otherwise render it, replacing what is there. Returns the folder."""
     out_dir = Path(out_dir)
-    wanted = RenderOptions(n, **{k: v for k, v in options.items() if k in RenderOptions.__dataclass_fields__})
-    if "size" in options:
-        wanted = RenderOptions(**{**wanted.__dict__, "size": tuple(int(s) for s in options["size"])})
+    wanted = RenderOptions(n, variant, (int(size[0]), int(size[1])), int(seed),
+                           None if max_angle_deg is None else float(max_angle_deg),
+                           tuple(float(v) for v in nominal_attitude), sun)
     meta = out_dir / "dataset.json"
     if meta.is_file():
         try:
@@ -385,7 +389,8 @@ def ensure_dataset(out_dir: str | Path, n: int, **options) -> Path:
                 return out_dir
         except json.JSONDecodeError:
             pass
-    return render_dataset(out_dir, n, overwrite=True, **options)
+    return render_dataset(out_dir, n, variant, size, seed, max_angle_deg, nominal_attitude, sun, workers,
+                          progress, overwrite=True)
 
 
 class _NoBar:
