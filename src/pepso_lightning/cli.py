@@ -11,8 +11,16 @@ from collections.abc import Sequence
 
 # sub-command -> (module, function, one-line help). Each function takes argv and returns an exit code.
 _COMMANDS: dict[str, tuple[str, str, str]] = {
+    "fit": ("pepso_lightning.lightning_cli", "main", "train (LightningCLI: pepso fit -c conf/soyuz.yaml)"),
+    "validate": ("pepso_lightning.lightning_cli", "main", "validate a model (LightningCLI)"),
+    "test": ("pepso_lightning.lightning_cli", "main", "test a model (LightningCLI)"),
+    "predict": ("pepso_lightning.lightning_cli", "main", "predict poses (LightningCLI)"),
+    "demo": ("pepso_lightning.demo", "main", "PE-PSO vs the conventional method on synthetic data, in minutes"),
+    "sweep": ("pepso_lightning.sweep", "main", "Hydra runs and sweeps (pepso sweep -m pso.omega=0.5,0.3)"),
     "synth": ("pepso_lightning.data.synth_cli", "main", "render a synthetic Soyuz dataset in URSO layout"),
 }
+# LightningCLI sub-commands receive their own name as the first argument.
+_PASS_NAME = {"fit", "validate", "test", "predict"}
 
 
 def _usage() -> str:
@@ -34,7 +42,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(_usage(), file=sys.stderr)
         return 2
     module, function, _ = _COMMANDS[name]
-    return int(getattr(importlib.import_module(module), function)(rest) or 0)
+    forwarded = [name, *rest] if name in _PASS_NAME else rest
+    return int(getattr(importlib.import_module(module), function)(forwarded) or 0)
 
 
 def lightning_main(argv: Sequence[str] | None = None) -> int:

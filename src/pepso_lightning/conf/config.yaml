@@ -1,0 +1,16 @@
+# Hydra entry config of `pepso sweep` / `python -m pepso_lightning.sweep`.
+# Each group's defaults come from the constructor signatures (registered as schema/<group> by
+# pepso_lightning.sweep); the files here only say what differs from them.
+defaults:
+  - model: cpu
+  - data: synthetic
+  - pso: "on"
+  - trainer: cpu
+  - case: null
+  - experiment: null
+  - _self_
+
+seed: 0
+# The value returned to sweepers (e.g. an Optuna or Nevergrad sweeper minimises it).
+monitor: test/esa_score
+run_test: true

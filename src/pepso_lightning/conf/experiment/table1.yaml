@@ -1,0 +1,7 @@
+# @package _global_
+# The paper's Table 1 cases, one run each in its own folder: pepso sweep experiment=table1
+hydra:
+  mode: MULTIRUN
+  sweeper:
+    params:
+      case: c1,c2,c3,c4,c5

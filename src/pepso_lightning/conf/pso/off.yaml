@@ -1,0 +1,1 @@
+# The conventional method: no PSO callback.

@@ -1,0 +1,252 @@
+"""``pepso demo``: PE-PSO against the conventional method on a fresh machine, with no data.
+
+Renders (or reuses) a small synthetic Soyuz set, trains the conventional method and PE-PSO with the
+same seed and budget, tests both, and prints a table beside a constant-guess baseline (mean training
+position, mean training attitude). Writes the table, per-epoch error plots and the slack
+trajectories into a results folder, named at the end.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """The demo's data, model and budget. Defaults: measured to fit 10 minutes on a 2-core CPU."""
+
+    n_images: int = 1200
+    image_size: tuple[int, int] = (128, 96)
+    max_angle_deg: float = 30.0
+    variant: str = "easy"
+    backbone: str = "mobilenet_v3_small"
+    num_bins: int = 10
+    position_weight: float = 1.0
+    orientation_weight: float = 1.0
+    lr: float = 1e-3
+    batch_size: int = 4
+    max_epochs: int = 12
+    limit_train_batches: int | float | None = None
+    omega: float = 0.3
+    omega_damp: float = 0.5
+    seed: int = 0
+    progress: bool = True
+
+
+def default_cache_dir() -> Path:
+    """``$PEPSO_CACHE``, else ``~/.cache/pepso_lightning``: where synthetic datasets are kept."""
+    return Path(os.environ.get("PEPSO_CACHE", Path.home() / ".cache" / "pepso_lightning"))
+
+
+def make_dataset(cfg: DemoConfig, cache_dir: Path) -> Path:
+    from pepso_lightning.data import ensure_dataset
+
+    name = (f"soyuz_{cfg.variant}_n{cfg.n_images}_{cfg.image_size[0]}x{cfg.image_size[1]}"
+            f"_cap{cfg.max_angle_deg:g}_seed{cfg.seed}")
+    return ensure_dataset(cache_dir / name, cfg.n_images, variant=cfg.variant, size=cfg.image_size, seed=cfg.seed,
+                          max_angle_deg=cfg.max_angle_deg, progress=cfg.progress)
+
+
+def constant_guess(datamodule: Any) -> dict[str, float]:
+    """Test-split errors of predicting the mean training position and the mean training attitude."""
+    import torch
+
+    from pepso_lightning.pose import esa_score, orientation_error_deg, position_error
+
+    def poses(split: str) -> tuple[torch.Tensor, torch.Tensor]:
+        samples = datamodule.dataset(split).samples
+        t = torch.tensor([list(s.position) for s in samples], dtype=torch.float64)
+        q = torch.tensor([list(s.quaternion) for s in samples], dtype=torch.float64)
+        return t, q
+
+    t_train, q_train = poses("train")
+    t_test, q_test = poses("test")
+    # Mean attitude: the principal eigenvector of sum q q^T (sign-invariant average of quaternions).
+    _, vectors = torch.linalg.eigh(q_train.T @ q_train)
+    q_mean = vectors[:, -1]
+    t_hat = t_train.mean(0).expand_as(t_test)
+    q_hat = q_mean.expand_as(q_test)
+    return {
+        "test/position_error_m": float(position_error(t_hat, t_test).mean()),
+        "test/orientation_error_deg": float(orientation_error_deg(q_hat, q_test).mean()),
+        "test/esa_score": float(esa_score(t_hat, t_test, q_hat, q_test).mean()),
+    }
+
+
+def format_table(rows: list[tuple[str, dict[str, float], float | None]]) -> str:
+    """Markdown table: method, position error, orientation error, ESA score, fit time."""
+    lines = ["| method | position error (m) | orientation error (deg) | ESA score | fit time (s) |",
+             "| --- | ---: | ---: | ---: | ---: |"]
+    for name, m, seconds in rows:
+        time_text = "-" if seconds is None else f"{seconds:.1f}"
+        lines.append(f"| {name} | {m['test/position_error_m']:.3f} | {m['test/orientation_error_deg']:.2f} | "
+                     f"{m['test/esa_score']:.4f} | {time_text} |")
+    return "\n".join(lines)
+
+
+def plot_epochs(results: Sequence[Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    keys = [("val/position_error_m", "validation position error (m)"),
+            ("val/orientation_error_deg", "validation orientation error (deg)"),
+            ("val/esa_score", "validation ESA score")]
+    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.4))
+    for ax, (key, label) in zip(axes, keys):
+        for result in results:
+            points = [(r["epoch"], r[key]) for r in result.epochs if key in r]
+            if points:
+                ax.plot(*zip(*points), marker="o", ms=3, label=result.name)
+        ax.set_xlabel("epoch")
+        ax.set_title(label, fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_slack(history_path: Path, path: Path, particles: Sequence[float] = (0.25, 0.5, 0.75)) -> None:
+    """The paper's Figure 5: slack values of a few particles over the epochs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import torch
+
+    history = torch.load(history_path, weights_only=True)
+    positions = history["positions"]  # [E, N, D]
+    epochs, n, d = positions.shape
+    chosen = sorted({min(n - 1, int(f * n)) for f in particles})
+    fig, axes = plt.subplots(1, d, figsize=(3.4 * d, 3.0), squeeze=False)
+    for i, ax in enumerate(axes[0]):
+        for k in chosen:
+            ax.plot(history["epoch"].tolist(), positions[:, k, i].tolist(), marker="o", ms=3, label=f"batch {k}")
+        ax.set_title(f"slack element {i + 1}", fontsize=10)
+        ax.set_xlabel("epoch")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> dict[str, Any]:
+    """Runs the whole demo; returns the table's numbers. Writes into ``out_dir``."""
+    from pepso_lightning import PSOSlackCallback
+    from pepso_lightning.data import SpacecraftDataModule
+    from pepso_lightning.experiment import fit_and_test, write_json_atomic
+    from pepso_lightning.pose import URSONet
+
+    start = time.perf_counter()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    cache_dir = default_cache_dir() if cache_dir is None else cache_dir
+    print(f"[1/4] dataset: {cfg.n_images} synthetic Soyuz images ({cfg.variant}, {cfg.image_size[0]}x"
+          f"{cfg.image_size[1]}, attitudes within {cfg.max_angle_deg:g} deg of the nominal one)", flush=True)
+    data_dir = make_dataset(cfg, cache_dir)
+    print(f"      in {data_dir}", flush=True)
+
+    def datamodule() -> SpacecraftDataModule:
+        return SpacecraftDataModule(data_dir, image_size=cfg.image_size, batch_size=cfg.batch_size, seed=cfg.seed)
+
+    def model() -> URSONet:
+        return URSONet(backbone=cfg.backbone, image_size=cfg.image_size, num_bins=cfg.num_bins,
+                       position_weight=cfg.position_weight, orientation_weight=cfg.orientation_weight, lr=cfg.lr)
+
+    trainer_kwargs = dict(accelerator="cpu", devices=1, max_epochs=cfg.max_epochs, deterministic=True,
+                          limit_train_batches=cfg.limit_train_batches, enable_progress_bar=cfg.progress,
+                          enable_model_summary=False, enable_checkpointing=False, log_every_n_steps=10)
+    baseline_dm = datamodule()
+    baseline = constant_guess(baseline_dm)
+    runs = []
+    for step, (name, callbacks) in enumerate(
+        [("conventional", []),
+         ("pe-pso", [PSOSlackCallback(omega=cfg.omega, omega_damp=cfg.omega_damp,
+                                      fitness_keys=("loss", "loss_position", "loss_orientation"))])],
+        start=2,
+    ):
+        label = "the conventional method" if name == "conventional" else \
+            f"PE-PSO (w = {cfg.omega:g}, w_damp = {cfg.omega_damp:g})"
+        print(f"[{step}/4] training {label}: {cfg.backbone}, {cfg.max_epochs} epochs, seed {cfg.seed}", flush=True)
+        result = fit_and_test(model, datamodule(), out_dir=out_dir / name, seed=cfg.seed, callbacks=callbacks,
+                              trainer_kwargs=trainer_kwargs, name=name)
+        runs.append(result)
+        print(f"      test: position {result.test['test/position_error_m']:.3f} m, orientation "
+              f"{result.test['test/orientation_error_deg']:.2f} deg, fit {result.fit_time_s:.0f} s", flush=True)
+
+    print("[4/4] table and figures", flush=True)
+    rows = [("constant guess", baseline, None)] + [(r.name, r.test, r.fit_time_s) for r in runs]
+    table = format_table(rows)
+    plot_epochs(runs, out_dir / "errors_per_epoch.png")
+    history = out_dir / "pe-pso" / "pso_history.pt"
+    if history.is_file():
+        plot_slack(history, out_dir / "slack_trajectories.png")
+    summary = {
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
+        "dataset": str(data_dir),
+        "constant_guess": baseline,
+        "runs": {r.name: {"test": r.test, "fit_time_s": r.fit_time_s} for r in runs},
+        "wall_time_s": time.perf_counter() - start,
+    }
+    write_json_atomic(out_dir / "results.json", summary)
+    (out_dir / "results.md").write_text(
+        f"# pepso demo\n\n{table}\n\nDataset: `{data_dir}`. Total wall time {summary['wall_time_s']:.0f} s.\n")
+    print()
+    print(table)
+    print(f"\nwall time {summary['wall_time_s']:.0f} s; results, plots and logs in {out_dir.resolve()}")
+    return summary
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 128x96") from None
+    if width < 16 or height < 16:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected at least 16x16")
+    return width, height
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    defaults = DemoConfig()
+    parser = argparse.ArgumentParser(prog="pepso demo", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=None,
+                        help="results folder (default: runs/demo-<date>-<time> in the current folder)")
+    parser.add_argument("--cache-dir", type=Path, default=None,
+                        help="where the synthetic dataset is kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)")
+    parser.add_argument("--n", type=int, default=defaults.n_images, help="images to render")
+    parser.add_argument("--size", type=_size, default=defaults.image_size, help="image and model input WxH")
+    parser.add_argument("--max-angle", type=float, default=defaults.max_angle_deg,
+                        help="attitudes within this many degrees of the nominal one")
+    parser.add_argument("--epochs", type=int, default=defaults.max_epochs, help="epochs per method")
+    parser.add_argument("--limit-train-batches", type=int, default=None, help="batches per epoch (default: all)")
+    parser.add_argument("--backbone", default=defaults.backbone)
+    parser.add_argument("--omega", type=float, default=defaults.omega)
+    parser.add_argument("--omega-damp", type=float, default=defaults.omega_damp)
+    parser.add_argument("--seed", type=int, default=defaults.seed)
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    args = parser.parse_args(None if argv is None else list(argv))
+    for name in ("n", "epochs"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
+    if not 0 < args.max_angle <= 180 or not math.isfinite(args.max_angle):
+        parser.error(f"--max-angle must be in (0, 180], got {args.max_angle}")
+    cfg = DemoConfig(n_images=args.n, image_size=args.size, max_angle_deg=args.max_angle, max_epochs=args.epochs,
+                     limit_train_batches=args.limit_train_batches, backbone=args.backbone, omega=args.omega,
+                     omega_damp=args.omega_damp, seed=args.seed, progress=not args.no_progress)
+    out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
+    run_demo(cfg, out, args.cache_dir)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,138 @@
+"""One training run, end to end: seed, fit, test, record. Shared by the Hydra sweep, the demo and
+the study, so that every entry point trains and measures in the same way."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from lightning.pytorch.callbacks import Callback
+from lightning.pytorch.loggers import CSVLogger
+
+# Trainer arguments that the run sets itself.
+RESERVED_TRAINER_ARGS = ("callbacks", "logger", "default_root_dir")
+
+
+class EpochRecorder(Callback):
+    """Keeps every scalar in ``trainer.callback_metrics`` at each training-epoch end.
+
+    Validation runs before the training epoch ends, so each record holds that epoch's ``train/*``,
+    ``val/*`` and ``pso/*`` values.
+    """
+
+    def __init__(self) -> None:
+        self.epochs: list[dict[str, float]] = []
+
+    def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        if trainer.sanity_checking:
+            return
+        record = {"epoch": float(trainer.current_epoch)}
+        for key, value in trainer.callback_metrics.items():
+            if isinstance(value, torch.Tensor) and value.numel() == 1:
+                record[key] = float(value)
+        self.epochs.append(record)
+
+
+@dataclass
+class RunResult:
+    """What a run measured. ``test`` holds the test-split metrics (``test/position_error_m`` ...)."""
+
+    name: str
+    out_dir: str
+    seed: int
+    fit_time_s: float
+    test: dict[str, float] = field(default_factory=dict)
+    epochs: list[dict[str, float]] = field(default_factory=list)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def metric(self, key: str) -> float:
+        """A test metric, or the last epoch's value of any other logged metric."""
+        if key in self.test:
+            return self.test[key]
+        for record in reversed(self.epochs):
+            if key in record:
+                return record[key]
+        known = sorted(set(self.test) | {k for r in self.epochs for k in r})
+        raise KeyError(f"metric {key!r} was not logged by this run; logged: {known}")
+
+
+def fit_and_test(
+    make_model: Callable[[], pl.LightningModule],
+    datamodule: pl.LightningDataModule,
+    *,
+    out_dir: str | os.PathLike[str],
+    seed: int = 0,
+    callbacks: list[Callback] | None = None,
+    trainer_kwargs: Mapping[str, Any] | None = None,
+    name: str = "run",
+    test: bool = True,
+) -> RunResult:
+    """Seeds everything, builds the model (after seeding, so equal seeds give equal weights), fits,
+    tests the final weights and writes ``result.json`` into ``out_dir``.
+
+    ``trainer_kwargs`` go to :class:`lightning.pytorch.Trainer`, except ``callbacks``, ``logger``
+    and ``default_root_dir``, which the run sets (a CSV logger writes ``out_dir/metrics.csv``).
+    """
+    trainer_kwargs = dict(trainer_kwargs or {})
+    clash = [k for k in RESERVED_TRAINER_ARGS if trainer_kwargs.get(k) is not None]
+    if clash:
+        raise ValueError(f"trainer arguments {clash} are set by the run; pass callbacks through `callbacks`")
+    for key in RESERVED_TRAINER_ARGS:
+        trainer_kwargs.pop(key, None)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    pl.seed_everything(seed, workers=True, verbose=False)
+    model = make_model()
+    recorder = EpochRecorder()
+    trainer = pl.Trainer(
+        callbacks=[*(callbacks or []), recorder],
+        logger=CSVLogger(save_dir=str(out), name="", version=""),
+        default_root_dir=str(out),
+        **trainer_kwargs,
+    )
+    start = time.perf_counter()
+    trainer.fit(model, datamodule=datamodule)
+    fit_time = time.perf_counter() - start
+    test_metrics: dict[str, float] = {}
+    if test and not trainer.fast_dev_run:
+        (results,) = trainer.test(model, datamodule=datamodule, verbose=False)
+        test_metrics = {k: float(v) for k, v in results.items()}
+    elif test:
+        trainer.test(model, datamodule=datamodule, verbose=False)
+    result = RunResult(name=name, out_dir=str(out), seed=seed, fit_time_s=fit_time, test=test_metrics,
+                       epochs=recorder.epochs)
+    write_json_atomic(out / "result.json", asdict(result))
+    return result
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    """JSON with non-finite numbers written as null; a kill mid-write never leaves a partial file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(_finite(obj), f, indent=2, sort_keys=True)
+            f.write("\n")
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, Mapping):
+        return {str(k): _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj

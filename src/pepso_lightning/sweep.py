@@ -1,0 +1,121 @@
+"""Hydra entry point: compose model, data, PSO and trainer configs, train, test, return the metric.
+
+    pepso sweep                                           # one run, the CPU defaults
+    pepso sweep pso=off                                   # the conventional method
+    pepso sweep -m pso.omega=0.5,0.3,0.2,0.1 pso.omega_damp=0.5
+    pepso sweep experiment=table1                         # the paper's five Table 1 cases
+    pepso sweep -m experiment=table1 hydra/launcher=joblib hydra.launcher.n_jobs=2
+
+Every run writes its own folder (Hydra's output dir) with ``config.yaml``, ``metrics.csv``,
+``result.json`` and the PSO history. The defaults of each group are the constructor signatures of
+:class:`~pepso_lightning.pose.URSONet`, :class:`~pepso_lightning.data.SpacecraftDataModule`,
+:class:`~pepso_lightning.PSOSlackCallback` and :class:`lightning.pytorch.Trainer`, registered as
+``schema/<group>``; the YAML files in ``pepso_lightning/conf`` only hold what differs.
+"""
+
+from __future__ import annotations
+
+import inspect
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import hydra
+from hydra.core.config_store import ConfigStore
+from hydra.core.hydra_config import HydraConfig
+from hydra.utils import instantiate
+from omegaconf import MISSING, DictConfig, OmegaConf
+
+CONFIG_MODULE = "pepso_lightning.conf"
+
+# group -> (import path of the target, instantiate it?, constructor arguments left out)
+_SCHEMAS: dict[str, tuple[str, bool, tuple[str, ...]]] = {
+    "model": ("pepso_lightning.pose.URSONet", True, ()),
+    "data": ("pepso_lightning.data.SpacecraftDataModule", True, ()),
+    "pso": ("pepso_lightning.callback.PSOSlackCallback", True, ()),
+    "trainer": ("lightning.pytorch.Trainer", False, ("callbacks", "logger", "default_root_dir", "plugins",
+                                                     "profiler", "model_registry")),
+}
+
+
+def _import(path: str) -> Any:
+    module, _, name = path.rpartition(".")
+    return getattr(__import__(module, fromlist=[name]), name)
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, Path):
+        return str(value)
+    return value
+
+
+def signature_config(path: str, instantiable: bool = True, exclude: Sequence[str] = ()) -> dict[str, Any]:
+    """A config node holding the constructor defaults of ``path`` (``???`` where there is none).
+
+    >>> node = signature_config("pepso_lightning.callback.PSOSlackCallback")
+    >>> node["_target_"], node["omega"], node["fitness_keys"]
+    ('pepso_lightning.callback.PSOSlackCallback', 0.3, ['loss'])
+    """
+    target = _import(path)
+    node: dict[str, Any] = {"_target_": path} if instantiable else {}
+    for name, parameter in inspect.signature(target.__init__).parameters.items():
+        if name == "self" or name in exclude or parameter.kind in (parameter.VAR_POSITIONAL, parameter.VAR_KEYWORD):
+            continue
+        node[name] = MISSING if parameter.default is inspect.Parameter.empty else _plain(parameter.default)
+    return node
+
+
+def register_schemas() -> None:
+    """Stores ``schema/model``, ``schema/data``, ``schema/pso`` and ``schema/trainer`` for the YAML files."""
+    store = ConfigStore.instance()
+    for group, (path, instantiable, exclude) in _SCHEMAS.items():
+        store.store(group="schema", name=group, node=signature_config(path, instantiable, exclude))
+
+
+def pso_enabled(cfg: DictConfig) -> bool:
+    node = cfg.get("pso")
+    return node is not None and "_target_" in node
+
+
+def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
+    """Trains and tests one composed config; returns the metric named by ``cfg.monitor``."""
+    from pepso_lightning.experiment import fit_and_test, write_json_atomic
+
+    if out_dir is None:
+        out_dir = HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else "outputs/run"
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    datamodule = instantiate(cfg.data)
+    callbacks = [instantiate(cfg.pso)] if pso_enabled(cfg) else []
+    trainer_kwargs = OmegaConf.to_container(cfg.trainer, resolve=True)
+    assert isinstance(trainer_kwargs, dict)
+    name = "pe-pso" if callbacks else "conventional"
+    result = fit_and_test(lambda: instantiate(cfg.model), datamodule, out_dir=out, seed=int(cfg.seed),
+                          callbacks=callbacks, trainer_kwargs=trainer_kwargs, name=name, test=bool(cfg.run_test))
+    if trainer_kwargs.get("fast_dev_run"):
+        return float("nan")
+    value = result.metric(str(cfg.monitor))
+    write_json_atomic(out / "monitor.json", {"monitor": str(cfg.monitor), "value": value})
+    return value
+
+
+@hydra.main(version_base="1.3", config_path="conf", config_name="config")
+def _hydra_main(cfg: DictConfig) -> float:
+    return run(cfg)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``pepso sweep [hydra overrides]``."""
+    register_schemas()
+    if argv is not None:
+        sys.argv = ["pepso sweep", *argv]
+    _hydra_main()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
