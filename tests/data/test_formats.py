@@ -216,6 +216,13 @@ def test_split_files_are_read_in_order(tmp_path):
     assert np.allclose(index.splits["train"][0].position, index.samples[1].position)
 
 
+def test_split_pose_out_of_step_with_gt(tmp_path):
+    root = _with_splits(tmp_path)
+    (root / "train_images.csv").write_text("1_rgb.png\n0_rgb.png\n")  # reordered, poses not
+    msg = _errors(root)
+    assert "train_poses_gt.csv line 2: the pose of 1_rgb.png" in msg and "gt.csv line 3" in msg
+
+
 def test_split_naming_absent_image(tmp_path):
     root = _with_splits(tmp_path)
     (root / "val_images.csv").write_text("9_rgb.png\n")

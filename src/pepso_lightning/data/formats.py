@@ -33,7 +33,7 @@ class DatasetFormatError(ValueError):
     """A dataset file does not hold what its format requires (the message says where and what)."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # eq=False: identity equality (fields hold numpy arrays)
 class PoseSample:
     """One labelled image, pose in the internal convention (see :mod:`.conventions`)."""
 
@@ -244,6 +244,15 @@ def read_urso(root: str | Path, y_up: bool = True) -> DatasetIndex:
                 raise DatasetFormatError(f"{_where(images_csv, line)}: image {image} not found; expected an existing image file")
             stem = Path(name).name
             sample_id = stem[: -len("_rgb.png")] if stem.endswith("_rgb.png") else Path(name).stem
+            # The split's pose must be gt.csv's pose of that image: catches split files out of step.
+            if sample_id.isdigit() and int(sample_id) < len(samples):
+                ref = samples[int(sample_id)]
+                if not (np.allclose(t, ref.position, rtol=1e-6, atol=1e-6)
+                        and abs(abs(float(np.dot(q, ref.quaternion))) - 1.0) < 1e-6):
+                    raise DatasetFormatError(
+                        f"{_where(poses_csv, pose_line)}: the pose of {name} (listed at {_where(images_csv, line)}) "
+                        f"differs from {ref.origin}; expected the split files to follow gt.csv"
+                    )
             split_samples.append(PoseSample(sample_id, image, t, q, _where(poses_csv, pose_line)))
         splits[split] = split_samples
 
