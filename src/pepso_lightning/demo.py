@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -40,18 +39,6 @@ class DemoConfig:
     progress: bool = True
 
 
-def default_cache_dir() -> Path:
-    """``$PEPSO_CACHE``, else ``~/.cache/pepso_lightning``: where synthetic datasets are kept."""
-    return Path(os.environ.get("PEPSO_CACHE", Path.home() / ".cache" / "pepso_lightning"))
-
-
-def make_dataset(cfg: DemoConfig, cache_dir: Path) -> Path:
-    from pepso_lightning.data import ensure_dataset
-
-    name = (f"soyuz_{cfg.variant}_n{cfg.n_images}_{cfg.image_size[0]}x{cfg.image_size[1]}"
-            f"_cap{cfg.max_angle_deg:g}_seed{cfg.seed}")
-    return ensure_dataset(cache_dir / name, cfg.n_images, variant=cfg.variant, size=cfg.image_size, seed=cfg.seed,
-                          max_angle_deg=cfg.max_angle_deg, progress=cfg.progress)
 
 
 def constant_guess(datamodule: Any) -> dict[str, float]:
@@ -144,15 +131,16 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
     """Runs the whole demo; returns the table's numbers. Writes into ``out_dir``."""
     from pepso_lightning import PSOSlackCallback
     from pepso_lightning.data import SpacecraftDataModule
+    from pepso_lightning.data.cache import synthetic_dataset
     from pepso_lightning.experiment import fit_and_test, write_json_atomic
     from pepso_lightning.pose import URSONet
 
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
-    cache_dir = default_cache_dir() if cache_dir is None else cache_dir
     print(f"[1/4] dataset: {cfg.n_images} synthetic Soyuz images ({cfg.variant}, {cfg.image_size[0]}x"
           f"{cfg.image_size[1]}, attitudes within {cfg.max_angle_deg:g} deg of the nominal one)", flush=True)
-    data_dir = make_dataset(cfg, cache_dir)
+    data_dir = synthetic_dataset(cfg.n_images, cfg.variant, cfg.image_size, cfg.max_angle_deg, cfg.seed,
+                                 root=cache_dir, progress=cfg.progress)
     print(f"      in {data_dir}", flush=True)
 
     def datamodule() -> SpacecraftDataModule:

@@ -1,0 +1,89 @@
+"""The PSO core (`pepso_lightning.pso.Swarm`) against pyswarms' GlobalBestPSO, side by side.
+
+Same swarm size, iterations and coefficients on sphere, Rosenbrock and Rastrigin at 2, 10 and 30
+dimensions; prints the time per iteration of each, their ratio, and the final costs (median over
+seeds). Needs the `bench` extra: pip install -e ".[bench]".
+
+    python benchmarks/pso_core_vs_pyswarms.py [--particles 40] [--iterations 500] [--seeds 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import statistics
+import time
+
+import numpy as np
+import torch
+
+from pepso_lightning.pso import Swarm, SwarmConfig
+from pepso_lightning.pso.objectives import OBJECTIVES
+
+BOUNDS = {"sphere": 5.12, "rosenbrock": 10.0, "rastrigin": 5.12}
+
+
+def run_ours(name: str, dim: int, particles: int, iterations: int, seed: int, w: float, c1: float, c2: float,
+             dtype: torch.dtype) -> tuple[float, float]:
+    bound = BOUNDS[name]
+    cfg = SwarmConfig(omega=w, omega_damp=1.0, c1=c1, c2=c2, lower=-bound, upper=bound, velocity_fraction=1.0)
+    swarm = Swarm(particles, dim, cfg, seed=seed, dtype=dtype)
+    objective = OBJECTIVES[name]
+    start = time.perf_counter()
+    for _ in range(iterations):
+        swarm.tell(objective(swarm.ask()))
+    seconds = (time.perf_counter() - start) / iterations
+    return seconds, float(swarm.global_best_fitness)
+
+
+def run_pyswarms(name: str, dim: int, particles: int, iterations: int, seed: int, w: float, c1: float,
+                 c2: float) -> tuple[float, float]:
+    import pyswarms
+
+    bound = BOUNDS[name]
+    objective = OBJECTIVES[name]
+    np.random.seed(seed)  # pyswarms draws from numpy's global generator
+    optimizer = pyswarms.single.GlobalBestPSO(
+        n_particles=particles, dimensions=dim, options={"c1": c1, "c2": c2, "w": w},
+        bounds=(np.full(dim, -bound), np.full(dim, bound)), velocity_clamp=(-2 * bound, 2 * bound))
+
+    def cost(x: np.ndarray) -> np.ndarray:
+        return objective(torch.from_numpy(x)).numpy()
+
+    start = time.perf_counter()
+    best, _ = optimizer.optimize(cost, iters=iterations, verbose=False)
+    seconds = (time.perf_counter() - start) / iterations
+    return seconds, float(best)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--particles", type=int, default=40)
+    parser.add_argument("--iterations", type=int, default=500)
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--dims", default="2,10,30")
+    parser.add_argument("--w", type=float, default=0.7213)  # SPSO-2011 coefficients
+    parser.add_argument("--c", type=float, default=1.1931)
+    args = parser.parse_args()
+    logging.getLogger("pyswarms").setLevel(logging.ERROR)
+    torch.set_num_threads(1)  # small tensors: threads only add overhead; pyswarms' numpy is single-threaded too
+    dims = [int(d) for d in args.dims.split(",")]
+    print(f"{args.particles} particles, {args.iterations} iterations, w={args.w}, c1=c2={args.c}, "
+          f"median of {args.seeds} seeds; time per iteration (ask+evaluate+tell)")
+    print(f"{'function':<11}{'dim':>4} {'ours ms':>9} {'pyswarms ms':>12} {'speed ratio':>12} "
+          f"{'ours cost':>11} {'pyswarms cost':>14}")
+    for name in OBJECTIVES:
+        for dim in dims:
+            ours = [run_ours(name, dim, args.particles, args.iterations, s, args.w, args.c, args.c, torch.float64)
+                    for s in range(args.seeds)]
+            theirs = [run_pyswarms(name, dim, args.particles, args.iterations, s, args.w, args.c, args.c)
+                      for s in range(args.seeds)]
+            t_ours = statistics.median(t for t, _ in ours)
+            t_theirs = statistics.median(t for t, _ in theirs)
+            print(f"{name:<11}{dim:>4} {t_ours * 1e3:9.3f} {t_theirs * 1e3:12.3f} {t_theirs / t_ours:11.2f}x "
+                  f"{statistics.median(c for _, c in ours):11.3g} {statistics.median(c for _, c in theirs):14.3g}")
+    print("speed ratio = pyswarms time / ours (above 1: ours is faster)")
+
+
+if __name__ == "__main__":
+    main()

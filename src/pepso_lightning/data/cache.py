@@ -1,0 +1,29 @@
+"""Synthetic datasets rendered once and kept in a cache folder, so that every entry point runs offline."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+
+def default_cache_dir() -> Path:
+    """``$PEPSO_CACHE`` if set, else ``~/.cache/pepso_lightning``."""
+    return Path(os.environ.get("PEPSO_CACHE") or Path.home() / ".cache" / "pepso_lightning")
+
+
+def synthetic_dataset(n: int = 1200, variant: str = "easy", size: tuple[int, int] = (320, 240),
+                      max_angle_deg: float | None = None, seed: int = 0, root: str | Path | None = None,
+                      progress: bool = True) -> Path:
+    """The folder of a synthetic Soyuz set with these options, rendered on first use.
+
+    The folder name carries the options, and :func:`~pepso_lightning.data.ensure_dataset` checks the
+    folder's ``dataset.json`` against them, so a set is reused only when it is the one asked for.
+    """
+    from .render import ensure_dataset
+
+    width, height = (int(v) for v in size)
+    cap = "so3" if max_angle_deg is None else f"cap{float(max_angle_deg):g}"
+    name = f"soyuz_{variant}_n{int(n)}_{width}x{height}_{cap}_seed{int(seed)}"
+    folder = (Path(root) if root is not None else default_cache_dir()) / name
+    return ensure_dataset(folder, int(n), variant=variant, size=(width, height), max_angle_deg=max_angle_deg,
+                          seed=int(seed), progress=progress)

@@ -1,0 +1,78 @@
+"""The LightningCLI (`pepso fit` / `lightning fit`) and the `pepso` dispatcher."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+
+from pepso_lightning import cli
+
+ROOT = Path(__file__).parents[2]
+TINY = ["--data.synthetic_n=24", "--data.synthetic_size=[64,48]", "--model.image_size=[64,48]"]
+
+
+@pytest.fixture(autouse=True)
+def _cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("PEPSO_CACHE", str(tmp_path / "cache"))
+    monkeypatch.chdir(tmp_path)
+
+
+def test_usage_lists_commands(capsys):
+    assert cli.main([]) == 0
+    out = capsys.readouterr().out
+    for name in ("fit", "validate", "test", "predict", "sweep", "synth", "demo"):
+        assert f"  {name}" in out
+
+
+def test_unknown_command_is_named(capsys):
+    assert cli.main(["fitt"]) == 2
+    assert "unknown command 'fitt'" in capsys.readouterr().err
+
+
+def test_cpu_config_fast_dev_run_with_pso(tmp_path):
+    cli.main(["fit", "-c", str(ROOT / "conf" / "soyuz_cpu.yaml"), "--trainer.fast_dev_run=true", *TINY])
+    assert any((tmp_path / "cache").iterdir())  # the synthetic set was rendered into the cache
+
+
+def test_print_config_shows_the_callback_and_links_image_size(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["fit", "-c", str(ROOT / "conf" / "soyuz.yaml"), "--print_config"])
+    assert exit_.value.code == 0
+    config = yaml.safe_load(capsys.readouterr().out)
+    (pso,) = [c for c in config["trainer"]["callbacks"] if c["class_path"].endswith("PSOSlackCallback")]
+    assert pso["init_args"]["omega"] == 0.3 and pso["init_args"]["omega_damp"] == 0.5
+    assert config["model"]["backbone"] == "resnet50" and config["model"]["image_size"] == [640, 480]
+    assert config["seed_everything"] == 0
+
+
+def test_unknown_key_is_named(capsys):
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["fit", "-c", str(ROOT / "conf" / "soyuz_cpu.yaml"), "--model.no_such_key=3"])
+    assert exit_.value.code != 0
+    assert "no_such_key" in capsys.readouterr().err
+
+
+def test_wrong_type_is_named(capsys):
+    with pytest.raises(SystemExit):
+        cli.main(["fit", "-c", str(ROOT / "conf" / "soyuz_cpu.yaml"), "--data.batch_size=four"])
+    assert "batch_size" in capsys.readouterr().err
+
+
+def test_missing_data_folder_is_named(tmp_path):
+    with pytest.raises(Exception, match="no_such_folder"):
+        cli.main(["fit", "-c", str(ROOT / "conf" / "soyuz_cpu.yaml"), "--trainer.fast_dev_run=true",
+                  f"--data.data_dir={tmp_path / 'no_such_folder'}"])
+
+
+@pytest.mark.slow
+def test_lightning_script_paper_config_fast_dev_run(tmp_path):
+    env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
+    cmd = ["lightning", "fit", "-c", str(ROOT / "conf" / "soyuz.yaml"), "--trainer.fast_dev_run=true",
+           "--data.synthetic_n=24", "--trainer.accelerator=cpu"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]

@@ -1,0 +1,102 @@
+"""Hydra configs: every shipped option composes and runs (fast_dev_run); sweeps in a slow test."""
+
+from __future__ import annotations
+
+import inspect
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_module
+from hydra.core.global_hydra import GlobalHydra
+from omegaconf import OmegaConf
+
+from pepso_lightning import sweep
+
+CONF = Path(sweep.__file__).parent / "conf"
+TINY = ["data.synthetic_n=24", "data.synthetic_size=[64,48]", "model.image_size=[64,48]", "trainer.max_epochs=1"]
+
+
+@pytest.fixture(autouse=True)
+def _hydra(tmp_path, monkeypatch):
+    monkeypatch.setenv("PEPSO_CACHE", str(tmp_path / "cache"))
+    sweep.register_schemas()
+    GlobalHydra.instance().clear()
+    with initialize_config_module(sweep.CONFIG_MODULE, version_base="1.3"):
+        yield
+    GlobalHydra.instance().clear()
+
+
+def options(group: str) -> list[str]:
+    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+
+
+def test_schemas_hold_the_constructor_defaults():
+    cfg = compose("config")
+    from pepso_lightning import PSOSlackCallback
+
+    assert cfg.pso._target_ == "pepso_lightning.callback.PSOSlackCallback"
+    assert cfg.pso.omega == 0.3 and cfg.pso.omega_damp == 0.5 and cfg.pso.c1 == 1.5
+    assert isinstance(OmegaConf.to_object(cfg.pso), dict)
+    assert set(cfg.pso) - {"_target_"} == set(inspect.signature(PSOSlackCallback).parameters)
+    assert cfg.data.image_size == cfg.model.image_size
+
+
+@pytest.mark.parametrize("case", options("case"))
+def test_table1_cases(case):
+    cfg = compose("config", overrides=[f"case={case}"])
+    if case == "c1":
+        assert not sweep.pso_enabled(cfg)
+    else:
+        assert sweep.pso_enabled(cfg)
+        assert cfg.pso.omega == {"c2": 0.5, "c3": 0.3, "c4": 0.2, "c5": 0.1}[case]
+        assert cfg.pso.omega_damp == 0.5
+
+
+def test_unknown_key_is_named():
+    with pytest.raises(Exception, match="model.no_such_key"):
+        compose("config", overrides=["model.no_such_key=1"])
+
+
+@pytest.mark.parametrize("pso", options("pso"))
+@pytest.mark.parametrize("model", [m for m in options("model") if m != "resnet50"])
+def test_every_config_runs_fast_dev_run(tmp_path, model, pso):
+    cfg = compose("config", overrides=[f"model={model}", f"pso={pso}", "trainer.fast_dev_run=true", *TINY])
+    sweep.run(cfg, out_dir=tmp_path / "run")
+    assert (tmp_path / "run" / "config.yaml").is_file()
+    assert json.loads((tmp_path / "run" / "result.json").read_text())["name"] == (
+        "pe-pso" if pso == "on" else "conventional")
+
+
+@pytest.mark.slow
+def test_resnet50_config_runs_fast_dev_run(tmp_path):
+    cfg = compose("config", overrides=["model=resnet50", "trainer.fast_dev_run=true", *TINY])
+    sweep.run(cfg, out_dir=tmp_path / "run")
+
+
+def test_run_returns_the_monitored_metric(tmp_path):
+    cfg = compose("config", overrides=[*TINY, "trainer.limit_train_batches=2", "trainer.limit_val_batches=1",
+                                       "trainer.limit_test_batches=1", "monitor=test/position_error_m"])
+    value = sweep.run(cfg, out_dir=tmp_path / "run")
+    result = json.loads((tmp_path / "run" / "result.json").read_text())
+    assert value == pytest.approx(result["test"]["test/position_error_m"])
+    assert json.loads((tmp_path / "run" / "monitor.json").read_text())["value"] == pytest.approx(value)
+
+
+@pytest.mark.slow
+def test_table1_multirun_each_case_in_its_own_folder(tmp_path):
+    env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
+    cmd = [sys.executable, "-m", "pepso_lightning.sweep", "experiment=table1", f"hydra.sweep.dir={tmp_path / 'multi'}",
+           *TINY, "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "trainer.limit_test_batches=1",
+           "trainer.enable_progress_bar=false"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    folders = sorted(p for p in (tmp_path / "multi").iterdir() if p.is_dir() and (p / "result.json").exists())
+    assert len(folders) == 5
+    names = [json.loads((f / "result.json").read_text())["name"] for f in folders]
+    assert names.count("conventional") == 1 and names.count("pe-pso") == 4
+    omegas = sorted(OmegaConf.load(f / "config.yaml").pso.get("omega", -1) for f in folders)
+    assert omegas == [-1, 0.1, 0.2, 0.3, 0.5]
