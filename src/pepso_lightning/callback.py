@@ -245,7 +245,7 @@ class PSOSlackCallback(Callback):
         particle = batch_idx * trainer.world_size + trainer.global_rank
         self.swarm.tell(fitness, particle)
         assert self._epoch_fitness is not None
-        self._epoch_fitness[particle] = fitness.to(self._epoch_fitness.device, self._epoch_fitness.dtype)
+        self._epoch_fitness[particle] = fitness
 
     def _fitness(self, outputs: Any, trainer: pl.Trainer, pl_module: pl.LightningModule) -> Tensor | None:
         if outputs is None:
@@ -265,14 +265,18 @@ class PSOSlackCallback(Callback):
                 f"PSOSlackCallback: fitness_keys {list(self.fitness_keys)} are not all in the training_step "
                 f"output; missing {missing}, present {sorted(map(str, outputs))}."
             )
+        scale_loss = pl_module.automatic_optimization and trainer.accumulate_grad_batches > 1
         terms = []
         for key in self.fitness_keys:
-            value = torch.as_tensor(outputs[key]).detach()
-            value = value.to(self.swarm.device if self.swarm is not None else value.device).float().mean()
-            if key == "loss" and pl_module.automatic_optimization:
+            value = outputs[key]
+            value = value.detach() if isinstance(value, Tensor) else torch.as_tensor(value, dtype=torch.float32)
+            if value.dim() > 0:
+                value = value.float().mean()  # per-sample losses
+            if key == "loss" and scale_loss:
                 value = value * trainer.accumulate_grad_batches  # Lightning divided it; score the true loss
             terms.append(value)
-        return torch.stack(terms).mean()
+        # The swarm casts to its own device and dtype in `tell`.
+        return terms[0] if len(terms) == 1 else torch.stack([t.to(terms[0].device, torch.float32) for t in terms]).mean()
 
     # ------------------------------------------------------------------ per epoch
     @override
