@@ -6,7 +6,8 @@ processes, several trials each, and prints the median and the best. Pool start-u
 so larger --n gives steadier numbers. The bar from ANCHORS.md section 5 (a throwaway prototype on a
 2-core CPU): easy 580/s on one process and 890/s on two, hard 200/s on two.
 
-Timings on a machine shared with other sessions are noisy: compare runs made side by side.
+Timings on a machine shared with other sessions are noisy: compare runs made side by side. The
+img/CPU-s column (one process: images per CPU-second of that process) is the steadier figure.
 
     python benchmarks/renderer_throughput.py [--n-easy 800] [--n-hard 400] [--trials 3]
 """
@@ -23,15 +24,19 @@ from pathlib import Path
 from pepso_lightning.data.render import render_dataset
 
 
-def measure(variant: str, workers: int, n: int, trials: int, size: tuple[int, int]) -> list[float]:
-    rates = []
+def measure(variant: str, workers: int, n: int, trials: int, size: tuple[int, int]) -> tuple[list[float], list[float]]:
+    """Wall-clock images/s per trial, and (one process only) images per CPU-second of this process,
+    which other sessions' load disturbs much less than the wall clock."""
+    rates, cpu_rates = [], []
     with tempfile.TemporaryDirectory() as tmp:
         for trial in range(trials):
             out = Path(tmp) / f"{variant}-{workers}-{trial}"
-            start = time.perf_counter()
+            start, cpu_start = time.perf_counter(), time.process_time()
             render_dataset(out, n, variant=variant, size=size, seed=trial, workers=workers, progress=False)
             rates.append(n / (time.perf_counter() - start))
-    return rates
+            if workers == 1:
+                cpu_rates.append(n / (time.process_time() - cpu_start))
+    return rates, cpu_rates
 
 
 def main() -> None:
@@ -44,11 +49,13 @@ def main() -> None:
     size = tuple(int(v) for v in args.size.split("x"))
     print(f"renderer throughput at {size[0]}x{size[1]}, PNG writing included; cpu_count={os.cpu_count()}; "
           "shared machine: numbers are noisy")
-    print(f"{'variant':8s} {'workers':>7s} {'n':>5s} {'median img/s':>13s} {'best img/s':>11s}  trials")
+    print(f"{'variant':8s} {'workers':>7s} {'n':>5s} {'median img/s':>13s} {'best img/s':>11s} "
+          f"{'img/CPU-s':>10s}  trials (img/s)")
     for variant, n in (("easy", args.n_easy), ("hard", args.n_hard)):
         for workers in (1, 2):
-            rates = measure(variant, workers, n, args.trials, size)
-            print(f"{variant:8s} {workers:7d} {n:5d} {statistics.median(rates):13.0f} {max(rates):11.0f}  "
+            rates, cpu_rates = measure(variant, workers, n, args.trials, size)
+            cpu = f"{statistics.median(cpu_rates):10.0f}" if cpu_rates else f"{'-':>10s}"
+            print(f"{variant:8s} {workers:7d} {n:5d} {statistics.median(rates):13.0f} {max(rates):11.0f} {cpu}  "
                   + " ".join(f"{r:.0f}" for r in rates), flush=True)
 
 
