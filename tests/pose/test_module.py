@@ -171,6 +171,7 @@ def test_regression_orientation(batch_factory):
     assert model.coder is None and (quaternion[:, 3] >= 0).all()
 
 
+@pytest.mark.filterwarnings("ignore:Found .* module\(s\) in eval mode")
 def test_freeze_bn_keeps_statistics_and_parameters(batch_factory):
     model = _model(freeze_bn=True)
     model.train()
@@ -232,3 +233,20 @@ def test_metrics_and_losses_are_logged_for_every_stage(blob_dataset_factory):
         for name in ("loss", "loss_position", "loss_orientation", "position_error_m", "orientation_error_deg",
                      "esa_score", "paper_orientation_error", "paper_total_error"):
             assert f"{stage}/{name}" in names, f"{stage}/{name}"
+
+
+def test_lightning_cli_builds_the_module_from_plain_arguments():
+    pytest.importorskip("jsonargparse")
+    from lightning.pytorch.cli import LightningCLI
+
+    cli = LightningCLI(
+        URSONet,
+        run=False,
+        save_config_callback=None,
+        trainer_defaults={"logger": False, "enable_checkpointing": False, "accelerator": "cpu"},
+        args=["--model.backbone=resnet18_half", "--model.image_size=[64, 48]", "--model.num_bins=6",
+              "--model.slack_mode=loss_weight", "--model.head_width=16", "--model.freeze_bn=true"],
+    )
+    assert isinstance(cli.model, URSONet)
+    assert cli.model.net.image_size == (64, 48) and cli.model.hparams.slack_mode == "loss_weight"
+    assert cli.model.hparams.freeze_bn is True
