@@ -250,3 +250,19 @@ def test_lightning_cli_builds_the_module_from_plain_arguments():
     assert isinstance(cli.model, URSONet)
     assert cli.model.net.image_size == (64, 48) and cli.model.hparams.slack_mode == "loss_weight"
     assert cli.model.hparams.freeze_bn is True
+
+
+def test_real_lightning_checkpoint_round_trip(tmp_path, batch_factory):
+    model = _model(weights=None)
+    model.train()
+    trainer = _trainer(max_steps=1, default_root_dir=tmp_path)
+    trainer.fit(model, DataLoader([batch_factory()], batch_size=None))
+    path = tmp_path / "last.ckpt"
+    trainer.save_checkpoint(path)
+    restored = URSONet.load_from_checkpoint(path, weights=None)
+    for key, value in model.state_dict().items():
+        assert torch.equal(value, restored.state_dict()[key]), key
+    # The same checkpoint as initial backbone weights of a new model (keys prefixed "net.backbone.").
+    fresh = URSONet(**{**SMALL, "weights": str(path), "image_size": (96, 64)})
+    for key, value in model.net.backbone.state_dict().items():
+        assert torch.equal(value, fresh.net.backbone.state_dict()[key]), key

@@ -89,6 +89,10 @@ class URSONet(pl.LightningModule):
             ``"step"`` (``lr_step_size`` epochs, factor ``lr_gamma``).
         speed_plus_thresholds: apply the SPEED+ zeroing in the logged ESA score.
         log_train_metrics: also compute and log the pose metrics on training batches.
+
+    ``weights`` is stored in the hyperparameters; when restoring a checkpoint on another
+    machine pass ``URSONet.load_from_checkpoint(path, weights=None)`` so that the initial
+    weights are not looked for (the checkpoint's own weights replace them anyway).
     """
 
     def __init__(
@@ -255,6 +259,7 @@ class URSONet(pl.LightningModule):
             on_epoch=True,
             batch_size=batch_size,
             prog_bar=stage != "train",
+            sync_dist=True,  # epoch means over all ranks; reduced once per epoch, not per step
         )
         metrics = {"train": self.train_metrics, "val": self.val_metrics, "test": self.test_metrics}[stage]
         if stage != "train" or self.hparams.log_train_metrics:
