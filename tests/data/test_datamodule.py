@@ -199,3 +199,37 @@ def test_missing_split_is_a_clear_error(hard_dataset, tmp_path):
     dm = SpacecraftDataModule(root)
     with pytest.raises(DatasetFormatError, match="no 'test' split"):
         dm.test_dataloader()
+
+
+def test_synthetic_set_in_the_cache_when_no_data_dir(tmp_path, monkeypatch):
+    monkeypatch.setenv("PEPSO_CACHE", str(tmp_path / "cache"))
+    dm = SpacecraftDataModule(image_size=(32, 24), synthetic_n=12, synthetic_max_angle_deg=20.0, seed=0)
+    dm.prepare_data()
+    dm.setup("fit")
+    (folder,) = (tmp_path / "cache").iterdir()
+    assert dm.index.root == folder and len(dm.index) == 12 and dm.index.image_size == (32, 24)
+    assert dm.index.metadata["max_angle_deg"] == 20.0
+    stamp = (folder / "gt.csv").stat().st_mtime_ns
+    again = SpacecraftDataModule(image_size=(32, 24), synthetic_n=12, synthetic_max_angle_deg=20.0, seed=1)
+    again.setup()  # same synthetic options: reused, not rendered again
+    assert (folder / "gt.csv").stat().st_mtime_ns == stamp
+    assert next(iter(again.train_dataloader()))["image"].shape[-2:] == (24, 32)
+    other = SpacecraftDataModule(image_size=(32, 24), synthetic_n=12, synthetic_size=(48, 36), synthetic_seed=3,
+                                 synthetic_root=tmp_path / "elsewhere")
+    other.setup()
+    assert other.index.image_size == (48, 36) and other.index.root.parent == tmp_path / "elsewhere"
+    assert next(iter(other.val_dataloader()))["image"].shape[-2:] == (24, 32)  # resized to image_size
+    for kwargs, needle in (({"synthetic_n": 2}, "synthetic_n"), ({"synthetic_variant": "x"}, "synthetic_variant"),
+                           ({"synthetic_size": (4, 4)}, "synthetic_size"),
+                           ({"synthetic_max_angle_deg": 0.0}, "synthetic_max_angle_deg")):
+        with pytest.raises(ValueError, match=needle):
+            SpacecraftDataModule(**kwargs)
+
+
+def test_hparams_hold_plain_tuples(tmp_path):
+    from omegaconf import OmegaConf
+
+    dm = SpacecraftDataModule(tmp_path, image_size=OmegaConf.create([32, 24]),
+                              split_fractions=OmegaConf.create([0.6, 0.2, 0.2]))
+    assert dm.hparams["image_size"] == (32, 24) and type(dm.hparams["image_size"]) is tuple
+    assert dm.hparams["split_fractions"] == (0.6, 0.2, 0.2)

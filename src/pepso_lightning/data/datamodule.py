@@ -20,7 +20,10 @@ class SpacecraftDataModule(pl.LightningDataModule):
     """Spacecraft pose data for Lightning.
 
     Args:
-        data_dir: an URSO folder (``gt.csv`` ...) or a SPEED folder (label JSONs + ``camera.json``).
+        data_dir: an URSO folder (``gt.csv`` ...) or a SPEED folder (label JSONs + ``camera.json``);
+            None = a synthetic Soyuz set (the ``synthetic_*`` options) rendered once into
+            ``synthetic_root`` (default ``$PEPSO_CACHE`` or ``~/.cache/pepso_lightning``) and reused
+            while its options match (:func:`~pepso_lightning.data.cache.synthetic_dataset`).
         image_size: (width, height) served to the model (intrinsics scaled); None = as the files.
         batch_size: 4 as in the PE-PSO paper.
         num_workers, pin_memory, persistent_workers: DataLoader settings (persistent by default
@@ -35,15 +38,21 @@ class SpacecraftDataModule(pl.LightningDataModule):
         cache: "memory" (default), "disk" (``cache_dir`` needed, .npy per split) or "none".
         predict_split: the split ``predict_dataloader`` serves (test by default).
         urso_y_up: URSO files hold y-up poses (see :mod:`.conventions`).
+        synthetic_n, synthetic_variant, synthetic_size, synthetic_max_angle_deg, synthetic_seed:
+            the synthetic set used when ``data_dir`` is None: number of images, "easy" or "hard",
+            rendered (width, height) (None = ``image_size``, else 320x240), attitudes within this
+            many degrees of the nominal one (None = all of SO(3)), renderer seed.
     """
 
-    def __init__(self, data_dir: str | Path, image_size: tuple[int, int] | None = None, batch_size: int = 4,
+    def __init__(self, data_dir: str | Path | None = None, image_size: tuple[int, int] | None = None, batch_size: int = 4,
                  num_workers: int = 0, pin_memory: bool = False, seed: int = 0, split: str = "auto",
                  split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1), num_folds: int | None = None,
                  fold: int = 0, augment: bool = False, augment_p: float = 0.5, max_rotation_deg: float = 10.0,
                  max_roll_deg: float = 85.0, cache: str = "memory", cache_dir: str | Path | None = None,
                  predict_split: str = "test", drop_last: bool = False, persistent_workers: bool | None = None,
-                 urso_y_up: bool = True) -> None:
+                 urso_y_up: bool = True, synthetic_n: int = 1200, synthetic_variant: str = "easy",
+                 synthetic_size: tuple[int, int] | None = None, synthetic_max_angle_deg: float | None = 30.0,
+                 synthetic_seed: int = 0, synthetic_root: str | Path | None = None) -> None:
         super().__init__()
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size={batch_size!r}: expected a positive integer")
@@ -67,8 +76,28 @@ class SpacecraftDataModule(pl.LightningDataModule):
             raise ValueError(f"predict_split={predict_split!r}: expected one of {SPLITS}")
         if image_size is not None and (len(image_size) != 2 or min(int(s) for s in image_size) < 1):
             raise ValueError(f"image_size={image_size!r}: expected None or (width, height)")
+        from .render import VARIANTS
+
+        if data_dir is None:
+            if not isinstance(synthetic_n, int) or synthetic_n < 3:
+                raise ValueError(f"synthetic_n={synthetic_n!r}: expected an integer >= 3 (train, val and test)")
+            if synthetic_variant not in VARIANTS:
+                raise ValueError(f"synthetic_variant={synthetic_variant!r}: expected one of {VARIANTS}")
+            if synthetic_size is not None and (len(synthetic_size) != 2 or min(int(v) for v in synthetic_size) < 8):
+                raise ValueError(f"synthetic_size={synthetic_size!r}: expected None or (width, height), each >= 8")
+            if synthetic_max_angle_deg is not None and not 0 < synthetic_max_angle_deg <= 180:
+                raise ValueError(f"synthetic_max_angle_deg={synthetic_max_angle_deg!r}: expected None or in (0, 180]")
+        # Plain tuples before save_hyperparameters (which reads these locals): a Hydra ListConfig
+        # would differ from the model's tuple image_size, and Lightning refuses differing hparams.
+        image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+        synthetic_size = None if synthetic_size is None else (int(synthetic_size[0]), int(synthetic_size[1]))
+        split_fractions = fr
         self.save_hyperparameters()
-        self.data_dir = Path(data_dir)
+        self.data_dir = None if data_dir is None else Path(data_dir)
+        size = synthetic_size if synthetic_size is not None else (image_size or (320, 240))
+        self.synthetic = dict(n=synthetic_n, variant=synthetic_variant, size=(int(size[0]), int(size[1])),
+                              max_angle_deg=None if synthetic_max_angle_deg is None else float(synthetic_max_angle_deg),
+                              seed=int(synthetic_seed), root=synthetic_root)
         self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         self.batch_size, self.num_workers, self.pin_memory = batch_size, num_workers, pin_memory
         self.seed, self.split, self.split_fractions = int(seed), split, fr
@@ -117,9 +146,21 @@ class SpacecraftDataModule(pl.LightningDataModule):
         return splits
 
     # --- Lightning hooks ---------------------------------------------------------------------------
+    def _synthetic_dir(self) -> Path:
+        from .cache import synthetic_dataset
+
+        return synthetic_dataset(progress=True, **self.synthetic)
+
+    def prepare_data(self) -> None:
+        """Renders the synthetic set if ``data_dir`` is None and it is not in the cache (Lightning
+        calls this on one process only)."""
+        if self.data_dir is None:
+            self._synthetic_dir()
+
     def setup(self, stage: str | None = None) -> None:
         if self.index is None:
-            self.index = open_dataset(self.data_dir, y_up=self.urso_y_up)
+            root = self._synthetic_dir() if self.data_dir is None else self.data_dir
+            self.index = open_dataset(root, y_up=self.urso_y_up)
             self.splits = self._make_splits(self.index)
 
     def dataset(self, split: str) -> SpacecraftPoseDataset:
@@ -128,7 +169,8 @@ class SpacecraftDataModule(pl.LightningDataModule):
         if split not in self._datasets:
             samples = self.splits.get(split)
             if not samples:
-                raise DatasetFormatError(f"{self.data_dir}: no {split!r} split (available: {sorted(self.splits)})")
+                root = self.index.root if self.index is not None else self.data_dir
+                raise DatasetFormatError(f"{root}: no {split!r} split (available: {sorted(self.splits)})")
             assert self.index is not None
             self._datasets[split] = SpacecraftPoseDataset(
                 samples, self.index.camera_matrix, self.index.image_size, self.image_size,
