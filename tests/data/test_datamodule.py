@@ -122,6 +122,10 @@ def test_k_folds_partition_train_and_val(easy_dataset):
     assert set().union(*vals) == pools and sum(len(v) for v in vals) == len(pools)
     with pytest.raises(ValueError, match="fold=4"):
         SpacecraftDataModule(easy_dataset, num_folds=4, fold=4)
+    # The paper's K-fold over all samples: a random split without a test part, then 10 folds.
+    dm = SpacecraftDataModule(easy_dataset, split="random", split_fractions=(0.9, 0.1, 0.0), num_folds=10, fold=3)
+    dm.setup()
+    assert len(dm.splits["train"]) == 18 and len(dm.splits["val"]) == 2 and "test" not in dm.splits
 
 
 def test_seeded_random_split_without_split_files(easy_dataset, tmp_path):
