@@ -266,3 +266,16 @@ def test_real_lightning_checkpoint_round_trip(tmp_path, batch_factory):
     fresh = URSONet(**{**SMALL, "weights": str(path), "image_size": (96, 64)})
     for key, value in model.net.backbone.state_dict().items():
         assert torch.equal(value, fresh.net.backbone.state_dict()[key]), key
+
+
+@pytest.mark.parametrize("orientation", ["soft_classification", "regression"])
+def test_losses_and_decoding_under_bf16_autocast(batch_factory, orientation):
+    model = _model(orientation=orientation).eval()
+    batch = batch_factory()
+    reference, _, q_reference = model.compute_losses(batch, None)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        losses, position, quaternion = model.compute_losses(batch, None)
+    assert all(v.dtype == torch.float32 and torch.isfinite(v) for v in losses.values())
+    assert quaternion.dtype == torch.float32
+    assert torch.allclose(quaternion.norm(dim=1), torch.ones(4), atol=1e-5)
+    assert torch.allclose(losses["loss"], reference["loss"], rtol=0.05)

@@ -40,7 +40,7 @@ from pepso_lightning.pose.losses import (
 )
 from pepso_lightning.pose.metrics import pose_metric_collection
 from pepso_lightning.pose.network import BACKBONES, PoseNet
-from pepso_lightning.pose.orientation import OrientationBinCoder, canonicalize_quaternion
+from pepso_lightning.pose.orientation import OrientationBinCoder, canonicalize_quaternion, normalize_quaternion
 from pepso_lightning.pose.weights import load_backbone_weights
 
 __all__ = ["URSONet"]
@@ -189,7 +189,7 @@ class URSONet(pl.LightningModule):
         """Unit quaternions ``[B, 4]`` (w >= 0) of the orientation head's output."""
         if self.coder is not None:
             return self.coder.decode_logits(orientation_output)
-        return canonicalize_quaternion(orientation_output)
+        return canonicalize_quaternion(normalize_quaternion(orientation_output.float()))
 
     @torch.no_grad()
     def predict_pose(self, image: Tensor, slack: Tensor | None = None) -> dict[str, Tensor]:
@@ -231,14 +231,16 @@ class URSONet(pl.LightningModule):
         """Losses dict (``loss``, ``loss_position``, ``loss_orientation``), predicted positions and quaternions."""
         self._require(batch, ("image", "position", "quaternion"))
         position, orientation = self(batch["image"], slack)
-        position_true = batch["position"].to(position.dtype)
-        quaternion_true = batch["quaternion"].to(position.dtype)
+        # Losses in float32 even under mixed precision (heads may return bf16/fp16 outputs).
+        position = position.float()
+        position_true = batch["position"].float()
+        quaternion_true = batch["quaternion"].float()
         per_sample_position = relative_position_loss(position, position_true)
         if self.coder is not None:
             targets = self.coder.encode_kept(quaternion_true)
             per_sample_orientation = soft_classification_loss(self.coder.log_probabilities(orientation), targets)
         else:
-            per_sample_orientation = quaternion_regression_loss(orientation, quaternion_true)
+            per_sample_orientation = quaternion_regression_loss(orientation.float(), quaternion_true)
         weights = None
         if self.hparams.slack_mode == "loss_weight" and slack is not None:
             weights = slack_loss_weights(slack, self.hparams.slack_temperature)

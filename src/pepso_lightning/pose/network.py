@@ -191,7 +191,7 @@ class PoseNet(nn.Module):
         position = self.position_head(features)
         orientation = self.orientation_head(features)
         if self.orientation_outputs == 4:
-            orientation = nn.functional.normalize(orientation, dim=1)
+            orientation = nn.functional.normalize(orientation.float(), dim=1)  # float32 under autocast
         return position, orientation
 
     def batch_norm_modules(self) -> list[nn.Module]:

@@ -252,11 +252,16 @@ def soft_bin_targets(q: Tensor, bin_quaternions: Tensor, variance: float, mask: 
     >>> round(float(p.sum()), 5), int(p.argmax())
     (1.0, 5)
     """
-    dot = (normalize_quaternion(q) @ bin_quaternions.to(q.dtype).T).abs().clamp(0.0, 1.0)
-    logits = -2.0 * (torch.arccos(dot) / math.pi) ** 2 / variance
-    if mask is not None:
-        logits = logits.masked_fill(~mask.to(logits.device), float("-inf"))
-    return torch.softmax(logits, dim=-1)
+    # At least float32 and outside autocast: in bf16 the dot products near 1 (small angles) are
+    # too coarse for arccos.
+    dtype = torch.promote_types(q.dtype, torch.float32)
+    with torch.autocast(device_type=q.device.type, enabled=False):
+        q = normalize_quaternion(q.to(dtype))
+        dot = (q @ bin_quaternions.to(dtype).T).abs().clamp(0.0, 1.0)
+        logits = -2.0 * (torch.arccos(dot) / math.pi) ** 2 / variance
+        if mask is not None:
+            logits = logits.masked_fill(~mask.to(logits.device), float("-inf"))
+        return torch.softmax(logits, dim=-1)
 
 
 def weighted_quaternion_average(weights: Tensor, quaternions: Tensor) -> Tensor:
@@ -270,11 +275,15 @@ def weighted_quaternion_average(weights: Tensor, quaternions: Tensor) -> Tensor:
     >>> weighted_quaternion_average(torch.tensor([[0.4, 0.4, 0.2]]), q).tolist()
     [[0.0, 0.0, 0.0, 1.0]]
     """
-    quaternions = quaternions.to(weights.dtype)
-    scatter = torch.einsum("bm,mi,mj->bij", weights, quaternions, quaternions)
-    # eigh sorts eigenvalues ascending: the last column is the top eigenvector.
-    _, vectors = torch.linalg.eigh(scatter)
-    return canonicalize_quaternion(normalize_quaternion(vectors[..., -1]))
+    # float32 or wider and outside autocast: eigh has no half-precision kernels.
+    dtype = torch.promote_types(weights.dtype, torch.float32)
+    with torch.autocast(device_type=weights.device.type, enabled=False):
+        weights = weights.to(dtype)
+        quaternions = quaternions.to(dtype)
+        scatter = torch.einsum("bm,mi,mj->bij", weights, quaternions, quaternions)
+        # eigh sorts eigenvalues ascending: the last column is the top eigenvector.
+        _, vectors = torch.linalg.eigh(scatter)
+        return canonicalize_quaternion(normalize_quaternion(vectors[..., -1]))
 
 
 @functools.lru_cache(maxsize=8)
