@@ -33,5 +33,7 @@ model:
   gradient_clip_val: 5.0
 data:
   data_dir: null           # null: a synthetic Soyuz set in the cache folder ($PEPSO_CACHE)
+  synthetic_n: 5000        # URSO's soyuz_easy size; split 80/10/10
+  synthetic_max_angle_deg: null   # attitudes over all of SO(3), as URSO
   batch_size: 4
   augment: true

@@ -43,7 +43,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     module, function, _ = _COMMANDS[name]
     forwarded = [name, *rest] if name in _PASS_NAME else rest
-    return int(getattr(importlib.import_module(module), function)(forwarded) or 0)
+    from pepso_lightning.data.formats import DatasetFormatError
+
+    try:
+        return int(getattr(importlib.import_module(module), function)(forwarded) or 0)
+    except DatasetFormatError as error:  # bad input, not a bug: the message says which file and what
+        print(f"pepso {name}: error: {error}", file=sys.stderr)
+        return 2
 
 
 def lightning_main(argv: Sequence[str] | None = None) -> int:

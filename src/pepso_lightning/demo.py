@@ -175,7 +175,7 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
     rows = [("constant guess", baseline, None)] + [(r.name, r.test, r.fit_time_s) for r in runs]
     table = format_table(rows)
     plot_epochs(runs, out_dir / "errors_per_epoch.png")
-    history = out_dir / "pe-pso" / "pso_history.pt"
+    history = out_dir / "pe-pso" / "logs" / "pso_history.pt"
     if history.is_file():
         plot_slack(history, out_dir / "slack_trajectories.png")
     summary = {

@@ -80,7 +80,7 @@ def fit_and_test(
     tests the final weights and writes ``result.json`` into ``out_dir``.
 
     ``trainer_kwargs`` go to :class:`lightning.pytorch.Trainer`, except ``callbacks``, ``logger``
-    and ``default_root_dir``, which the run sets (a CSV logger writes ``out_dir/metrics.csv``).
+    and ``default_root_dir``, which the run sets (a CSV logger writes ``out_dir/logs/metrics.csv``, where the PSO history goes too).
     """
     trainer_kwargs = dict(trainer_kwargs or {})
     clash = [k for k in RESERVED_TRAINER_ARGS if trainer_kwargs.get(k) is not None]
@@ -95,7 +95,7 @@ def fit_and_test(
     recorder = EpochRecorder()
     trainer = pl.Trainer(
         callbacks=[*(callbacks or []), recorder],
-        logger=CSVLogger(save_dir=str(out), name="", version=""),
+        logger=CSVLogger(save_dir=str(out), name="", version="logs"),
         default_root_dir=str(out),
         **trainer_kwargs,
     )

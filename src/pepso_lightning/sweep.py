@@ -6,7 +6,7 @@
     pepso sweep experiment=table1                         # the paper's five Table 1 cases
     pepso sweep -m experiment=table1 hydra/launcher=joblib hydra.launcher.n_jobs=2
 
-Every run writes its own folder (Hydra's output dir) with ``config.yaml``, ``metrics.csv``,
+Every run writes its own folder (Hydra's output dir) with ``config.yaml``, ``logs/metrics.csv``,
 ``result.json`` and the PSO history. The defaults of each group are the constructor signatures of
 :class:`~pepso_lightning.pose.URSONet`, :class:`~pepso_lightning.data.SpacecraftDataModule`,
 :class:`~pepso_lightning.PSOSlackCallback` and :class:`lightning.pytorch.Trainer`, registered as

@@ -63,10 +63,23 @@ def test_wrong_type_is_named(capsys):
     assert "batch_size" in capsys.readouterr().err
 
 
-def test_missing_data_folder_is_named(tmp_path):
-    with pytest.raises(Exception, match="no_such_folder"):
-        cli.main(["fit", "-c", str(ROOT / "conf" / "soyuz_cpu.yaml"), "--trainer.fast_dev_run=true",
-                  f"--data.data_dir={tmp_path / 'no_such_folder'}"])
+def test_missing_data_folder_is_named(tmp_path, capsys):
+    code = cli.main(["fit", "-c", str(ROOT / "conf" / "soyuz_cpu.yaml"), "--trainer.fast_dev_run=true",
+                     f"--data.data_dir={tmp_path / 'no_such_folder'}"])
+    assert code == 2
+    assert f"{tmp_path / 'no_such_folder'}: not a directory; expected an URSO or SPEED dataset folder" in (
+        capsys.readouterr().err)
+
+
+def test_folder_in_neither_format_is_named(tmp_path, capsys):
+    (tmp_path / "notes").mkdir()
+    (tmp_path / "notes" / "readme.txt").write_text("not a dataset")
+    code = cli.main(["fit", "-c", str(ROOT / "conf" / "soyuz_cpu.yaml"), "--trainer.fast_dev_run=true",
+                     f"--data.data_dir={tmp_path / 'notes'}"])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "neither an URSO folder" in err and "gt.csv" in err
+    assert not (tmp_path / "lightning_logs").exists() or not any((tmp_path / "lightning_logs").rglob("*.ckpt"))
 
 
 @pytest.mark.slow

@@ -100,3 +100,17 @@ def test_table1_multirun_each_case_in_its_own_folder(tmp_path):
     assert names.count("conventional") == 1 and names.count("pe-pso") == 4
     omegas = sorted(OmegaConf.load(f / "config.yaml").pso.get("omega", -1) for f in folders)
     assert omegas == [-1, 0.1, 0.2, 0.3, 0.5]
+
+
+@pytest.mark.slow
+def test_omega_sweep_with_the_joblib_launcher(tmp_path):
+    env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
+    cmd = [sys.executable, "-m", "pepso_lightning.sweep", "-m", "pso.omega=0.5,0.3", "pso.omega_damp=0.5",
+           "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path / 'multi'}", *TINY,
+           "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "trainer.limit_test_batches=1",
+           "trainer.enable_progress_bar=false"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    omegas = sorted(OmegaConf.load(p).pso.omega for p in (tmp_path / "multi").glob("*/config.yaml"))
+    assert omegas == [0.3, 0.5]
+    assert all(json.loads(p.read_text())["monitor"] == "test/esa_score" for p in (tmp_path / "multi").glob("*/monitor.json"))
