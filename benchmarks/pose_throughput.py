@@ -1,9 +1,10 @@
 """Training throughput of the URSONet pose model and the round-trip error of its orientation coding.
 
 Throughput: images per second of full training steps (forward, losses, backward, gradient-norm
-clip at 5, SGD step) on random batches in the team format, after warm-up steps; the median and
-spread over repeats are printed. On a shared machine the numbers are noisy: compare runs taken
-one after the other, not across days.
+clip at 5, SGD step) on a fixed random batch in the team format, after warm-up steps; the
+median and spread over repeats are printed. The repeats of the configurations run round-robin,
+so that load from other processes hits them alike; on a shared machine the absolute numbers
+are still noisy (the load average is printed).
 
 Round trip: uniform random rotations -> soft bin targets -> decoded quaternion; angle errors in
 degrees (computed in float64).
@@ -16,8 +17,10 @@ degrees (computed in float64).
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
+from typing import Callable
 
 import torch
 
@@ -25,27 +28,19 @@ from pepso_lightning.pose import URSONet
 from pepso_lightning.pose.orientation import OrientationBinCoder, quaternion_angle_deg, random_quaternions
 
 
-def training_images_per_second(
-    backbone: str,
-    width: int,
-    height: int,
-    batch: int,
-    steps: int,
-    warmup: int,
-    repeats: int,
-    num_bins: int,
-    orientation: str = "soft_classification",
-) -> list[float]:
+def make_training_step(
+    backbone: str, width: int, height: int, batch: int, num_bins: int, orientation: str = "soft_classification"
+) -> Callable[[], None]:
+    """One full training step on a fixed random batch (forward, losses, backward, clip 5, SGD)."""
     torch.manual_seed(0)
     model = URSONet(backbone=backbone, image_size=(width, height), num_bins=num_bins, orientation=orientation)
     model.train()
     optimizer = model.configure_optimizers()
     generator = torch.Generator().manual_seed(0)
-    q = random_quaternions(batch, generator=generator)
     data = {
         "image": torch.rand(batch, 3, height, width, generator=generator),
         "position": torch.cat((torch.randn(batch, 2, generator=generator), torch.full((batch, 1), 10.0)), dim=1),
-        "quaternion": q,
+        "quaternion": random_quaternions(batch, generator=generator),
         "pso_slack": torch.empty(batch).uniform_(-20, 20, generator=generator),
     }
 
@@ -56,14 +51,23 @@ def training_images_per_second(
         torch.nn.utils.clip_grad_norm_(model.parameters(), 5.0)
         optimizer.step()
 
-    for _ in range(warmup):
-        step()
-    rates = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        for _ in range(steps):
+    return step
+
+
+def interleaved_images_per_second(
+    steps_by_name: dict[str, Callable[[], None]], batch: int, steps: int, warmup: int, repeats: int
+) -> dict[str, list[float]]:
+    """Images/s per configuration; repeats go round-robin so every configuration sees the same load."""
+    for step in steps_by_name.values():
+        for _ in range(warmup):
             step()
-        rates.append(steps * batch / (time.perf_counter() - start))
+    rates: dict[str, list[float]] = {name: [] for name in steps_by_name}
+    for _ in range(repeats):
+        for name, step in steps_by_name.items():
+            start = time.perf_counter()
+            for _ in range(steps):
+                step()
+            rates[name].append(steps * batch / (time.perf_counter() - start))
     return rates
 
 
@@ -115,16 +119,21 @@ def main() -> None:
         sizes = sizes * len(backbones)
     if len(sizes) != len(backbones):
         parser.error(f"give one --size per --backbone ({len(backbones)} backbones, {len(sizes)} sizes)")
-    for backbone, (width, height) in zip(backbones, sizes):
-        rates = training_images_per_second(
-            backbone, width, height, args.batch, args.steps, args.warmup, args.repeats, args.num_bins,
-            args.orientation,
+    head = f"N={args.num_bins} bins" if args.orientation == "soft_classification" else "regression"
+    configurations = {
+        f"{backbone} {width}x{height} batch {args.batch} ({head})": make_training_step(
+            backbone, width, height, args.batch, args.num_bins, args.orientation
         )
-        head = f"N={args.num_bins} bins" if args.orientation == "soft_classification" else "regression"
+        for backbone, (width, height) in zip(backbones, sizes)
+    }
+    load_before = os.getloadavg()[0]
+    rates = interleaved_images_per_second(configurations, args.batch, args.steps, args.warmup, args.repeats)
+    for name, values in rates.items():
         print(
-            f"train {backbone:18s} {width}x{height} batch {args.batch} ({head}): median {statistics.median(rates):6.1f} img/s "
-            f"(min {min(rates):.1f}, max {max(rates):.1f}; {args.repeats} repeats x {args.steps} steps)"
+            f"train {name}: median {statistics.median(values):6.1f} img/s "
+            f"(min {min(values):.1f}, max {max(values):.1f}; {args.repeats} interleaved repeats x {args.steps} steps)"
         )
+    print(f"load average (1 min) before {load_before:.2f}, after {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":

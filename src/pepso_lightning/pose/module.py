@@ -195,7 +195,7 @@ class URSONet(pl.LightningModule):
     def predict_pose(self, image: Tensor, slack: Tensor | None = None) -> dict[str, Tensor]:
         """``{"position": [B, 3], "quaternion": [B, 4]}`` of ``[0, 1]`` images."""
         position, orientation = self(image, slack)
-        return {"position": position, "quaternion": self.decode_orientation(orientation)}
+        return {"position": position.float(), "quaternion": self.decode_orientation(orientation)}
 
     # ------------------------------------------------------------------------- slack
     def batch_slack(self, batch: Mapping[str, Any], stage: str) -> Tensor | None:
