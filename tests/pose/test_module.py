@@ -279,3 +279,13 @@ def test_losses_and_decoding_under_bf16_autocast(batch_factory, orientation):
     assert quaternion.dtype == torch.float32
     assert torch.allclose(quaternion.norm(dim=1), torch.ones(4), atol=1e-5)
     assert torch.allclose(losses["loss"], reference["loss"], rtol=0.05)
+
+
+def test_cosine_scheduler_follows_max_epochs(batch_factory):
+    model = _model(lr_scheduler="cosine", lr=0.1)
+    model.train()
+    trainer = _trainer(max_steps=-1, max_epochs=2)
+    trainer.fit(model, DataLoader([batch_factory()], batch_size=None))
+    scheduler = trainer.lr_scheduler_configs[0].scheduler
+    assert isinstance(scheduler, torch.optim.lr_scheduler.CosineAnnealingLR) and scheduler.T_max == 2
+    assert trainer.optimizers[0].param_groups[0]["lr"] == pytest.approx(0.0, abs=1e-12)  # end of the cosine
