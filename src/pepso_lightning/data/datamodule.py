@@ -12,6 +12,7 @@ from torch.utils.data import DataLoader
 from .augment import URSONetAugment
 from .dataset import CACHE_MODES, SeededEpochSampler, SpacecraftPoseDataset
 from .formats import SPLITS, DatasetFormatError, DatasetIndex, PoseSample, open_dataset
+from .loader import ResumableDataLoader
 
 SPLIT_MODES = ("auto", "files", "random")
 
@@ -92,6 +93,11 @@ class SpacecraftDataModule(pl.LightningDataModule):
         image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         synthetic_size = None if synthetic_size is None else (int(synthetic_size[0]), int(synthetic_size[1]))
         split_fractions = fr
+        # Paths as str: checkpoints keep these hparams, and `fit(ckpt_path=...)` loads with
+        # weights_only=True, which refuses pathlib objects (a resume would fail to load).
+        data_dir = None if data_dir is None else str(data_dir)
+        cache_dir = None if cache_dir is None else str(cache_dir)
+        synthetic_root = None if synthetic_root is None else str(synthetic_root)
         self.save_hyperparameters()
         self.data_dir = None if data_dir is None else Path(data_dir)
         size = synthetic_size if synthetic_size is not None else (image_size or (320, 240))
@@ -196,7 +202,8 @@ class SpacecraftDataModule(pl.LightningDataModule):
 
     def _loader(self, split: str, train: bool) -> DataLoader:
         ds = self.dataset(split)
-        return DataLoader(
+        # The training loader is resumable mid-epoch: Lightning saves and restores its position.
+        return (ResumableDataLoader if train else DataLoader)(
             ds, batch_size=self.batch_size,
             sampler=SeededEpochSampler(len(ds), seed=self.seed, shuffle=train),
             num_workers=self.num_workers, pin_memory=self.pin_memory,

@@ -165,9 +165,17 @@ class SeededEpochSampler(Sampler):
             raise ValueError(f"num_samples={num_samples}: expected >= 1")
         self.num_samples, self.seed, self.shuffle = int(num_samples), int(seed), bool(shuffle)
         self.epoch = 0
+        self._skip = 0
 
     def set_epoch(self, epoch: int) -> None:
         self.epoch = int(epoch)
+
+    def skip_next(self, count: int) -> None:
+        """The next pass leaves out its first ``count`` keys (same epoch, same order otherwise): how
+        :class:`~pepso_lightning.data.loader.ResumableDataLoader` resumes mid-epoch without loading them."""
+        if not 0 <= int(count) <= self.num_samples:
+            raise ValueError(f"count={count!r}: expected 0 <= count <= {self.num_samples}")
+        self._skip = int(count)
 
     def __len__(self) -> int:
         return self.num_samples
@@ -178,4 +186,5 @@ class SeededEpochSampler(Sampler):
         order = torch.randperm(self.num_samples, generator=g) if self.shuffle else torch.arange(self.num_samples)
         seeds = torch.randint(0, 2**62, (self.num_samples,), generator=g)
         self.epoch += 1
-        return iter(list(zip(order.tolist(), seeds.tolist())))
+        skip, self._skip = self._skip, 0
+        return iter(list(zip(order.tolist(), seeds.tolist()))[skip:])
