@@ -23,6 +23,7 @@ from typing_extensions import override
 from pepso_lightning.pso import Swarm, SwarmConfig
 
 _STATE_VERSION = 1
+NONFINITE_POLICIES = ("continue", "raise")
 
 
 class PSOSlackCallback(Callback):
@@ -58,6 +59,11 @@ class PSOSlackCallback(Callback):
             particle's position and fitness (for the paper's Figure 5); ``None`` writes nothing.
         log_slack_stats: log the mean and standard deviation of each slack element over the
             particles at every epoch end (the paper's Table 4).
+        on_nonfinite: what a NaN or infinite fitness does. ``"continue"`` (default): the particle is
+            scored as unimproved (never a best), the value is counted (``pso/nonfinite_fitness``) and
+            training goes on; a warning gives the epoch's count at its end. ``"raise"``: the step's
+            ``on_train_batch_end`` raises ``FloatingPointError`` (epoch, batch, particle, values)
+            before the swarm is touched; this reads the fitness on the host once per step.
 
     Raises:
         ValueError: if an argument is outside its allowed range.
@@ -82,6 +88,7 @@ class PSOSlackCallback(Callback):
         dimension: int | None = None,
         history_file: str | None = "pso_history.pt",
         log_slack_stats: bool = True,
+        on_nonfinite: str = "continue",
     ) -> None:
         super().__init__()
         self.config = SwarmConfig(
@@ -107,6 +114,9 @@ class PSOSlackCallback(Callback):
         self.dimension = dimension
         self.history_file = history_file
         self.log_slack_stats = log_slack_stats
+        if on_nonfinite not in NONFINITE_POLICIES:
+            raise ValueError(f"`on_nonfinite` must be one of {NONFINITE_POLICIES}, got {on_nonfinite!r}")
+        self.on_nonfinite = on_nonfinite
 
         self.swarm: Swarm | None = None
         self._restored: dict[str, Any] | None = None
@@ -150,7 +160,8 @@ class PSOSlackCallback(Callback):
             # ModelCheckpoint monitoring a validation metric) resumes here with that epoch unfinished.
             if self._epoch_in_progress is not None and self._epoch_in_progress != trainer.current_epoch:
                 self._finish_epoch(trainer, None)
-            self._ensure_size(trainer, self.swarm.dim)
+            # A reloaded loader (reload_dataloaders_every_n_epochs) may have another batch size too.
+            self._ensure_size(trainer, self.dimension or _loader_batch_size(trainer.train_dataloader) or self.swarm.dim)
             self._nonfinite_at_epoch_start = self.swarm.nonfinite_count.clone()
 
     def _num_particles(self, trainer: pl.Trainer) -> int:
@@ -243,6 +254,14 @@ class PSOSlackCallback(Callback):
         if fitness is None:
             return
         particle = batch_idx * trainer.world_size + trainer.global_rank
+        if self.on_nonfinite == "raise" and not bool(torch.isfinite(fitness)):
+            values = {k: outputs[k] for k in self.fitness_keys} if isinstance(outputs, Mapping) else outputs
+            raise FloatingPointError(
+                f"PSOSlackCallback: non-finite fitness {float(fitness)} at epoch {trainer.current_epoch}, batch "
+                f"{batch_idx} (particle {particle}); fitness_keys {list(self.fitness_keys)}: {values}. "
+                "Pass on_nonfinite='continue' to score it as unimproved and go on; Trainer(detect_anomaly=True) "
+                "finds where a NaN starts."
+            )
         self.swarm.tell(fitness, particle)
         assert self._epoch_fitness is not None
         self._epoch_fitness[particle] = fitness
@@ -307,6 +326,10 @@ class PSOSlackCallback(Callback):
         if pl_module is not None:
             pl_module.log_dict({k: v.float() for k, v in metrics.items()}, on_step=False, on_epoch=True,
                                sync_dist=False, rank_zero_only=False)
+        nonfinite = int(metrics["pso/nonfinite_fitness"])  # one host read per epoch
+        if nonfinite:
+            rank_zero_warn(f"PSOSlackCallback: {nonfinite} non-finite fitness value(s) in epoch {epoch} (all ranks); "
+                           "those particles were scored as unimproved (on_nonfinite='continue').")
         self._record_history(trainer, epoch)
         swarm.end_epoch()
         self._epoch_fitness = torch.full_like(self._epoch_fitness, float("nan"))
