@@ -114,3 +114,14 @@ def test_omega_sweep_with_the_joblib_launcher(tmp_path):
     omegas = sorted(OmegaConf.load(p).pso.omega for p in (tmp_path / "multi").glob("*/config.yaml"))
     assert omegas == [0.3, 0.5]
     assert all(json.loads(p.read_text())["monitor"] == "test/esa_score" for p in (tmp_path / "multi").glob("*/monitor.json"))
+
+
+def test_data_dir_reads_a_folder(tmp_path):
+    from pepso_lightning.data import render_dataset
+
+    folder = render_dataset(tmp_path / "soyuz", n=12, size=(64, 48), progress=False, workers=1)
+    cfg = compose("config", overrides=[f"data.data_dir={folder}", "trainer.fast_dev_run=true",
+                                       "model.image_size=[64,48]"])
+    sweep.run(cfg, out_dir=tmp_path / "run")
+    assert OmegaConf.load(tmp_path / "run" / "config.yaml").data.data_dir == str(folder)
+    assert not (tmp_path / "cache").exists()  # nothing synthetic was rendered

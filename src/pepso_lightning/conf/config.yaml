@@ -3,7 +3,7 @@
 # pepso_lightning.sweep); the files here only say what differs from them.
 defaults:
   - model: cpu
-  - data: synthetic
+  - data: default
   - pso: "on"
   - trainer: cpu
   - case: null
