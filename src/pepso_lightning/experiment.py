@@ -17,6 +17,9 @@ import lightning.pytorch as pl
 import torch
 from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.loggers import CSVLogger
+from lightning.pytorch.plugins.io import CheckpointIO
+
+from pepso_lightning.checkpoint import AtomicCheckpointIO
 
 # Trainer arguments that the run sets itself.
 RESERVED_TRAINER_ARGS = ("callbacks", "logger", "default_root_dir")
@@ -93,10 +96,15 @@ def fit_and_test(
     pl.seed_everything(seed, workers=True, verbose=False)
     model = make_model()
     recorder = EpochRecorder()
+    plugins = trainer_kwargs.pop("plugins", None)
+    plugins = [] if plugins is None else list(plugins) if isinstance(plugins, (list, tuple)) else [plugins]
+    if not any(isinstance(p, CheckpointIO) for p in plugins):
+        plugins.append(AtomicCheckpointIO())  # a kill during a checkpoint write leaves the previous one whole
     trainer = pl.Trainer(
         callbacks=[*(callbacks or []), recorder],
         logger=CSVLogger(save_dir=str(out), name="", version="logs"),
         default_root_dir=str(out),
+        plugins=plugins,
         **trainer_kwargs,
     )
     start = time.perf_counter()
