@@ -8,6 +8,7 @@ written every 3 steps and at each epoch end (after validation), both to ``last.c
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
 import signal
@@ -19,6 +20,14 @@ import pytest
 import torch
 
 SCRIPT = Path(__file__).with_name("train_run.py")
+
+
+def load_script():
+    """train_run.py as a module (its helpers; the tests folder is not on sys.path)."""
+    spec = importlib.util.spec_from_file_location("reliability_train_run", SCRIPT)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 # (kill point, global step of the last.ckpt the next run resumes from). With validation once per
 # epoch, Lightning writes the epoch-end checkpoint in on_train_epoch_end, after every other callback.
@@ -52,23 +61,6 @@ def steps(out: Path) -> dict[int, dict]:
     return records
 
 
-def assert_equal_tree(a, b, path="") -> None:
-    if isinstance(a, torch.Tensor):
-        assert isinstance(b, torch.Tensor) and a.shape == b.shape and a.dtype == b.dtype, path
-        assert torch.equal(a, b) or (a.is_floating_point() and torch.equal(a.isnan(), b.isnan())
-                                     and torch.equal(a.nan_to_num(), b.nan_to_num())), path
-    elif isinstance(a, dict):
-        assert set(a) == set(b), f"{path}: keys {sorted(map(str, a))} != {sorted(map(str, b))}"
-        for key in a:
-            assert_equal_tree(a[key], b[key], f"{path}/{key}")
-    elif isinstance(a, (list, tuple)):
-        assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b)):
-            assert_equal_tree(x, y, f"{path}[{i}]")
-    else:
-        assert a == b, f"{path}: {a!r} != {b!r}"
-
-
 @pytest.mark.slow
 def test_seven_sigkills_and_resumes_end_with_the_uninterrupted_run(tmp_path, tiny_dataset):
     reference, killed = tmp_path / "reference", tmp_path / "killed"
@@ -88,6 +80,7 @@ def test_seven_sigkills_and_resumes_end_with_the_uninterrupted_run(tmp_path, tin
     ref_steps, killed_steps = steps(reference), steps(killed)
     assert sorted(ref_steps) == list(range(15))
     assert killed_steps == ref_steps
+    assert_equal_tree = load_script().assert_equal_tree
     ref, got = (torch.load(p / "final.pt", weights_only=True) for p in (reference, killed))
     assert ref["global_step"] == got["global_step"] == 15
     assert_equal_tree(ref["model"], got["model"], "model")

@@ -2,7 +2,7 @@
 tiny synthetic set (CPU, deterministic), checkpointing every few steps and at every epoch end, and
 optionally killing itself with SIGKILL at a chosen point.
 
-    python train_run.py OUT DATA [--kill HOOK:N] [--resume] [--epochs 3] [--devices 1]
+    python train_run.py OUT DATA [--kill HOOK:N] [--resume | --from CKPT] [--epochs 3] [--devices 1] [--validate]
 
 HOOK (N is the trainer's global step, or the epoch for ``epoch_end``):
     batch_start  before training step N+1 (the batch is fetched, the swarm moved, no optimiser step)
@@ -13,7 +13,9 @@ HOOK (N is the trainer's global step, or the epoch for ``epoch_end``):
 
 Writes ``OUT/steps.jsonl`` (one line per training step: global step, epoch, batch index, sample ids,
 slack sum; appended by every run) and, when training completes, ``OUT/final.pt`` (model weights,
-optimiser state, PSO state). With ``--resume`` it continues from ``OUT/ckpt/last.ckpt``.
+optimiser state, PSO state), and each rank's swarm at every epoch end (``OUT/swarm_rank{r}_epoch{e}.pt``).
+With ``--resume`` it continues from ``OUT/ckpt/last.ckpt``; ``--validate`` saves each rank's validation
+metrics after fitting (``OUT/val_rank{r}.pt``).
 """
 
 from __future__ import annotations
@@ -78,6 +80,17 @@ class StepLog(Callback):
             os.close(fd)
 
 
+class DumpSwarm(Callback):
+    """Each rank saves its swarm at every epoch end (after the PSO callback's epoch end)."""
+
+    def __init__(self, pso: PSOSlackCallback, out: Path) -> None:
+        self.pso, self.out = pso, out
+
+    def on_train_epoch_end(self, trainer, pl_module):
+        path = self.out / f"swarm_rank{trainer.global_rank}_epoch{trainer.current_epoch}.pt"
+        torch.save(self.pso.swarm.state_dict(), path)
+
+
 class KillingCheckpointIO(AtomicCheckpointIO):
     """Writes half of ``last.ckpt``'s bytes at step ``at`` and dies (inside the atomic writer)."""
 
@@ -106,6 +119,23 @@ class KillingCheckpointIO(AtomicCheckpointIO):
             torch.save = real_save
 
 
+def assert_equal_tree(a, b, path="") -> None:
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and a.shape == b.shape and a.dtype == b.dtype, path
+        assert torch.equal(a, b) or (a.is_floating_point() and torch.equal(a.isnan(), b.isnan())
+                                     and torch.equal(a.nan_to_num(), b.nan_to_num())), path
+    elif isinstance(a, dict):
+        assert set(a) == set(b), f"{path}: keys {sorted(map(str, a))} != {sorted(map(str, b))}"
+        for key in a:
+            assert_equal_tree(a[key], b[key], f"{path}/{key}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), path
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_equal_tree(x, y, f"{path}[{i}]")
+    else:
+        assert a == b, f"{path}: {a!r} != {b!r}"
+
+
 def make_model() -> URSONet:
     return URSONet(backbone="mobilenet_v3_small", image_size=(64, 48), num_bins=6, head_width=32,
                    bottleneck_width=8, lr=0.01, log_train_metrics=False)
@@ -119,6 +149,8 @@ def main() -> None:
     parser.add_argument("--resume", action="store_true")
     parser.add_argument("--epochs", type=int, default=3)
     parser.add_argument("--devices", type=int, default=1)
+    parser.add_argument("--from", dest="from_ckpt", default=None, help="resume from this checkpoint")
+    parser.add_argument("--validate", action="store_true", help="validate after fitting, save the metrics")
     args = parser.parse_args()
     hook, at = (None, -1)
     if args.kill:
@@ -141,7 +173,7 @@ def main() -> None:
         logger=False, enable_progress_bar=False, enable_model_summary=False, default_root_dir=str(out),
         plugins=[KillingCheckpointIO(at if hook == "save" else None)],
         callbacks=[
-            pso, StepLog(out / "steps.jsonl"), Killer(hook, at),
+            pso, DumpSwarm(pso, out), StepLog(out / "steps.jsonl"), Killer(hook, at),
             # Both write last.ckpt (no "-v1" versions): it is always the newest checkpoint.
             ModelCheckpoint(dirpath=ckpt_dir, filename="{step}", every_n_train_steps=3, save_top_k=-1,
                             save_last=True, enable_version_counter=False),
@@ -149,7 +181,11 @@ def main() -> None:
                             save_last=True, enable_version_counter=False),
         ],
     )
-    trainer.fit(model, datamodule=data, ckpt_path=str(ckpt_dir / "last.ckpt") if args.resume else None)
+    ckpt_path = args.from_ckpt or (str(ckpt_dir / "last.ckpt") if args.resume else None)
+    trainer.fit(model, datamodule=data, ckpt_path=ckpt_path)
+    if args.validate:
+        (metrics,) = trainer.validate(model, datamodule=data, verbose=False)
+        torch.save({k: float(v) for k, v in metrics.items()}, out / f"val_rank{trainer.global_rank}.pt")
     if trainer.is_global_zero:
         torch.save({"model": model.state_dict(), "optimizer": trainer.optimizers[0].state_dict(),
                     "pso": pso.state_dict(), "global_step": trainer.global_step}, out / "final.pt")

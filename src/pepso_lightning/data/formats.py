@@ -332,13 +332,32 @@ def read_speed(root: str | Path) -> DatasetIndex:
     return DatasetIndex(root, "speed", k, size, samples, splits, _read_metadata(root))
 
 
+def _check_render_complete(index: DatasetIndex) -> DatasetIndex:
+    """A folder that says it was rendered (dataset.json) must hold the images and size it says."""
+    meta = index.metadata
+    if meta.get("generator") != "pepso_lightning.data.render":
+        return index
+    where = index.root / "dataset.json"
+    if meta.get("n") != len(index.samples):
+        raise DatasetFormatError(f"{where}: says n={meta.get('n')!r} rendered images but {index.root / 'gt.csv'} has "
+                                 f"{len(index.samples)} rows; an incomplete or altered render: render it again")
+    if list(meta.get("size", [])) != list(index.image_size):
+        raise DatasetFormatError(f"{where}: says size={meta.get('size')!r} but the camera is "
+                                 f"{index.image_size[0]}x{index.image_size[1]}; an altered render: render it again")
+    return index  # split files may be removed on purpose (a random split then)
+
+
 def open_dataset(root: str | Path, y_up: bool = True) -> DatasetIndex:
     """Read whichever format ``root`` holds (URSO if it has gt.csv, SPEED if it has label JSONs)."""
     root = Path(root)
     if not root.is_dir():
         raise DatasetFormatError(f"{root}: not a directory; expected an URSO or SPEED dataset folder")
+    if ".tmp-" in root.name or ".old-" in root.name:  # render_dataset's names before the final rename
+        raise DatasetFormatError(
+            f"{root}: a renderer's temporary folder (an unfinished or interrupted render, renamed to its final "
+            "name only when complete); use the finished folder or render again (pepso synth)")
     if (root / "gt.csv").exists() or any((root / f"{s}_poses_gt.csv").exists() for s in SPLITS):
-        return read_urso(root, y_up)
+        return _check_render_complete(read_urso(root, y_up))
     speed_files = [n for names in SPEED_SPLIT_FILES.values() for n in names]
     if any((root / n).exists() for n in speed_files):
         return read_speed(root)
