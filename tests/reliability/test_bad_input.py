@@ -302,3 +302,14 @@ def test_a_cached_synthetic_set_with_other_options_is_rendered_again(tmp_path):
     dm.setup("fit")
     assert (folder / "11_rgb.png").is_file() and json.loads((folder / "dataset.json").read_text()) == meta
     assert len(dm.index) == 12
+
+
+@pytest.mark.usefixtures("in_tmp")
+def test_pepso_sweep_names_the_bad_folder(tmp_path, capsys):
+    """`pepso sweep` (Hydra's main): Hydra reports the job's error with its traceback and exits 1."""
+    with pytest.raises(SystemExit) as info:
+        cli.main(["sweep", f"data.data_dir={tmp_path / 'nope'}", "model.image_size=[64,48]",
+                  f"hydra.run.dir={tmp_path / 'run'}"])
+    assert info.value.code == 1
+    assert f"{tmp_path / 'nope'}: not a directory; expected an URSO or SPEED dataset folder" in capsys.readouterr().err
+    assert_nothing_started(tmp_path / "run")
