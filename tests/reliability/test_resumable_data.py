@@ -59,6 +59,28 @@ def test_loader_state_resumes_the_epoch_after_the_served_batches(tiny_dataset, n
     assert_same_batches(epoch_batches(restored, epoch=2), epoch_batches(dm.train_dataloader(), epoch=2))
 
 
+def test_under_lightnings_distributed_sampler_wrapper_the_served_batches_are_dropped(tiny_dataset):
+    """Under DDP Lightning wraps our sampler (DistributedSamplerWrapper, one shard per rank): the loader
+    cannot skip through the sampler and loads and drops the served batches instead; same batches."""
+    from lightning.fabric.utilities.distributed import DistributedSamplerWrapper
+
+    train = datamodule(tiny_dataset).dataset("train")
+
+    def rank_loader(rank: int) -> ResumableDataLoader:
+        sampler = DistributedSamplerWrapper(SeededEpochSampler(len(train), seed=0), num_replicas=2, rank=rank,
+                                            shuffle=False)
+        return ResumableDataLoader(train, batch_size=2, sampler=sampler)
+
+    for rank in (0, 1):
+        full = epoch_batches(rank_loader(rank), epoch=1)
+        assert len(full) == 5  # 10 of the 20 samples per rank
+        loader = rank_loader(rank)
+        epoch_batches(loader, epoch=1, stop=3)
+        restored = rank_loader(rank)
+        restored.load_state_dict(loader.state_dict())
+        assert_same_batches(epoch_batches(restored, epoch=1), full[3:])
+
+
 def test_an_epoch_end_state_starts_the_next_epoch_from_its_first_batch(tiny_dataset):
     dm = datamodule(tiny_dataset)
     loader = dm.train_dataloader()
@@ -88,6 +110,10 @@ def test_a_datamodule_with_path_arguments_writes_checkpoints_that_load_with_weig
     dm = datamodule(Path(tiny_dataset), cache="disk", cache_dir=tmp_path / "cache")
     assert dm.hparams.data_dir == str(tiny_dataset) and dm.hparams.cache_dir == str(tmp_path / "cache")
     assert isinstance(dm.data_dir, Path)
+    # Lightning stores these as `datamodule_hyper_parameters`; fit(ckpt_path=...) loads with weights_only=True.
+    torch.save({"datamodule_hyper_parameters": dict(dm.hparams)}, tmp_path / "x.ckpt")
+    assert torch.load(tmp_path / "x.ckpt", weights_only=True)["datamodule_hyper_parameters"]["data_dir"] == str(
+        tiny_dataset)
 
 
 # ------------------------------------------------------------------------------ in-process runs
