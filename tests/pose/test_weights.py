@@ -99,3 +99,12 @@ def test_torchvision_weight_name_errors():
     with pytest.raises(ValueError, match="no torchvision weights"):
         resolve_torchvision_weights("IMAGENET1K_V1", "resnet18_half")
     assert resolve_torchvision_weights("IMAGENET1K_V2", "resnet50").url.endswith("resnet50-11ad3fa6.pth")
+
+
+def test_path_weights_are_stored_as_str_in_the_hyperparameters(tmp_path):
+    backbone, _ = build_backbone("resnet18_half")
+    path = tmp_path / "backbone.pt"
+    torch.save(backbone.state_dict(), path)
+    model = URSONet(backbone="resnet18_half", weights=path, image_size=(64, 48), num_bins=4, head_width=8)
+    # A pathlib.Path in the hyperparameters would make weights_only checkpoint loading refuse the file.
+    assert model.hparams.weights == str(path) and isinstance(model.hparams.weights, str)

@@ -145,6 +145,8 @@ class URSONet(pl.LightningModule):
             _check_positive("gradient_clip_val", gradient_clip_val, allow_zero=True)
         if not isinstance(slack_key, str) or not slack_key:
             raise ValueError(f"slack_key must be a non-empty str, got {slack_key!r}")
+        if weights is not None and not isinstance(weights, str):
+            weights = str(weights)  # a Path in the hparams would make checkpoints refuse weights_only loading
         self.save_hyperparameters()
 
         self.coder: OrientationBinCoder | None = None
