@@ -289,3 +289,12 @@ def test_cosine_scheduler_follows_max_epochs(batch_factory):
     scheduler = trainer.lr_scheduler_configs[0].scheduler
     assert isinstance(scheduler, torch.optim.lr_scheduler.CosineAnnealingLR) and scheduler.T_max == 2
     assert trainer.optimizers[0].param_groups[0]["lr"] == pytest.approx(0.0, abs=1e-12)  # end of the cosine
+
+
+def test_bn_momentum_overrides_the_backbone_default():
+    default = URSONet(backbone="mobilenet_v3_small", image_size=(64, 48), num_bins=4, head_width=8)
+    assert {m.momentum for m in default.net.batch_norm_modules()} == {0.01}  # torchvision's MobileNetV3
+    tuned = URSONet(backbone="mobilenet_v3_small", image_size=(64, 48), num_bins=4, head_width=8, bn_momentum=0.1)
+    assert {m.momentum for m in tuned.net.batch_norm_modules()} == {0.1}
+    with pytest.raises(ValueError, match="bn_momentum"):
+        URSONet(**{**SMALL, "bn_momentum": 0.0})

@@ -85,6 +85,9 @@ class URSONet(pl.LightningModule):
             ``gradient_clip_val`` takes precedence (clipping happens once either way).
         freeze_bn: keep the backbone's BatchNorm layers in eval mode and their affine
             parameters frozen.
+        bn_momentum: momentum of the backbone's BatchNorm running statistics; ``None`` keeps
+            torchvision's (0.1 for ResNets, 0.01 for MobileNetV3, whose eval-mode statistics
+            then lag far behind in runs of a few hundred steps).
         lr_scheduler: ``"none"``, ``"cosine"`` (per epoch over ``trainer.max_epochs``) or
             ``"step"`` (``lr_step_size`` epochs, factor ``lr_gamma``).
         speed_plus_thresholds: apply the SPEED+ zeroing in the logged ESA score.
@@ -119,6 +122,7 @@ class URSONet(pl.LightningModule):
         weight_decay: float = 1e-4,
         gradient_clip_val: float | None = 5.0,
         freeze_bn: bool = False,
+        bn_momentum: float | None = None,
         lr_scheduler: Literal["none", "cosine", "step"] = "none",
         lr_step_size: int = 30,
         lr_gamma: float = 0.1,
@@ -143,6 +147,8 @@ class URSONet(pl.LightningModule):
         _check_positive("orientation_weight", orientation_weight, allow_zero=True)
         if gradient_clip_val is not None:
             _check_positive("gradient_clip_val", gradient_clip_val, allow_zero=True)
+        if bn_momentum is not None and not 0.0 < bn_momentum <= 1.0:
+            raise ValueError(f"bn_momentum must be None or in (0, 1], got {bn_momentum!r}")
         if not isinstance(slack_key, str) or not slack_key:
             raise ValueError(f"slack_key must be a non-empty str, got {slack_key!r}")
         if weights is not None and not isinstance(weights, str):
@@ -166,6 +172,9 @@ class URSONet(pl.LightningModule):
             slack_scale=slack_scale,
         )
         self.loaded_weights = load_backbone_weights(self.net.backbone, weights, backbone)
+        if bn_momentum is not None:
+            for module in self.net.batch_norm_modules():
+                module.momentum = bn_momentum
         if freeze_bn:
             for module in self.net.batch_norm_modules():
                 for parameter in module.parameters():
