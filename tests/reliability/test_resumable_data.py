@@ -116,6 +116,16 @@ def test_a_datamodule_with_path_arguments_writes_checkpoints_that_load_with_weig
         tiny_dataset)
 
 
+def test_a_model_with_a_path_weights_argument_keeps_a_str_in_its_hparams(tmp_path):
+    backbone = tmp_path / "backbone.pt"
+    torch.save(URSONet(backbone="resnet18_half", image_size=(64, 48), num_bins=4, head_width=8).net.backbone
+               .state_dict(), backbone)
+    model = URSONet(backbone="resnet18_half", image_size=(64, 48), num_bins=4, head_width=8, weights=backbone)
+    assert model.hparams.weights == str(backbone)
+    torch.save({"hyper_parameters": dict(model.hparams)}, tmp_path / "x.ckpt")
+    assert torch.load(tmp_path / "x.ckpt", weights_only=True)["hyper_parameters"]["weights"] == str(backbone)
+
+
 # ------------------------------------------------------------------------------ in-process runs
 class Crash(Exception):
     pass
