@@ -15,7 +15,6 @@ import warnings
 from collections.abc import Iterator
 from typing import Any
 
-import torch
 from torch.utils.data import BatchSampler, DataLoader
 
 _STATE_VERSION = 1
@@ -35,8 +34,9 @@ class ResumableDataLoader(DataLoader):
     the skipped batches are never loaded; otherwise (e.g. Lightning's ``DistributedSamplerWrapper``
     under DDP) they are loaded and dropped, which costs time but gives the same batches.
 
+    >>> from torch.utils.data import Dataset
     >>> from pepso_lightning.data.dataset import SeededEpochSampler
-    >>> class Ids(torch.utils.data.Dataset):  # serves the sample index of an (index, seed) key
+    >>> class Ids(Dataset):  # serves the sample index of an (index, seed) key
     ...     def __len__(self): return 10
     ...     def __getitem__(self, key): return key[0]
     >>> loader = ResumableDataLoader(Ids(), batch_size=2, sampler=SeededEpochSampler(10, seed=1))
