@@ -1,0 +1,89 @@
+"""``pepso study``: the paper's protocol on synthetic Soyuz data, in one command.
+
+    pepso study --preset tiny --out runs/study-tiny            # seconds: a check
+    pepso study --preset cpu --out runs/study-cpu              # ~25-50 min on 2 cores
+    pepso study --preset paper --out runs/study-paper          # the paper's budget, on a GPU
+    pepso study --preset cpu --out runs/study-cpu --seeds 0 1 2 3 --jobs 2
+
+Re-running the same command resumes: finished runs (those with ``result.json``) are skipped, and
+the report is rebuilt from every run folder. ``--report-only`` only rebuilds the report.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+from pepso_lightning.study.presets import CASE_LABELS, PRESETS, get_preset
+
+__all__ = ["main", "run_study"]
+
+
+def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None = None, jobs: int | None = None,
+              cases: Sequence[str] | None = None, cache_dir: str | Path | None = None, report_only: bool = False,
+              command: str = "", log=print) -> Path:
+    """Runs (or resumes) the study of ``preset_name`` into ``out``; returns the report's path."""
+    from pepso_lightning.study.report import write_report
+    from pepso_lightning.study.runner import compose_run_config, plan_runs, run_all
+
+    preset = get_preset(preset_name)
+    changes: dict[str, object] = {}
+    if seeds is not None:
+        changes["seeds"] = tuple(int(s) for s in seeds)
+    if jobs is not None:
+        changes["jobs"] = int(jobs)
+    if cases is not None:
+        changes["cases"] = tuple(cases)
+    preset = preset.replace(**changes) if changes else preset
+    study = Path(out)
+    study.mkdir(parents=True, exist_ok=True)
+    runs = plan_runs(preset, study, cache_dir=cache_dir)
+    start = time.perf_counter()
+    log(f"study '{preset.name}': {len(runs)} runs into {study.resolve()} ({preset.jobs} worker process(es))")
+    times = {} if report_only else run_all(runs, study, jobs=preset.jobs, torch_threads=preset.torch_threads, log=log)
+    baseline = None
+    grid = next((s for s in runs if s.kind == "grid"), None)
+    if grid is not None:
+        from hydra.utils import instantiate
+
+        from pepso_lightning.demo import constant_guess
+
+        baseline = constant_guess(instantiate(compose_run_config(grid.overrides).data))
+    report = write_report(preset, runs, study, baseline=baseline, command=command,
+                          wall_time_s=None if report_only else time.perf_counter() - start, run_times=times)
+    log(f"report: {report}")
+    return report
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="pepso study", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu", help="which size (default: cpu)")
+    parser.add_argument("--out", type=Path, required=True, help="study folder (runs/, figures/, report.md)")
+    parser.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds of the case grid (default: preset's)")
+    parser.add_argument("--cases", nargs="+", choices=sorted(CASE_LABELS), default=None,
+                        help="Table 1 cases (must include c1; default: preset's)")
+    parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: preset's)")
+    parser.add_argument("--cache-dir", type=Path, default=None,
+                        help="where the synthetic sets are kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)")
+    parser.add_argument("--report-only", action="store_true", help="rebuild report.md from the run folders")
+    args = parser.parse_args(None if argv is None else list(argv))
+    if args.jobs is not None and args.jobs < 1:
+        parser.error(f"--jobs must be >= 1, got {args.jobs}")
+    if args.seeds is not None and len(set(args.seeds)) != len(args.seeds):
+        parser.error(f"--seeds must be distinct, got {args.seeds}")
+    if args.cases is not None and "c1" not in args.cases:
+        parser.error(f"--cases must include c1 (the conventional method, the control), got {args.cases}")
+    command = "pepso study " + " ".join(shlex.quote(a) for a in (argv if argv is not None else []))
+    try:
+        run_study(args.preset, args.out, seeds=args.seeds, jobs=args.jobs, cases=args.cases,
+                  cache_dir=args.cache_dir, report_only=args.report_only, command=command.strip())
+    except ValueError as error:
+        parser.error(str(error))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

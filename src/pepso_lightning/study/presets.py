@@ -1,0 +1,145 @@
+"""Study presets: which runs the study makes, and at what size.
+
+``tiny`` is for tests (seconds). ``cpu`` takes the demo's model settings (read from
+:class:`pepso_lightning.demo.DemoConfig` when the preset is built, so that tuning the demo tunes the
+study) and scales the budget to about 25-50 minutes on 2 cores; the arithmetic is in
+``docs/PERFORMANCE.md`` and :data:`CPU_BUDGET_NOTE`. ``paper`` is the paper's budget for a GPU.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+from dataclasses import dataclass
+
+__all__ = ["StudyPreset", "PRESETS", "get_preset", "CASE_LABELS", "CPU_BUDGET_NOTE"]
+
+# Table 1 of the paper.
+CASE_LABELS = {
+    "c1": "1: conventional",
+    "c2": "2: PE-PSO w=0.5, w_damp=0.5",
+    "c3": "3: PE-PSO w=0.3, w_damp=0.5",
+    "c4": "4: PE-PSO w=0.2, w_damp=0.5",
+    "c5": "5: PE-PSO w=0.1, w_damp=0.5",
+}
+
+CPU_BUDGET_NOTE = """\
+Measured (one torch thread, shared 2-core machine, demo model mobilenet_v3_small 128x96, batch 4):
+fit of 2 epochs x 40 batches + 2 validation passes over 120 images = 8.2 s, 1 epoch x 10 batches
++ 1 validation = 1.6 s -> about 0.083 s per training batch with its share of validation.
+cpu preset: 31 grid runs (5 cases x 3 seeds x 2 initialisations + 1 hard pretraining) of
+8 epochs x 100 batches (+ 8 x 30 validation batches ~ 80 batch-equivalents) = 31 x 880
+= 27,280 batches; K-fold 2 methods x 5 folds of 8 x 100 batches (+ 8 x 50 validation batches
+~ 140) = 10 x 940 = 9,400 batches; total ~36,700 x 0.083 s = ~3,050 worker-seconds; with
+2 worker processes ~1,520 s = ~25 min, plus ~3 s start-up per run (41 runs, ~1 min) and
+rendering (~1 min). On a loaded machine allow twice that: still under 60 min."""
+
+
+@dataclass(frozen=True)
+class StudyPreset:
+    """What the study runs. Overrides are Hydra override strings applied to every run.
+
+    The grid is ``cases x seeds x inits``; ``inits`` holds ``"user"`` (the backbone as
+    ``model.weights`` says: random, a torchvision weight name or a file) and ``"hard"`` (a
+    checkpoint trained with the conventional method on the hard variant, then fine-tuned on the
+    easy set by each case's run: the analogue of the paper's Soyuz_hard weights).
+    """
+
+    name: str
+    cases: tuple[str, ...] = ("c1", "c2", "c3", "c4", "c5")
+    seeds: tuple[int, ...] = (0, 1, 2)
+    inits: tuple[str, ...] = ("user", "hard")
+    n_images: int = 1200
+    epochs: int = 8
+    limit_train_batches: int | None = 100
+    pretrain_epochs: int = 8
+    kfold_cases: tuple[str, ...] = ("c1", "c3")
+    kfold_folds: int = 5
+    kfold_n_images: int = 1000
+    kfold_epochs: int = 8
+    kfold_seed: int = 0
+    base_overrides: tuple[str, ...] = ()
+    jobs: int = 2
+    torch_threads: int = 1
+    # Eq. 5: the fitness is the mean of total, position and orientation losses.
+    fitness_keys: tuple[str, ...] = ("loss", "loss_position", "loss_orientation")
+    notes: str = ""
+
+    def __post_init__(self) -> None:
+        unknown = [c for c in (*self.cases, *self.kfold_cases) if c not in CASE_LABELS]
+        if unknown:
+            raise ValueError(f"cases must be among {sorted(CASE_LABELS)}, got {unknown}")
+        if "c1" not in self.cases or "c1" not in self.kfold_cases:
+            raise ValueError("cases and kfold_cases must include the conventional method 'c1' (the control)")
+        bad = [i for i in self.inits if i not in ("user", "hard")]
+        if bad or not self.inits:
+            raise ValueError(f"inits must be a non-empty subset of ('user', 'hard'), got {self.inits}")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds must be distinct and non-empty, got {self.seeds}")
+        for name in ("n_images", "epochs", "pretrain_epochs", "kfold_n_images", "kfold_epochs", "jobs",
+                     "torch_threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        if self.kfold_folds < 2 and self.kfold_folds != 0:
+            raise ValueError(f"kfold_folds must be 0 (no K-fold study) or >= 2, got {self.kfold_folds}")
+
+    def replace(self, **changes: object) -> "StudyPreset":
+        return dataclasses.replace(self, **changes)
+
+
+def _demo_overrides() -> tuple[str, ...]:
+    """Hydra overrides that reproduce the demo's model and data (whatever DemoConfig holds now)."""
+    from pepso_lightning.demo import DemoConfig
+    from pepso_lightning.pose import URSONet
+
+    demo = DemoConfig()
+    model_args = set(inspect.signature(URSONet.__init__).parameters) - {"self"}
+    out = []
+    for f in dataclasses.fields(demo):
+        value = getattr(demo, f.name)
+        if f.name == "image_size":
+            out.append(f"model.image_size=[{value[0]},{value[1]}]")
+        elif f.name == "max_angle_deg":
+            out.append(f"data.synthetic_max_angle_deg={value}")
+        elif f.name == "batch_size":
+            out.append(f"data.batch_size={value}")
+        elif f.name in model_args:
+            out.append(f"model.{f.name}={'null' if value is None else value}")
+    return tuple(out)
+
+
+def _tiny() -> StudyPreset:
+    return StudyPreset(
+        name="tiny", cases=("c1", "c3"), seeds=(0, 1), n_images=40, epochs=2, limit_train_batches=3,
+        pretrain_epochs=1, kfold_folds=2, kfold_n_images=24, kfold_epochs=1, jobs=1,
+        base_overrides=("model.backbone=mobilenet_v3_small", "model.image_size=[64,48]", "model.num_bins=4",
+                        "model.head_width=32", "model.bottleneck_width=8", "trainer.limit_val_batches=2",
+                        "trainer.limit_test_batches=2"),
+        notes="for tests: seconds, meaningless numbers")
+
+
+def _cpu() -> StudyPreset:
+    return StudyPreset(name="cpu", base_overrides=_demo_overrides(), notes=CPU_BUDGET_NOTE)
+
+
+def _paper() -> StudyPreset:
+    # Table 1 cases over 3 seeds (the paper: one run each), ResNet-50 at 640x480, 100 epochs of
+    # 1000 batches of 4, 5000 images (split 80/10/10 by the renderer; the paper 4000/500/500),
+    # K = 10 over 1000 samples for 30 epochs. model.weights=IMAGENET1K_V2 stands in for COCO.
+    return StudyPreset(
+        name="paper", n_images=5000, epochs=100, limit_train_batches=1000, pretrain_epochs=100,
+        kfold_folds=10, kfold_n_images=1000, kfold_epochs=30, jobs=1, torch_threads=4,
+        base_overrides=("model=resnet50", "trainer=gpu", "model.weights=IMAGENET1K_V2",
+                        "data.num_workers=4"),
+        notes="the paper's budget; needs a GPU (trainer=gpu, 16-mixed)")
+
+
+PRESETS = {"tiny": _tiny, "cpu": _cpu, "paper": _paper}
+
+
+def get_preset(name: str) -> StudyPreset:
+    """The named preset (``tiny``, ``cpu`` or ``paper``), built now."""
+    if name not in PRESETS:
+        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
+    return PRESETS[name]()
+

@@ -1,0 +1,304 @@
+"""Aggregates a study's run folders into tables, paired statistics, figures and ``report.md``.
+
+Everything is read back from the folders (``runs/<id>/result.json``, ``batch_losses.json``,
+``logs/pso_history.pt``), so a report can be rebuilt from a finished or partly finished study.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import statistics
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from pepso_lightning.study.presets import CASE_LABELS, StudyPreset
+from pepso_lightning.study.runner import RunSpec
+from pepso_lightning.study.stats import paired_summary
+
+__all__ = ["load_results", "summarise", "write_report", "TRAIN_KEYS", "TEST_KEYS", "KFOLD_KEYS"]
+
+# Tables 2-3: means over the epochs of the training losses (the paper's Error_total = position +
+# orientation terms of the loss) and of the training errors in metres / degrees.
+TRAIN_KEYS = [("train/loss", "total loss"), ("train/loss_position", "position loss"),
+              ("train/loss_orientation", "orientation loss"), ("train/position_error_m", "position error (m)"),
+              ("train/orientation_error_deg", "orientation error (deg)")]
+TEST_KEYS = [("test/position_error_m", "position error (m)"), ("test/orientation_error_deg", "orientation error (deg)"),
+             ("test/esa_score", "ESA score")]
+# Tables 7-9: the held-out fold's errors after the last epoch ("total" = ESA score here).
+KFOLD_KEYS = [("val/position_error_m", "position error (m)"), ("val/orientation_error_deg", "orientation error (deg)"),
+              ("val/esa_score", "ESA score (total)")]
+INIT_LABELS = {"user": "backbone as given by model.weights", "hard": "hard-pretrained checkpoint"}
+
+
+def load_results(runs: Sequence[RunSpec], study_dir: str | Path) -> dict[str, dict[str, Any]]:
+    """``{run_id: result.json contents}`` of the finished runs."""
+    out = {}
+    for spec in runs:
+        path = Path(study_dir) / "runs" / spec.run_id / "result.json"
+        if path.is_file():
+            out[spec.run_id] = json.loads(path.read_text())
+    return out
+
+
+def _num(value: Any) -> float:
+    return math.nan if value is None else float(value)
+
+
+def _epoch_mean(result: dict[str, Any], key: str) -> float:
+    values = [_num(r[key]) for r in result["epochs"] if key in r]
+    return sum(values) / len(values) if values else math.nan
+
+
+def _last(result: dict[str, Any], key: str) -> float:
+    for record in reversed(result["epochs"]):
+        if key in record:
+            return _num(record[key])
+    return math.nan
+
+
+def summarise(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Per-run values, per-case means/SDs and paired comparisons against ``c1``."""
+    grid = [s for s in runs if s.kind == "grid" and s.run_id in results]
+    kfold = [s for s in runs if s.kind == "kfold" and s.run_id in results]
+    summary: dict[str, Any] = {"grid": {}, "kfold": {}, "paired": [], "missing": [s.run_id for s in runs
+                                                                         if s.run_id not in results]}
+    for init in preset.inits:
+        per_case: dict[str, dict[int, dict[str, float]]] = {}
+        for spec in grid:
+            if spec.init != init:
+                continue
+            res = results[spec.run_id]
+            values = {k: _epoch_mean(res, k) for k, _ in TRAIN_KEYS}
+            values.update({k: _num(res["test"].get(k)) for k, _ in TEST_KEYS})
+            values["fit_time_s"] = _num(res["fit_time_s"])
+            per_case.setdefault(spec.case, {})[spec.seed] = values
+        summary["grid"][init] = per_case
+        control = per_case.get("c1", {})
+        for case, by_seed in per_case.items():
+            if case == "c1":
+                continue
+            seeds = sorted(set(control) & set(by_seed))
+            if not seeds:
+                continue
+            for key, label in TEST_KEYS + TRAIN_KEYS[:3]:
+                s = paired_summary([control[x][key] for x in seeds], [by_seed[x][key] for x in seeds])
+                summary["paired"].append({"study": f"{init} init", "case": case, "metric": key, "label": label,
+                                          "paired_by": "seed", **s.as_dict()})
+    per_case_fold: dict[str, dict[int, dict[str, float]]] = {}
+    for spec in kfold:
+        assert spec.fold is not None
+        per_case_fold.setdefault(spec.case, {})[spec.fold] = {k: _last(results[spec.run_id], k) for k, _ in KFOLD_KEYS}
+    summary["kfold"] = per_case_fold
+    control = per_case_fold.get("c1", {})
+    for case, by_fold in per_case_fold.items():
+        folds = sorted(set(control) & set(by_fold))
+        if case == "c1" or not folds:
+            continue
+        for key, label in KFOLD_KEYS:
+            s = paired_summary([control[f][key] for f in folds], [by_fold[f][key] for f in folds])
+            summary["paired"].append({"study": "K-fold", "case": case, "metric": key, "label": label,
+                                      "paired_by": "fold", **s.as_dict()})
+    return summary
+
+
+def _fmt(value: float, digits: int = 4) -> str:
+    return "-" if value is None or (isinstance(value, float) and math.isnan(value)) else f"{value:.{digits}g}"
+
+
+def _mean_sd(values: list[float]) -> tuple[float, float]:
+    values = [v for v in values if not math.isnan(v)]
+    if not values:
+        return math.nan, math.nan
+    return statistics.fmean(values), statistics.stdev(values) if len(values) > 1 else math.nan
+
+
+def _case_table(per_case: dict[str, dict[int, dict[str, float]]], keys: list[tuple[str, str]], time: bool) -> str:
+    head = "| case | " + " | ".join(f"{label} | change" for _, label in keys) + (" | fit time (s) |" if time else " |")
+    lines = [head, "| --- |" + " ---: | ---: |" * len(keys) + (" ---: |" if time else "")]
+    control = {k: _mean_sd([v[k] for v in per_case.get("c1", {}).values()])[0] for k, _ in keys}
+    for case in sorted(per_case):
+        rows = list(per_case[case].values())
+        cells = []
+        for key, _ in keys:
+            mean, sd = _mean_sd([r[key] for r in rows])
+            change = "-" if case == "c1" or not control[key] else f"{100 * (mean - control[key]) / control[key]:+.1f}%"
+            cells.append(f"{_fmt(mean)} ± {_fmt(sd, 2)} | {change}")
+        cell_time = f" | {_fmt(_mean_sd([r['fit_time_s'] for r in rows])[0], 3)}" if time else ""
+        lines.append(f"| {CASE_LABELS[case]} (n={len(rows)}) | " + " | ".join(cells) + cell_time + " |")
+    return "\n".join(lines)
+
+
+def _kfold_table(per_case_fold: dict[str, dict[int, dict[str, float]]], key: str) -> str:
+    cases = sorted(per_case_fold)
+    folds = sorted({f for v in per_case_fold.values() for f in v})
+    lines = ["| fold | " + " | ".join(CASE_LABELS[c] for c in cases) + " | change |",
+             "| ---: |" + " ---: |" * (len(cases) + 1)]
+    for f in folds + ["mean"]:
+        if f == "mean":
+            vals = [_mean_sd([per_case_fold[c][g][key] for g in per_case_fold[c]])[0] for c in cases]
+        else:
+            vals = [per_case_fold[c].get(f, {}).get(key, math.nan) for c in cases]
+        change = f"{100 * (vals[-1] - vals[0]) / vals[0]:+.1f}%" if len(vals) > 1 and vals[0] else "-"
+        lines.append(f"| {f if f == 'mean' else f + 1} | " + " | ".join(_fmt(v) for v in vals) + f" | {change} |")
+    return "\n".join(lines)
+
+
+def _paired_table(rows: list[dict[str, Any]]) -> str:
+    lines = ["| comparison | metric | pairs | conventional | PE-PSO | difference (PE-PSO - conv.) | 95% CI | "
+             "relative | sign-flip p |", "| --- | --- | ---: | ---: | ---: | ---: | --- | ---: | ---: |"]
+    for r in rows:
+        lines.append(f"| {r['study']}, {CASE_LABELS[r['case']]} | {r['label']} | {r['n']} | {_fmt(r['mean_control'])} | "
+                     f"{_fmt(r['mean_treatment'])} | {_fmt(r['mean_difference'])} | "
+                     f"[{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}] | {100 * r['relative_change']:+.1f}% | "
+                     f"{r['p_value']:.3g} |")
+    return "\n".join(lines)
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_first_epoch(runs: Sequence[RunSpec], study_dir: Path, path: Path, init: str, seed: int) -> bool:
+    """Figure 3: per-batch training losses of the first epoch, one line per case."""
+    plt = _plt()
+    from matplotlib.ticker import MaxNLocator
+
+    keys = [("loss", "total loss"), ("loss_position", "position loss"), ("loss_orientation", "orientation loss")]
+    fig, axes = plt.subplots(1, 3, figsize=(12.6, 3.4))
+    drawn = False
+    for spec in runs:
+        if spec.kind != "grid" or spec.init != init or spec.seed != seed:
+            continue
+        file = study_dir / "runs" / spec.run_id / "batch_losses.json"
+        if not file.is_file():
+            continue
+        records = [r for r in json.loads(file.read_text())["records"] if r["epoch"] == 0]
+        for ax, (key, _) in zip(axes, keys):
+            ax.plot([r["batch"] for r in records], [r[key] for r in records], lw=1, label=CASE_LABELS[spec.case])
+        drawn = True
+    for ax, (_, label) in zip(axes, keys):
+        ax.set_xlabel("batch (first epoch)")
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+        ax.set_title(label, fontsize=10)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"first-epoch training losses per batch ({INIT_LABELS[init]}, seed {seed})", fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return drawn
+
+
+def plot_epochs(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str, dict[str, Any]], path: Path) -> None:
+    """Figure 4: training losses per epoch per case (mean over seeds), one row per initialisation."""
+    plt = _plt()
+    from matplotlib.ticker import MaxNLocator
+
+    keys = TRAIN_KEYS[:3]
+    fig, axes = plt.subplots(len(preset.inits), 3, figsize=(12.6, 3.2 * len(preset.inits)), squeeze=False)
+    for row, init in enumerate(preset.inits):
+        for case in preset.cases:
+            specs = [s for s in runs if s.kind == "grid" and s.init == init and s.case == case and s.run_id in results]
+            for col, (key, label) in enumerate(keys):
+                per_epoch: dict[float, list[float]] = {}
+                for s in specs:
+                    for r in results[s.run_id]["epochs"]:
+                        if key in r and r[key] is not None:
+                            per_epoch.setdefault(r["epoch"] + 1, []).append(float(r[key]))
+                if per_epoch:
+                    xs = sorted(per_epoch)
+                    axes[row][col].plot(xs, [statistics.fmean(per_epoch[x]) for x in xs], marker="o", ms=3,
+                                        label=CASE_LABELS[case])
+        for col, (_, label) in enumerate(keys):
+            ax = axes[row][col]
+            ax.set_title(f"{label}, {INIT_LABELS[init]}", fontsize=9)
+            ax.set_xlabel("epoch")
+            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+            ax.grid(alpha=0.3)
+        axes[row][0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | Path, *,
+                 baseline: dict[str, float] | None = None, command: str = "", wall_time_s: float | None = None,
+                 run_times: dict[str, float] | None = None) -> Path:
+    """Writes ``summary.json``, the figures and ``report.md`` into ``study_dir``; returns the report path."""
+    from pepso_lightning.demo import plot_slack
+    from pepso_lightning.experiment import write_json_atomic
+
+    study = Path(study_dir)
+    results = load_results(runs, study)
+    summary = summarise(preset, runs, results)
+    figures = study / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    parts = [f"# PE-PSO study, preset `{preset.name}`", ""]
+    if command:
+        parts += [f"Command: `{command}`", ""]
+    parts += [f"Runs finished: {len(results)} of {len(runs)}"
+              + (f"; missing: {', '.join(summary['missing'])}" if summary["missing"] else "") + ".",
+              f"Seeds: {', '.join(map(str, preset.seeds))}; {preset.epochs} epochs x "
+              f"{preset.limit_train_batches or 'all'} batches; {preset.n_images} synthetic easy images "
+              f"(hard pretraining: {preset.pretrain_epochs} epochs on the hard variant).",
+              f"Overrides of every run: `{' '.join(preset.base_overrides) or '(none)'}`.", ""]
+    if wall_time_s is not None:
+        parts += [f"Wall time of this invocation: {wall_time_s:.0f} s"
+                  + (f" ({len(run_times)} runs made, {sum(run_times.values()):.0f} run-seconds)" if run_times else "")
+                  + ".", ""]
+    parts += ["Each case's value is the mean ± standard deviation over seeds; *change* is relative to case 1. "
+              "Paired statistics: PE-PSO minus conventional per seed (or fold), mean difference, 95% t interval, "
+              "two-sided sign-flip permutation p-value (exact; the smallest possible value with n pairs is "
+              "2/2^n). Negative differences mean lower error for PE-PSO.", ""]
+    table_no = {"user": (2, 5), "hard": (3, 6)}
+    for init in preset.inits:
+        per_case = summary["grid"].get(init, {})
+        if not per_case:
+            continue
+        train_no, test_no = table_no[init]
+        parts += [f"## Table {train_no} analogue: training, means over epochs; {INIT_LABELS[init]}", "",
+                  _case_table(per_case, TRAIN_KEYS, time=True), "",
+                  f"## Table {test_no} analogue: test set; {INIT_LABELS[init]}", "",
+                  _case_table(per_case, TEST_KEYS, time=False), ""]
+    if baseline:
+        parts += ["Constant guess (mean training position and attitude) on the same test set: position "
+                  f"{baseline['test/position_error_m']:.4g} m, orientation {baseline['test/orientation_error_deg']:.4g} "
+                  f"deg, ESA score {baseline['test/esa_score']:.4g}.", ""]
+    if summary["kfold"]:
+        parts += [f"## Tables 7-9 analogue: {preset.kfold_folds}-fold cross-validation over {preset.kfold_n_images} "
+                  f"images, {preset.kfold_epochs} epochs, held-out fold after the last epoch", ""]
+        for (key, label), no in zip(KFOLD_KEYS, (7, 8, 9)):
+            parts += [f"### Table {no} analogue: {label}", "", _kfold_table(summary["kfold"], key), ""]
+    if summary["paired"]:
+        parts += ["## Paired statistics: PE-PSO minus conventional", "", _paired_table(summary["paired"]), ""]
+    parts += ["## Figures", ""]
+    if preset.inits and preset.seeds:
+        init = preset.inits[0]
+        if plot_first_epoch(runs, study, figures / "fig3_first_epoch_losses.png", init, preset.seeds[0]):
+            parts += ["Figure 3 analogue, per-batch training losses in the first epoch "
+                      "(recorded by the study's `BatchLossRecorder`):", "",
+                      "![first-epoch losses](figures/fig3_first_epoch_losses.png)", ""]
+    plot_epochs(preset, runs, results, figures / "fig4_losses_per_epoch.png")
+    parts += ["Figure 4 analogue, training losses per epoch (mean over seeds):", "",
+              "![losses per epoch](figures/fig4_losses_per_epoch.png)", ""]
+    pso_case = "c3" if "c3" in preset.cases else next((c for c in preset.cases if c != "c1"), None)
+    if pso_case and preset.inits:
+        history = study / "runs" / f"{preset.inits[0]}/{pso_case}/seed{preset.seeds[0]}" / "logs" / "pso_history.pt"
+        if history.is_file():
+            plot_slack(history, figures / "fig5_slack.png")
+            parts += [f"Figure 5 analogue, slack values of particles at 25/50/75% of the batches "
+                      f"({CASE_LABELS[pso_case]}, seed {preset.seeds[0]}):", "", "![slack](figures/fig5_slack.png)", ""]
+    write_json_atomic(study / "summary.json", {"preset": preset.name, "summary": summary, "baseline": baseline,
+                                               "run_times_s": run_times or {}, "wall_time_s": wall_time_s})
+    report = study / "report.md"
+    tmp = report.with_suffix(".md.tmp")
+    tmp.write_text("\n".join(parts))
+    tmp.replace(report)
+    return report

@@ -1,0 +1,251 @@
+"""The study's runs: enumerated as Hydra override lists, composed from the package's Hydra configs
+(the same ones ``pepso sweep`` uses), executed one folder each, and skipped when already finished.
+
+A run is finished when its folder holds ``result.json`` (written atomically by
+:func:`pepso_lightning.experiment.fit_and_test` after the test); an unfinished folder from an
+interrupted study is removed and the run made again, so a study resumes where it stopped.
+Runs go to ``jobs`` worker processes (one torch thread each by default); the hard pretraining runs
+first, the runs that start from its checkpoint after it.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+
+from pepso_lightning.study.presets import StudyPreset
+
+__all__ = ["RunSpec", "plan_runs", "compose_run_config", "execute_run", "run_all", "BatchLossRecorder",
+           "PRETRAIN_ID", "PRETRAINED_NAME"]
+
+PRETRAIN_ID = "pretrain_hard"
+PRETRAINED_NAME = "hard_pretrained.ckpt"
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run: its folder (relative to the study's ``runs/``), what it is, its Hydra overrides."""
+
+    run_id: str
+    kind: str  # "pretrain" | "grid" | "kfold"
+    case: str
+    seed: int
+    init: str  # "user" | "hard"
+    fold: int | None
+    overrides: tuple[str, ...]
+
+    @property
+    def needs_pretrain(self) -> bool:
+        return self.init == "hard" and self.kind == "grid"
+
+
+def _quote(value: str) -> str:
+    escaped = value.replace("\\", "\\\\").replace("'", "\\'")
+    return f"'{escaped}'"
+
+
+def _budget(epochs: int, limit: int | None, checkpoint: bool) -> list[str]:
+    return [f"trainer.max_epochs={epochs}", f"trainer.limit_train_batches={'null' if limit is None else limit}",
+            "trainer.enable_progress_bar=false", "trainer.enable_model_summary=false",
+            f"trainer.enable_checkpointing={'true' if checkpoint else 'false'}", "trainer.log_every_n_steps=1"]
+
+
+def _case_overrides(case: str, preset: StudyPreset) -> list[str]:
+    out = [f"case={case}"]
+    if case != "c1":
+        out.append(f"pso.fitness_keys=[{','.join(preset.fitness_keys)}]")
+    return out
+
+
+def plan_runs(preset: StudyPreset, study_dir: str | os.PathLike[str], cache_dir: str | os.PathLike[str] | None = None
+              ) -> list[RunSpec]:
+    """Every run of the study, in execution order (pretraining first)."""
+    study = Path(study_dir).resolve()
+    base = list(preset.base_overrides)
+    if cache_dir is not None:
+        base.append(f"data.synthetic_root={_quote(str(Path(cache_dir).resolve()))}")
+    easy = [f"data.synthetic_n={preset.n_images}", "data.synthetic_variant=easy"]
+    runs: list[RunSpec] = []
+    if "hard" in preset.inits:
+        runs.append(RunSpec(PRETRAIN_ID, "pretrain", "c1", preset.seeds[0], "user", None, tuple(
+            base + [f"data.synthetic_n={preset.n_images}", "data.synthetic_variant=hard", "case=c1",
+                    f"seed={preset.seeds[0]}", "data.seed=${seed}"]
+            + _budget(preset.pretrain_epochs, preset.limit_train_batches, checkpoint=False))))
+    pretrained = study / "runs" / PRETRAIN_ID / PRETRAINED_NAME
+    for init in preset.inits:
+        for case in preset.cases:
+            for seed in preset.seeds:
+                weights = [f"model.weights={_quote(str(pretrained))}"] if init == "hard" else []
+                runs.append(RunSpec(f"{init}/{case}/seed{seed}", "grid", case, seed, init, None, tuple(
+                    base + easy + _case_overrides(case, preset) + weights + [f"seed={seed}", "data.seed=${seed}"]
+                    + _budget(preset.epochs, preset.limit_train_batches, checkpoint=False))))
+    for case in preset.kfold_cases if preset.kfold_folds else ():
+        for fold in range(preset.kfold_folds):
+            runs.append(RunSpec(f"kfold/{case}/fold{fold}", "kfold", case, preset.kfold_seed, "user", fold, tuple(
+                base + [f"data.synthetic_n={preset.kfold_n_images}", "data.synthetic_variant=easy",
+                        "data.split=random", "data.split_fractions=[0.9,0.1,0.0]",
+                        f"data.num_folds={preset.kfold_folds}", f"data.fold={fold}", "data.seed=0",
+                        f"seed={preset.kfold_seed}", "run_test=false"]
+                + _case_overrides(case, preset)
+                + _budget(preset.kfold_epochs, preset.limit_train_batches, checkpoint=False))))
+    return runs
+
+
+def compose_run_config(overrides: Sequence[str]) -> Any:
+    """The composed Hydra config of ``pepso sweep <overrides>`` (without launching Hydra)."""
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+
+    from pepso_lightning.sweep import CONFIG_MODULE, register_schemas
+
+    register_schemas()
+    if GlobalHydra.instance().is_initialized():
+        GlobalHydra.instance().clear()
+    with initialize_config_module(config_module=CONFIG_MODULE, version_base="1.3"):
+        return compose(config_name="config", overrides=list(overrides))
+
+
+class BatchLossRecorder(pl.Callback):
+    """Records the training losses of every batch of the first ``epochs`` epochs (Figure 3) and
+    writes them to ``path`` as JSON at the end of fit."""
+
+    def __init__(self, path: str | os.PathLike[str], epochs: int = 1,
+                 keys: Sequence[str] = ("loss", "loss_position", "loss_orientation")) -> None:
+        self.path, self.epochs, self.keys = Path(path), int(epochs), tuple(keys)
+        self.records: list[dict[str, float]] = []
+
+    def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any,
+                           batch_idx: int) -> None:
+        if trainer.current_epoch >= self.epochs or not isinstance(outputs, dict):
+            return
+        record = {"epoch": trainer.current_epoch, "batch": batch_idx}
+        for key in self.keys:
+            if key in outputs:
+                value = outputs[key]
+                # Lightning hands callbacks ``loss`` divided by accumulate_grad_batches.
+                scale = trainer.accumulate_grad_batches if key == "loss" else 1
+                record[key] = float(value.detach()) * scale
+        self.records.append(record)
+
+    def on_fit_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        from pepso_lightning.experiment import write_json_atomic
+
+        write_json_atomic(self.path, {"records": self.records})
+
+
+def execute_run(overrides: Sequence[str], out_dir: str | os.PathLike[str], torch_threads: int | None = 1,
+                pretrained_to: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+    """Composes and runs one config into ``out_dir`` (as :func:`pepso_lightning.sweep.run` does, plus
+    the per-batch loss record); ``pretrained_to`` copies the last checkpoint there. Returns the
+    result's dict."""
+    from hydra.utils import instantiate
+    from omegaconf import OmegaConf
+
+    from pepso_lightning.experiment import fit_and_test
+    from pepso_lightning.sweep import pso_enabled
+
+    if torch_threads:
+        torch.set_num_threads(int(torch_threads))
+    cfg = compose_run_config(overrides)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    (out / "overrides.json").write_text(json.dumps(list(overrides), indent=1) + "\n")
+    datamodule = instantiate(cfg.data)
+    callbacks: list[pl.Callback] = [instantiate(cfg.pso)] if pso_enabled(cfg) else []
+    callbacks.append(BatchLossRecorder(out / "batch_losses.json"))
+    trainer_kwargs = OmegaConf.to_container(cfg.trainer, resolve=True)
+    assert isinstance(trainer_kwargs, dict)
+    name = "pe-pso" if pso_enabled(cfg) else "conventional"
+    if pretrained_to is not None:
+        # result.json marks a finished run, so the checkpoint must be in place before it is written.
+        from lightning.pytorch.callbacks import Callback
+
+        class _CopyLast(Callback):
+            def on_fit_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+                tmp = Path(str(pretrained_to) + ".tmp")
+                trainer.save_checkpoint(tmp, weights_only=True)
+                os.replace(tmp, pretrained_to)
+
+        callbacks.append(_CopyLast())
+    result = fit_and_test(lambda: instantiate(cfg.model), datamodule, out_dir=out, seed=int(cfg.seed),
+                          callbacks=callbacks, trainer_kwargs=trainer_kwargs, name=name, test=bool(cfg.run_test))
+    return asdict(result)
+
+
+def _execute_spec(spec: RunSpec, study_dir: str, torch_threads: int) -> tuple[str, float]:
+    out = Path(study_dir) / "runs" / spec.run_id
+    start = time.perf_counter()
+    pretrained = out / PRETRAINED_NAME if spec.kind == "pretrain" else None
+    execute_run(spec.overrides, out, torch_threads=torch_threads, pretrained_to=pretrained)
+    return spec.run_id, time.perf_counter() - start
+
+
+def is_finished(spec: RunSpec, study_dir: str | os.PathLike[str]) -> bool:
+    out = Path(study_dir) / "runs" / spec.run_id
+    done = (out / "result.json").is_file()
+    if spec.kind == "pretrain":
+        done = done and (out / PRETRAINED_NAME).is_file()
+    return done
+
+
+def prepare_datasets(runs: Sequence[RunSpec]) -> None:
+    """Renders every synthetic set the runs need, once, in this process (so that worker processes
+    never render the same set at the same time)."""
+    from hydra.utils import instantiate
+
+    seen = set()
+    for spec in runs:
+        cfg = compose_run_config(spec.overrides)
+        key = json.dumps({k: str(v) for k, v in cfg.data.items() if str(k).startswith("synthetic") or k == "data_dir"},
+                         sort_keys=True)
+        if key not in seen:
+            seen.add(key)
+            instantiate(cfg.data).prepare_data()
+
+
+def run_all(runs: Sequence[RunSpec], study_dir: str | os.PathLike[str], *, jobs: int = 1, torch_threads: int = 1,
+            log: Callable[[str], None] = print) -> dict[str, float]:
+    """Executes the unfinished runs; returns ``{run_id: seconds}`` of the runs made now."""
+    study = str(Path(study_dir).resolve())
+    todo = [s for s in runs if not is_finished(s, study)]
+    skipped = len(runs) - len(todo)
+    if skipped:
+        log(f"{skipped} of {len(runs)} runs already finished: skipped")
+    for spec in todo:  # leftovers of an interrupted run
+        shutil.rmtree(Path(study) / "runs" / spec.run_id, ignore_errors=True)
+    if todo:
+        prepare_datasets(todo)
+    first = [s for s in todo if not s.needs_pretrain]
+    second = [s for s in todo if s.needs_pretrain]
+    times: dict[str, float] = {}
+    total = len(todo)
+
+    def report(run_id: str, seconds: float) -> None:
+        times[run_id] = seconds
+        log(f"[{len(times)}/{total}] {run_id}: {seconds:.1f} s")
+
+    for phase in (first, second):
+        if not phase:
+            continue
+        if jobs <= 1:
+            for spec in phase:
+                report(*_execute_spec(spec, study, torch_threads))
+        else:
+            import multiprocessing
+
+            with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+                futures = [pool.submit(_execute_spec, spec, study, torch_threads) for spec in phase]
+                for future in futures:
+                    report(*future.result())
+    return times
