@@ -1,0 +1,130 @@
+"""The study end to end at the tiny preset, its plan, presets and command line."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from pepso_lightning.study import get_preset, main, plan_runs, run_study
+from pepso_lightning.study.presets import StudyPreset
+from pepso_lightning.study.runner import compose_run_config
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_plan_enumerates_the_protocol(tmp_path):
+    preset = get_preset("tiny").replace(cases=("c1", "c2", "c3"), seeds=(0, 1, 2), kfold_folds=3)
+    runs = plan_runs(preset, tmp_path)
+    ids = [r.run_id for r in runs]
+    assert ids[0] == "pretrain_hard"
+    assert len(ids) == len(set(ids)) == 1 + 3 * 3 * 2 + 2 * 3
+    assert {r.fold for r in runs if r.kind == "kfold"} == {0, 1, 2}
+    for spec in runs:
+        cfg = compose_run_config(spec.overrides)
+        assert int(cfg.seed) == spec.seed
+        if spec.case == "c1":
+            assert "_target_" not in (cfg.pso or {})  # conventional: no PSO callback
+        else:
+            omega = {"c2": 0.5, "c3": 0.3}[spec.case]
+            assert cfg.pso.omega == omega and cfg.pso.omega_damp == 0.5
+            assert list(cfg.pso.fitness_keys) == ["loss", "loss_position", "loss_orientation"]  # Eq. 5
+        if spec.kind == "kfold":
+            assert cfg.data.num_folds == 3 and cfg.data.fold == spec.fold and not cfg.run_test
+        if spec.kind == "pretrain":
+            assert cfg.data.synthetic_variant == "hard"
+        elif spec.init == "hard":
+            assert cfg.model.weights == str(tmp_path.resolve() / "runs" / "pretrain_hard" / "hard_pretrained.ckpt")
+        else:
+            assert cfg.model.weights is None and cfg.data.synthetic_variant == "easy"
+
+
+def test_cpu_preset_follows_the_demo_config():
+    from pepso_lightning.demo import DemoConfig
+
+    demo = DemoConfig()
+    preset = get_preset("cpu")
+    cfg = compose_run_config(plan_runs(preset, "/tmp/unused")[1].overrides)
+    assert cfg.model.backbone == demo.backbone and cfg.model.num_bins == demo.num_bins
+    assert list(cfg.model.image_size) == list(demo.image_size) and cfg.data.batch_size == demo.batch_size
+    paper = compose_run_config(plan_runs(get_preset("paper"), "/tmp/unused")[1].overrides)
+    assert paper.model.backbone == "resnet50" and list(paper.model.image_size) == [640, 480]
+    assert paper.trainer.max_epochs == 100 and paper.trainer.limit_train_batches == 1000
+
+
+@pytest.mark.parametrize("changes, message", [
+    (dict(cases=("c2", "c3")), "c1"), (dict(cases=("c1", "c9")), "cases must be among"),
+    (dict(inits=("coco",)), "inits"), (dict(seeds=(1, 1)), "seeds"), (dict(kfold_folds=1), "kfold_folds"),
+    (dict(epochs=0), "epochs must be >= 1"),
+])
+def test_preset_validation(changes, message):
+    with pytest.raises(ValueError, match=message):
+        StudyPreset(name="x", **changes)
+    with pytest.raises(ValueError, match="preset must be one of"):
+        get_preset("huge")
+
+
+def test_cli_rejects_bad_arguments(tmp_path, capsys):
+    for argv in (["--preset", "tiny", "--out", str(tmp_path), "--cases", "c3"],
+                 ["--preset", "tiny", "--out", str(tmp_path), "--jobs", "0"],
+                 ["--preset", "tiny", "--out", str(tmp_path), "--seeds", "1", "1"],
+                 ["--preset", "nope", "--out", str(tmp_path)]):
+        with pytest.raises(SystemExit) as exit_info:
+            main(argv)
+        assert exit_info.value.code == 2
+    assert "c1" in capsys.readouterr().err
+
+
+def test_tiny_study_end_to_end_and_resume(tmp_path):
+    study, cache = tmp_path / "study", tmp_path / "cache"
+    assert main(["--preset", "tiny", "--out", str(study), "--cache-dir", str(cache)]) == 0
+    preset = get_preset("tiny")
+    runs = plan_runs(preset, study)
+    for spec in runs:
+        assert (study / "runs" / spec.run_id / "result.json").is_file(), spec.run_id
+    # the hard-initialised runs started from the pretraining checkpoint
+    config = (study / "runs" / "hard" / "c3" / "seed0" / "config.yaml").read_text()
+    assert "hard_pretrained.ckpt" in config and (study / "runs" / "pretrain_hard" / "hard_pretrained.ckpt").is_file()
+    for name in ("fig3_first_epoch_losses.png", "fig4_losses_per_epoch.png", "fig5_slack.png"):
+        assert (study / "figures" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    report = (study / "report.md").read_text()
+    for heading in ("Table 2 analogue", "Table 3 analogue", "Table 5 analogue", "Table 6 analogue", "Table 7 analogue",
+                    "Table 9 analogue", "Paired statistics", "Constant guess"):
+        assert heading in report
+    summary = json.loads((study / "summary.json").read_text())["summary"]
+    assert summary["missing"] == []
+    paired = {(p["study"], p["metric"]): p for p in summary["paired"]}
+    test_pair = paired[("user init", "test/position_error_m")]
+    assert test_pair["n"] == 2 and test_pair["paired_by"] == "seed"
+    c1 = [json.loads((study / "runs" / "user" / "c1" / f"seed{s}" / "result.json").read_text())["test"] for s in (0, 1)]
+    c3 = [json.loads((study / "runs" / "user" / "c3" / f"seed{s}" / "result.json").read_text())["test"] for s in (0, 1)]
+    expected = sum(b["test/position_error_m"] - a["test/position_error_m"] for a, b in zip(c1, c3)) / 2
+    assert test_pair["mean_difference"] == pytest.approx(expected)
+    assert paired[("K-fold", "val/esa_score")]["n"] == 2
+    # first-epoch per-batch losses: one record per training batch
+    records = json.loads((study / "runs" / "user" / "c3" / "seed0" / "batch_losses.json").read_text())["records"]
+    assert [r["batch"] for r in records] == [0, 1, 2] and all(r["epoch"] == 0 for r in records)
+
+    # resume: an interrupted run (no result.json) is made again, the others are skipped
+    (study / "runs" / "user" / "c3" / "seed1" / "result.json").unlink()
+    log: list[str] = []
+    run_study("tiny", study, cache_dir=cache, log=log.append)
+    assert any("12 of 13 runs already finished" in line for line in log)
+    assert sum(line.startswith("[") for line in log) == 1
+    again = json.loads((study / "runs" / "user" / "c3" / "seed1" / "result.json").read_text())["test"]
+    assert again["test/position_error_m"] == pytest.approx(c3[1]["test/position_error_m"], rel=1e-6)  # same seed
+
+
+@pytest.mark.slow
+def test_two_worker_processes(tmp_path):
+    run_study("tiny", tmp_path / "study", cache_dir=tmp_path / "cache", jobs=2, seeds=[0, 1],
+              log=lambda line: None)
+    summary = json.loads((tmp_path / "study" / "summary.json").read_text())["summary"]
+    assert summary["missing"] == []
