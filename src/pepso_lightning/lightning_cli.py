@@ -31,6 +31,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         SpacecraftDataModule,
         args=None if argv is None else list(argv),
         save_config_kwargs={"overwrite": True},
+        # Checkpoints are written beside their target and renamed: a kill mid-write keeps the previous one.
+        trainer_defaults={"plugins": [{"class_path": "pepso_lightning.checkpoint.AtomicCheckpointIO"}]},
         parser_kwargs={"parser_mode": "omegaconf"},
     )
     return 0

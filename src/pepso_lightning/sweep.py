@@ -84,6 +84,9 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
     """Trains and tests one composed config; returns the metric named by ``cfg.monitor``."""
     from pepso_lightning.experiment import fit_and_test, write_json_atomic
 
+    seed = cfg.get("seed")
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ValueError(f"seed={seed!r}: expected an integer (e.g. seed=0)")
     if out_dir is None:
         out_dir = HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else "outputs/run"
     out = Path(out_dir)
@@ -94,7 +97,7 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
     trainer_kwargs = OmegaConf.to_container(cfg.trainer, resolve=True)
     assert isinstance(trainer_kwargs, dict)
     name = "pe-pso" if callbacks else "conventional"
-    result = fit_and_test(lambda: instantiate(cfg.model), datamodule, out_dir=out, seed=int(cfg.seed),
+    result = fit_and_test(lambda: instantiate(cfg.model), datamodule, out_dir=out, seed=seed,
                           callbacks=callbacks, trainer_kwargs=trainer_kwargs, name=name, test=bool(cfg.run_test))
     if trainer_kwargs.get("fast_dev_run"):
         return float("nan")

@@ -15,7 +15,7 @@ pytestmark = [pytest.mark.slow, pytest.mark.distributed]
 
 
 def run(out: Path, devices: int, max_epochs: int, ckpt: Path | None = None) -> None:
-    env = {**os.environ, "PYTHONWARNINGS": "ignore"}
+    env = {**os.environ, "PYTHONWARNINGS": "ignore", "OMP_NUM_THREADS": "1"}  # 2 processes on 2 cores
     cmd = [sys.executable, str(SCRIPT), str(out), str(devices), str(max_epochs)] + ([str(ckpt)] if ckpt else [])
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]

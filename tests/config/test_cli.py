@@ -48,6 +48,9 @@ def test_print_config_shows_the_callback_and_links_image_size(capsys):
     assert pso["init_args"]["omega"] == 0.3 and pso["init_args"]["omega_damp"] == 0.5
     assert config["model"]["backbone"] == "resnet50" and config["model"]["image_size"] == [640, 480]
     assert config["seed_everything"] == 0
+    plugins = config["trainer"]["plugins"]
+    plugins = plugins if isinstance(plugins, list) else [plugins]
+    assert [p["class_path"] for p in plugins] == ["pepso_lightning.checkpoint.AtomicCheckpointIO"]
 
 
 def test_unknown_key_is_named(capsys):

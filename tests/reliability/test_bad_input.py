@@ -228,8 +228,7 @@ def test_out_of_range_values_are_named_by_cli_and_hydra(case, tmp_path, hydra_co
     (["model.no_such_key=1"], r"model\.no_such_key"),
     (["pso.omgea=0.1"], r"pso\.omgea"),
     (["data=urso"], r"Could not find 'data/urso'"),  # an unknown option of a group
-    pytest.param(["seed=abc"], r"seed", marks=pytest.mark.xfail(
-        strict=True, reason="known gap: sweep.run calls int(cfg.seed) unchecked; the message does not name `seed`")),
+    (["seed=abc"], r"seed='abc': expected an integer"),
     (["data.batch_size=four"], r"batch_size='four': expected a positive integer"),
 ])
 @pytest.mark.usefixtures("in_tmp")
