@@ -1,0 +1,226 @@
+"""Pipeline efficiency: training images/s through Lightning (data loader, PE-PSO callback, metrics,
+CSV logging) divided by the bare forward+backward+step images/s of the same model, in one run.
+
+The goal is >= 0.95: data, PSO and logging should vanish beside the model. Both are measured in
+the same process, interleaved over rounds (bare, Lightning, bare, Lightning, ...). The Lightning
+side runs two epochs over a training split of exactly ``steps`` batches: epoch 1 decodes the PNGs
+into the memory cache ("cold"), epoch 2 serves them from it ("warm", the steady state of a run).
+
+    python benchmarks/pipeline_efficiency.py                          # the demo's model on CPU
+    python benchmarks/pipeline_efficiency.py --steps 5 --rounds 1     # smoke run
+    python benchmarks/pipeline_efficiency.py --backbone resnet50 --size 640x480 --device cuda
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import time
+from contextlib import nullcontext
+from pathlib import Path
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from lightning.pytorch.callbacks import Callback
+
+
+class EpochStepTimer(Callback):
+    """Seconds per training batch in each epoch, from the start of batch ``skip`` (warm-up steps
+    skipped) to the epoch's end. CUDA is synchronised only at those two points, so the timer does
+    not stall the host-device pipeline."""
+
+    def __init__(self, skip: int = 2) -> None:
+        self.skip = skip
+        self.per_epoch: list[float] = []
+        self._start: float | None = None
+        self._first = 0
+        self._count = 0
+
+    def _sync(self, pl_module: pl.LightningModule) -> None:
+        if pl_module.device.type == "cuda":
+            torch.cuda.synchronize()
+
+    def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self._start, self._count = None, 0
+        self._first = min(self.skip, max(0, int(trainer.num_training_batches) - 1))
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        if batch_idx == self._first:
+            self._sync(pl_module)
+            self._start = time.perf_counter()
+        if self._start is not None:
+            self._count += 1
+
+    def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self._sync(pl_module)
+        if self._start is not None and self._count:
+            self.per_epoch.append((time.perf_counter() - self._start) / self._count)
+
+
+class ChannelsLast(Callback):
+    """Model weights and each training batch's images in channels-last memory format."""
+
+    def on_fit_start(self, trainer, pl_module) -> None:
+        pl_module.to(memory_format=torch.channels_last)
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
+        batch["image"] = batch["image"].contiguous(memory_format=torch.channels_last)
+
+
+def size_arg(text: str) -> tuple[int, int]:
+    try:
+        width, height = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 128x96") from None
+    return width, height
+
+
+def demo_model_kwargs() -> dict[str, Any]:
+    """The demo's model settings (pepso_lightning.demo.DemoConfig, read now)."""
+    import dataclasses
+    import inspect
+
+    from pepso_lightning.demo import DemoConfig
+    from pepso_lightning.pose import URSONet
+
+    demo = DemoConfig()
+    names = set(inspect.signature(URSONet.__init__).parameters) - {"self"}
+    return {f.name: getattr(demo, f.name) for f in dataclasses.fields(demo) if f.name in names}
+
+
+def dataset_for(train_images: int, size: tuple[int, int], root: str | None) -> Path:
+    """A synthetic easy set whose training split (80% by the renderer) holds at least ``train_images``."""
+    from pepso_lightning.data.cache import synthetic_dataset
+
+    n = max(10, -(-train_images * 10 // 8) + 2)
+    return synthetic_dataset(n, "easy", size, 30.0, 0, root=root, progress=False)
+
+
+def make_model(kwargs: dict[str, Any]):
+    from pepso_lightning.pose import URSONet
+
+    return URSONet(**kwargs)
+
+
+def bare_images_per_s(model, batch: dict[str, torch.Tensor], steps: int, device: torch.device,
+                      precision: str = "32", channels_last: bool = False, warmup: int = 2) -> float:
+    """Forward + loss + backward + clip + SGD step on one fixed batch already on the device."""
+    model = model.to(device).train()
+    if channels_last:
+        model = model.to(memory_format=torch.channels_last)
+        batch = {**batch, "image": batch["image"].contiguous(memory_format=torch.channels_last)}
+    optimizer = torch.optim.SGD(model.parameters(), lr=model.hparams.lr, momentum=model.hparams.momentum,
+                                weight_decay=model.hparams.weight_decay)
+    dtype = {"16-mixed": torch.float16, "bf16-mixed": torch.bfloat16}.get(precision)
+    scaler = torch.amp.GradScaler(device.type) if dtype == torch.float16 else None
+    slack = torch.zeros(batch["image"].shape[0], device=device)
+
+    def step() -> None:
+        optimizer.zero_grad(set_to_none=True)
+        with torch.autocast(device.type, dtype=dtype) if dtype else nullcontext():
+            losses, _, _ = model.compute_losses(batch, slack)
+        if scaler is not None:
+            scaler.scale(losses["loss"]).backward()
+            scaler.unscale_(optimizer)
+        else:
+            losses["loss"].backward()
+        if model.hparams.gradient_clip_val:
+            torch.nn.utils.clip_grad_norm_(model.parameters(), model.hparams.gradient_clip_val)
+        if scaler is not None:
+            scaler.step(optimizer)
+            scaler.update()
+        else:
+            optimizer.step()
+
+    for _ in range(warmup):
+        step()
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    start = time.perf_counter()
+    for _ in range(steps):
+        step()
+    if device.type == "cuda":
+        torch.cuda.synchronize()
+    return steps * batch["image"].shape[0] / (time.perf_counter() - start)
+
+
+def lightning_images_per_s(model, datamodule, *, steps: int, epochs: int, device: str, precision: str = "32",
+                           channels_last: bool = False, pso: bool = True, log_dir: str | None = None,
+                           log_every_n_steps: int = 10) -> list[float]:
+    """Training images/s per epoch through a Trainer with the PSO callback and a CSV logger."""
+    from lightning.pytorch.loggers import CSVLogger
+
+    from pepso_lightning import PSOSlackCallback
+
+    timer = EpochStepTimer()
+    callbacks: list[Callback] = [timer]
+    if pso:
+        callbacks.append(PSOSlackCallback(omega=0.3, omega_damp=0.5,
+                                          fitness_keys=("loss", "loss_position", "loss_orientation")))
+    if channels_last:
+        callbacks.append(ChannelsLast())
+    with tempfile.TemporaryDirectory() as tmp:
+        trainer = pl.Trainer(accelerator=device, devices=1, max_epochs=epochs, limit_train_batches=steps,
+                             limit_val_batches=0, num_sanity_val_steps=0, precision=precision,
+                             logger=CSVLogger(log_dir or tmp, name="", version="logs"), callbacks=callbacks,
+                             enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
+                             log_every_n_steps=log_every_n_steps)
+        trainer.fit(model, datamodule=datamodule)
+    batch_size = datamodule.batch_size
+    return [batch_size / seconds for seconds in timer.per_epoch]
+
+
+def load() -> str:
+    try:
+        return "load average %.2f %.2f %.2f" % os.getloadavg()
+    except OSError:
+        return "load average n/a"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    model_defaults = demo_model_kwargs()
+    parser.add_argument("--backbone", default=model_defaults.get("backbone", "mobilenet_v3_small"))
+    parser.add_argument("--size", type=size_arg, default=tuple(model_defaults.get("image_size", (128, 96))))
+    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--steps", type=int, default=40, help="training batches per epoch (and bare steps)")
+    parser.add_argument("--rounds", type=int, default=3, help="interleaved (bare, Lightning) pairs")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
+    parser.add_argument("--num-workers", type=int, default=0, help="data-loader workers")
+    parser.add_argument("--cache-dir", default=None, help="synthetic set cache (default $PEPSO_CACHE)")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    from pepso_lightning.data import SpacecraftDataModule
+
+    kwargs = {**model_defaults, "backbone": args.backbone, "image_size": args.size}
+    root = dataset_for(args.steps * args.batch_size, args.size, args.cache_dir)
+    device = torch.device(args.device)
+    bare, cold, warm = [], [], []
+    print(f"pipeline efficiency: {args.backbone} {args.size[0]}x{args.size[1]} batch {args.batch_size}, {args.steps} "
+          f"steps, device {args.device}, {args.threads} thread(s), {args.num_workers} loader worker(s); {load()}",
+          flush=True)
+    for round_ in range(args.rounds):
+        pl.seed_everything(round_, verbose=False)
+        dm = SpacecraftDataModule(root, image_size=args.size, batch_size=args.batch_size, seed=round_,
+                                  num_workers=args.num_workers)
+        batch = torch.utils.data.default_collate([dm.dataset("train")[i] for i in range(args.batch_size)])
+        batch = {k: v.to(device) for k, v in batch.items() if isinstance(v, torch.Tensor)}
+        bare.append(bare_images_per_s(make_model(kwargs), batch, args.steps, device))
+        per_epoch = lightning_images_per_s(make_model(kwargs), dm, steps=args.steps, epochs=2, device=args.device)
+        cold.append(per_epoch[0])
+        warm.append(per_epoch[1])
+        print(f"round {round_ + 1}: bare {bare[-1]:.1f} img/s, Lightning epoch 1 (decoding) {cold[-1]:.1f} img/s, "
+              f"epoch 2 (memory cache) {warm[-1]:.1f} img/s, ratio warm/bare {warm[-1] / bare[-1]:.3f}", flush=True)
+    ratios = [w / b for w, b in zip(warm, bare)]
+    print(f"median bare {statistics.median(bare):.1f} img/s; Lightning+data+PSO+logging {statistics.median(warm):.1f} "
+          f"img/s warm, {statistics.median(cold):.1f} img/s cold")
+    print(f"pipeline efficiency (warm / bare, per-round median): {statistics.median(ratios):.3f} (goal >= 0.95); "
+          f"cold / bare {statistics.median([c / b for c, b in zip(cold, bare)]):.3f}; {load()}")
+
+
+if __name__ == "__main__":
+    main()
