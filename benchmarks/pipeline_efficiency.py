@@ -192,6 +192,8 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--num-workers", type=int, default=0, help="data-loader workers")
     parser.add_argument("--cache-dir", default=None, help="synthetic set cache (default $PEPSO_CACHE)")
+    parser.add_argument("--breakdown", action="store_true",
+                        help="also Lightning without the PSO callback, and without PSO and training metrics")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     from pepso_lightning.data import SpacecraftDataModule
@@ -200,6 +202,7 @@ def main() -> None:
     root = dataset_for(args.steps * args.batch_size, args.size, args.cache_dir)
     device = torch.device(args.device)
     bare, cold, warm = [], [], []
+    breakdown: dict[str, list[float]] = {}
     print(f"pipeline efficiency: {args.backbone} {args.size[0]}x{args.size[1]} batch {args.batch_size}, {args.steps} "
           f"steps, device {args.device}, {args.threads} thread(s), {args.num_workers} loader worker(s); {load()}",
           flush=True)
@@ -215,11 +218,19 @@ def main() -> None:
         warm.append(per_epoch[1])
         print(f"round {round_ + 1}: bare {bare[-1]:.1f} img/s, Lightning epoch 1 (decoding) {cold[-1]:.1f} img/s, "
               f"epoch 2 (memory cache) {warm[-1]:.1f} img/s, ratio warm/bare {warm[-1] / bare[-1]:.3f}", flush=True)
+        if args.breakdown:
+            for label, extra, pso in (("no PSO", {}, False), ("no PSO, no train metrics", {"log_train_metrics": False}, False)):
+                rate = lightning_images_per_s(make_model({**kwargs, **extra}), dm, steps=args.steps, epochs=2,
+                                              device=args.device, pso=pso)[1]
+                breakdown.setdefault(label, []).append(rate / bare[-1])
+                print(f"         Lightning {label}: epoch 2 {rate:.1f} img/s, ratio {rate / bare[-1]:.3f}", flush=True)
     ratios = [w / b for w, b in zip(warm, bare)]
     print(f"median bare {statistics.median(bare):.1f} img/s; Lightning+data+PSO+logging {statistics.median(warm):.1f} "
           f"img/s warm, {statistics.median(cold):.1f} img/s cold")
     print(f"pipeline efficiency (warm / bare, per-round median): {statistics.median(ratios):.3f} (goal >= 0.95); "
           f"cold / bare {statistics.median([c / b for c, b in zip(cold, bare)]):.3f}; {load()}")
+    for label, values in breakdown.items():
+        print(f"  Lightning {label} / bare, median: {statistics.median(values):.3f}")
 
 
 if __name__ == "__main__":
