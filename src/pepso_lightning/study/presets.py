@@ -24,15 +24,13 @@ CASE_LABELS = {
 }
 
 CPU_BUDGET_NOTE = """\
-Measured (one torch thread, shared 2-core machine, demo model mobilenet_v3_small 128x96, batch 4):
-fit of 2 epochs x 40 batches + 2 validation passes over 120 images = 8.2 s, 1 epoch x 10 batches
-+ 1 validation = 1.6 s -> about 0.083 s per training batch with its share of validation.
-cpu preset: 31 grid runs (5 cases x 3 seeds x 2 initialisations + 1 hard pretraining) of
-8 epochs x 100 batches (+ 8 x 30 validation batches ~ 80 batch-equivalents) = 31 x 880
-= 27,280 batches; K-fold 2 methods x 5 folds of 8 x 100 batches (+ 8 x 50 validation batches
-~ 140) = 10 x 940 = 9,400 batches; total ~36,700 x 0.083 s = ~3,050 worker-seconds; with
-2 worker processes ~1,520 s = ~25 min, plus ~3 s start-up per run (41 runs, ~1 min) and
-rendering (~1 min). On a loaded machine allow twice that: still under 60 min."""
+Measured on the shared 2-core machine, one torch thread, the demo's model (mobilenet_v3_small,
+128x96, batch 4): one grid run of this preset (8 epochs x 100 batches, validation on 120 images
+per epoch, test) took 76.5 s; one K-fold run (1000 images, K = 5, 8 x 100 batches, validation on
+200 images per epoch) 78.8 s. 31 grid runs (5 cases x 3 seeds x 2 initialisations + the hard
+pretraining) x 76.5 s + 10 K-fold runs (2 methods x 5 folds) x 78.8 s = 3,160 run-seconds; on 2
+worker processes ~1,580 s = ~26 min plus rendering and start-up. Allow up to twice that on a loaded
+machine: still under 60 min. (docs/PERFORMANCE.md)"""
 
 
 @dataclass(frozen=True)
