@@ -128,3 +128,14 @@ def test_two_worker_processes(tmp_path):
               log=lambda line: None)
     summary = json.loads((tmp_path / "study" / "summary.json").read_text())["summary"]
     assert summary["missing"] == []
+
+
+def test_print_commands_lists_every_run_as_a_sweep_command(tmp_path, capsys):
+    assert main(["--preset", "tiny", "--out", str(tmp_path), "--print-commands", "--seeds", "0", "1", "2"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    runs = plan_runs(get_preset("tiny").replace(seeds=(0, 1, 2)), tmp_path)
+    assert len(lines) == len(runs)
+    for line, spec in zip(lines, runs):
+        assert line.startswith("python -m pepso_lightning.sweep ")
+        assert line.endswith(f"hydra.run.dir={tmp_path.resolve() / 'runs' / spec.run_id}")
+    assert not (tmp_path / "runs").exists()  # printing runs nothing

@@ -69,6 +69,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--cache-dir", type=Path, default=None,
                         help="where the synthetic sets are kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)")
     parser.add_argument("--report-only", action="store_true", help="rebuild report.md from the run folders")
+    parser.add_argument("--print-commands", action="store_true",
+                        help="print each run as a `python -m pepso_lightning.sweep` command and exit")
     args = parser.parse_args(None if argv is None else list(argv))
     if args.jobs is not None and args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
@@ -76,6 +78,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--seeds must be distinct, got {args.seeds}")
     if args.cases is not None and "c1" not in args.cases:
         parser.error(f"--cases must include c1 (the conventional method, the control), got {args.cases}")
+    if args.print_commands:
+        from pepso_lightning.study.runner import plan_runs, sweep_commands
+
+        preset = get_preset(args.preset)
+        if args.seeds is not None:
+            preset = preset.replace(seeds=tuple(args.seeds))
+        if args.cases is not None:
+            preset = preset.replace(cases=tuple(args.cases))
+        for line in sweep_commands(plan_runs(preset, args.out, cache_dir=args.cache_dir), args.out):
+            print(line)
+        return 0
     command = "pepso study " + " ".join(shlex.quote(a) for a in (argv if argv is not None else []))
     try:
         run_study(args.preset, args.out, seeds=args.seeds, jobs=args.jobs, cases=args.cases,

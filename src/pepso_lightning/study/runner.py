@@ -26,7 +26,7 @@ import torch
 from pepso_lightning.study.presets import StudyPreset
 
 __all__ = ["RunSpec", "plan_runs", "compose_run_config", "execute_run", "run_all", "BatchLossRecorder",
-           "PRETRAIN_ID", "PRETRAINED_NAME"]
+           "PRETRAIN_ID", "PRETRAINED_NAME", "sweep_commands"]
 
 PRETRAIN_ID = "pretrain_hard"
 PRETRAINED_NAME = "hard_pretrained.ckpt"
@@ -95,10 +95,22 @@ def plan_runs(preset: StudyPreset, study_dir: str | os.PathLike[str], cache_dir:
                 base + [f"data.synthetic_n={preset.kfold_n_images}", "data.synthetic_variant=easy",
                         "data.split=random", "data.split_fractions=[0.9,0.1,0.0]",
                         f"data.num_folds={preset.kfold_folds}", f"data.fold={fold}", "data.seed=0",
-                        f"seed={preset.kfold_seed}", "run_test=false"]
+                        f"seed={preset.kfold_seed}", "run_test=false", "monitor=val/esa_score"]
                 + _case_overrides(case, preset)
                 + _budget(preset.kfold_epochs, preset.limit_train_batches, checkpoint=False))))
     return runs
+
+
+def sweep_commands(runs: Sequence[RunSpec], study_dir: str | os.PathLike[str]) -> list[str]:
+    """Each run as a ``python -m pepso_lightning.sweep`` command writing into the run's folder, for
+    launching elsewhere (a cluster's job array); ``pepso study --report-only`` then aggregates.
+    Runs made this way lack ``batch_losses.json`` (Figure 3 leaves them out); the hard-init runs
+    need the pretraining run's ``hard_pretrained.ckpt``, which only the study's own runner writes."""
+    import shlex
+
+    study = Path(study_dir).resolve()
+    return [" ".join(["python -m pepso_lightning.sweep", *(shlex.quote(o) for o in spec.overrides),
+                      shlex.quote(f"hydra.run.dir={study / 'runs' / spec.run_id}")]) for spec in runs]
 
 
 def compose_run_config(overrides: Sequence[str]) -> Any:
