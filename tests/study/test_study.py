@@ -139,3 +139,17 @@ def test_print_commands_lists_every_run_as_a_sweep_command(tmp_path, capsys):
         assert line.startswith("python -m pepso_lightning.sweep ")
         assert line.endswith(f"hydra.run.dir={tmp_path.resolve() / 'runs' / spec.run_id}")
     assert not (tmp_path / "runs").exists()  # printing runs nothing
+
+
+def test_verdicts_read_the_interval():
+    from pepso_lightning.study.report import verdicts
+
+    base = dict(study="user init", case="c3", metric="test/esa_score", n=3, mean_difference=-0.1,
+                relative_change=-0.1, p_value=0.25)
+    rows = [dict(base, ci_low=-0.2, ci_high=-0.01), dict(base, ci_low=0.01, ci_high=0.2),
+            dict(base, ci_low=-0.2, ci_high=0.1), dict(base, ci_low=float("nan"), ci_high=float("nan"), n=1),
+            dict(base, metric="test/position_error_m", ci_low=-1.0, ci_high=-0.5)]
+    lines = verdicts(rows)
+    assert len(lines) == 4  # only ESA-score rows
+    assert "lower error" in lines[0] and "higher error" in lines[1]
+    assert "no difference detected" in lines[2] and "no conclusion" in lines[3]

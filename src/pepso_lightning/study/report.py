@@ -156,6 +156,26 @@ def _paired_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+def verdicts(paired: list[dict[str, Any]]) -> list[str]:
+    """One plain sentence per comparison of the ESA score, read off the 95% interval."""
+    lines = []
+    for r in paired:
+        if r["metric"] not in ("test/esa_score", "val/esa_score"):
+            continue
+        head = (f"- {r['study']}, {CASE_LABELS[r['case']]} vs conventional ({r['n']} pairs): difference "
+                f"{_fmt(r['mean_difference'])} ({100 * r['relative_change']:+.1f}%), 95% CI "
+                f"[{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}], p = {r['p_value']:.3g}: ")
+        if math.isnan(r["ci_low"]):
+            lines.append(head + "one pair only, no interval: no conclusion.")
+        elif r["ci_high"] < 0:
+            lines.append(head + "PE-PSO gave a lower error; the interval excludes zero.")
+        elif r["ci_low"] > 0:
+            lines.append(head + "PE-PSO gave a higher error; the interval excludes zero.")
+        else:
+            lines.append(head + "no difference detected; the interval includes zero.")
+    return lines
+
+
 def _plt():
     import matplotlib
 
@@ -277,7 +297,8 @@ def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | 
         for (key, label), no in zip(KFOLD_KEYS, (7, 8, 9)):
             parts += [f"### Table {no} analogue: {label}", "", _kfold_table(summary["kfold"], key), ""]
     if summary["paired"]:
-        parts += ["## Paired statistics: PE-PSO minus conventional", "", _paired_table(summary["paired"]), ""]
+        parts += ["## Paired statistics: PE-PSO minus conventional", "", _paired_table(summary["paired"]), "",
+                  "## Verdict (ESA score: test set, or held-out fold)", "", *verdicts(summary["paired"]), ""]
     parts += ["## Figures", ""]
     if preset.inits and preset.seeds:
         init = preset.inits[0]
