@@ -153,3 +153,13 @@ def test_verdicts_read_the_interval():
     assert len(lines) == 4  # only ESA-score rows
     assert "lower error" in lines[0] and "higher error" in lines[1]
     assert "no difference detected" in lines[2] and "no conclusion" in lines[3]
+
+
+def test_extra_overrides_reach_every_run(tmp_path, capsys):
+    assert main(["--preset", "tiny", "--out", str(tmp_path), "--print-commands", "--", "model.lr=0.005"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert lines and all(" model.lr=0.005 " in line for line in lines)
+    hard = [line for line in lines if "runs/hard/" in line]
+    assert hard and all("hard_pretrained.ckpt" in line for line in hard)
+    with pytest.raises(SystemExit):
+        main(["--preset", "tiny", "--out", str(tmp_path), "--", "model.lr"])

@@ -4,6 +4,7 @@
     pepso study --preset cpu --out runs/study-cpu              # ~25-50 min on 2 cores
     pepso study --preset paper --out runs/study-paper          # the paper's budget, on a GPU
     pepso study --preset cpu --out runs/study-cpu --seeds 0 1 2 3 --jobs 2
+    pepso study --preset cpu --out runs/study-cpu -- model.weights=IMAGENET1K_V1   # any Hydra override
 
 Re-running the same command resumes: finished runs (those with ``result.json``) are skipped, and
 the report is rebuilt from every run folder. ``--report-only`` only rebuilds the report.
@@ -23,9 +24,13 @@ __all__ = ["main", "run_study"]
 
 
 def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None = None, jobs: int | None = None,
-              cases: Sequence[str] | None = None, cache_dir: str | Path | None = None, report_only: bool = False,
+              cases: Sequence[str] | None = None, overrides: Sequence[str] = (), cache_dir: str | Path | None = None, report_only: bool = False,
               command: str = "", log=print) -> Path:
-    """Runs (or resumes) the study of ``preset_name`` into ``out``; returns the report's path."""
+    """Runs (or resumes) the study of ``preset_name`` into ``out``; returns the report's path.
+
+    ``overrides`` are Hydra overrides added to every run after the preset's (e.g.
+    ``model.weights=IMAGENET1K_V1`` for the "user" initialisation; the hard-initialised runs still
+    load the pretraining checkpoint, and the pretraining run itself starts from these weights)."""
     from pepso_lightning.study.report import write_report
     from pepso_lightning.study.runner import compose_run_config, plan_runs, run_all
 
@@ -37,6 +42,8 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
         changes["jobs"] = int(jobs)
     if cases is not None:
         changes["cases"] = tuple(cases)
+    if overrides:
+        changes["base_overrides"] = (*preset.base_overrides, *overrides)
     preset = preset.replace(**changes) if changes else preset
     study = Path(out)
     study.mkdir(parents=True, exist_ok=True)
@@ -68,6 +75,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: preset's)")
     parser.add_argument("--cache-dir", type=Path, default=None,
                         help="where the synthetic sets are kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)")
+    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                        help="Hydra overrides for every run, e.g. model.weights=IMAGENET1K_V1 (after `--`)")
     parser.add_argument("--report-only", action="store_true", help="rebuild report.md from the run folders")
     parser.add_argument("--print-commands", action="store_true",
                         help="print each run as a `python -m pepso_lightning.sweep` command and exit")
@@ -82,6 +91,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         from pepso_lightning.study.runner import plan_runs, sweep_commands
 
         preset = get_preset(args.preset)
+        if args.overrides:
+            preset = preset.replace(base_overrides=(*preset.base_overrides, *args.overrides))
         if args.seeds is not None:
             preset = preset.replace(seeds=tuple(args.seeds))
         if args.cases is not None:
@@ -91,7 +102,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 0
     command = "pepso study " + " ".join(shlex.quote(a) for a in (argv if argv is not None else []))
     try:
-        run_study(args.preset, args.out, seeds=args.seeds, jobs=args.jobs, cases=args.cases,
+        bad = [o for o in args.overrides if "=" not in o]
+        if bad:
+            parser.error(f"overrides must be KEY=VALUE, got {bad}")
+        run_study(args.preset, args.out, seeds=args.seeds, jobs=args.jobs, cases=args.cases, overrides=args.overrides,
                   cache_dir=args.cache_dir, report_only=args.report_only, command=command.strip())
     except ValueError as error:
         parser.error(str(error))
