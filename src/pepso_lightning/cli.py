@@ -17,6 +17,7 @@ _COMMANDS: dict[str, tuple[str, str, str]] = {
     "predict": ("pepso_lightning.lightning_cli", "main", "predict poses (LightningCLI)"),
     "demo": ("pepso_lightning.demo", "main", "PE-PSO vs the conventional method on synthetic data, in minutes"),
     "sweep": ("pepso_lightning.sweep", "main", "Hydra runs and sweeps (pepso sweep -m pso.omega=0.5,0.3)"),
+    "study": ("pepso_lightning.study.cli", "main", "the paper's protocol: Table 1 cases over seeds, K-fold, report"),
     "synth": ("pepso_lightning.data.synth_cli", "main", "render a synthetic Soyuz dataset in URSO layout"),
 }
 # LightningCLI sub-commands receive their own name as the first argument.

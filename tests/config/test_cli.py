@@ -25,7 +25,7 @@ def _cache(tmp_path, monkeypatch):
 def test_usage_lists_commands(capsys):
     assert cli.main([]) == 0
     out = capsys.readouterr().out
-    for name in ("fit", "validate", "test", "predict", "sweep", "synth", "demo"):
+    for name in ("fit", "validate", "test", "predict", "sweep", "synth", "demo", "study"):
         assert f"  {name}" in out
 
 
