@@ -25,13 +25,13 @@ class DemoConfig:
     image_size: tuple[int, int] = (128, 96)
     max_angle_deg: float = 30.0
     variant: str = "easy"
-    backbone: str = "mobilenet_v3_small"
+    backbone: str = "resnet18_half"
     num_bins: int = 10
     position_weight: float = 1.0
     orientation_weight: float = 1.0
     lr: float = 1e-3
     batch_size: int = 4
-    max_epochs: int = 12
+    max_epochs: int = 10
     limit_train_batches: int | float | None = None
     omega: float = 0.3
     omega_damp: float = 0.5
