@@ -16,6 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pepso_lightning.data.synth_cli import parse_size
+
 
 @dataclass(frozen=True)
 class DemoConfig:
@@ -194,16 +196,6 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
     return summary
 
 
-def _size(text: str) -> tuple[int, int]:
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 128x96") from None
-    if width < 16 or height < 16:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected at least 16x16")
-    return width, height
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     defaults = DemoConfig()
     parser = argparse.ArgumentParser(prog="pepso demo", description=__doc__.split("\n\n")[0])
@@ -212,7 +204,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--cache-dir", type=Path, default=None,
                         help="where the synthetic dataset is kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)")
     parser.add_argument("--n", type=int, default=defaults.n_images, help="images to render")
-    parser.add_argument("--size", type=_size, default=defaults.image_size, help="image and model input WxH")
+    parser.add_argument("--size", type=lambda text: parse_size(text, minimum=16), default=defaults.image_size,
+                        help="image and model input WxH")
     parser.add_argument("--max-angle", type=float, default=defaults.max_angle_deg,
                         help="attitudes within this many degrees of the nominal one")
     parser.add_argument("--epochs", type=int, default=defaults.max_epochs, help="epochs per method")

@@ -7,13 +7,14 @@ import sys
 import time
 
 
-def _size(text: str) -> tuple[int, int]:
+def parse_size(text: str, minimum: int = 8) -> tuple[int, int]:
+    """``"320x240"`` -> ``(320, 240)``, for argparse ``type=``; each side at least ``minimum`` pixels."""
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 320x240") from None
-    if w < 8 or h < 8:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected each side >= 8 pixels")
+    if w < minimum or h < minimum:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected each side >= {minimum} pixels")
     return w, h
 
 
@@ -52,7 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n", type=_positive, default=1000, help="number of images (default 1000)")
     p.add_argument("--variant", choices=VARIANTS, default="easy",
                    help="easy: star field; hard: Earth limb, blur and sensor noise (default easy)")
-    p.add_argument("--size", type=_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
+    p.add_argument("--size", type=parse_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--max-angle", type=float, default=None, metavar="DEG",
                    help="orientations within DEG of the nominal attitude (default: uniform over all rotations)")
