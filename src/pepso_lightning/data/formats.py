@@ -91,12 +91,16 @@ def _check_pose(t: np.ndarray, q: np.ndarray, where: str, depth_name: str) -> np
     return q / norm
 
 
+def _load_json(path: Path, what: str) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise DatasetFormatError(f"{path}: cannot read {what} ({err})") from None
+
+
 def _read_camera_json(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
     """camera.json: ours {width,height,fx,fy,cx,cy}, or SPEED's {Nu,Nv,cameraMatrix} or {Nu,Nv,fx,fy,ppx,ppy}."""
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise DatasetFormatError(f"{path}: cannot read camera JSON ({err})") from None
+    data = _load_json(path, "camera JSON")
     if not isinstance(data, dict):
         raise DatasetFormatError(f"{path}: expected a JSON object with the camera intrinsics")
     where = str(path)
@@ -133,10 +137,7 @@ def _read_metadata(root: Path) -> dict[str, Any]:
     path = root / "dataset.json"
     if not path.is_file():
         return {}
-    try:
-        data = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise DatasetFormatError(f"{path}: cannot read dataset metadata ({err})") from None
+    data = _load_json(path, "dataset metadata")
     return data if isinstance(data, dict) else {}
 
 
@@ -268,10 +269,7 @@ def read_urso(root: str | Path, y_up: bool = True) -> DatasetIndex:
 # --- SPEED / SPEED+ ----------------------------------------------------------------------------
 
 def _speed_labels(path: Path, y_split: str) -> list[PoseSample]:
-    try:
-        entries = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise DatasetFormatError(f"{path}: cannot read SPEED label JSON ({err})") from None
+    entries = _load_json(path, "SPEED label JSON")
     if not isinstance(entries, list):
         raise DatasetFormatError(f"{path}: expected a JSON list of {{filename, q_vbs2tango, r_Vo2To_vbs_true}} objects")
     if not entries:
@@ -317,10 +315,7 @@ def read_speed(root: str | Path) -> DatasetIndex:
         path = next((root / n for n in names if (root / n).is_file()), None)
         if path is None:
             continue
-        try:
-            first = json.loads(path.read_text())
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise DatasetFormatError(f"{path}: cannot read SPEED label JSON ({err})") from None
+        first = _load_json(path, "SPEED label JSON")
         if isinstance(first, list) and first and isinstance(first[0], dict) and "q_vbs2tango" not in first[0] \
                 and all(isinstance(e, dict) and "q_vbs2tango" not in e for e in first):
             warnings.warn(f"{path}: no poses (an unlabelled test list); not used as a labelled split", stacklevel=2)
