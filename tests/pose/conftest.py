@@ -59,16 +59,6 @@ class BlobPoseDataset(Dataset):
         }
 
 
-@pytest.fixture(autouse=True)
-def _one_torch_thread():
-    # The 2-core test machine is shared: two torch threads competing with other processes spin
-    # and slow these tests several-fold, one thread does not. Restored after each test.
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
-
-
 @pytest.fixture
 def blob_dataset_factory():
     return BlobPoseDataset

@@ -103,7 +103,6 @@ class NaNLossURSONet(URSONet):
                 p.grad.nan_to_num_(0.0, 0.0, 0.0)
 
 
-@pytest.mark.usefixtures("one_thread")
 def test_urso_net_with_nonfinite_losses_trains_on_and_logs_the_count(tiny_dataset, tmp_path):
     pl.seed_everything(0, verbose=False)
     model = NaNLossURSONet(backbone="mobilenet_v3_small", image_size=(64, 48), num_bins=6, head_width=32,

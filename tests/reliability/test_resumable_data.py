@@ -176,7 +176,6 @@ def fit(root: Path, out: Path, *, crash_at: int | None = None, resume: bool = Fa
     return model, pso, trace
 
 
-@pytest.mark.usefixtures("one_thread")
 def test_mid_epoch_resume_of_a_real_run_trains_on_the_same_batches(tiny_dataset, tmp_path):
     model, pso, trace = fit(tiny_dataset, tmp_path / "reference")
     assert fit(tiny_dataset, tmp_path / "run", crash_at=8) is None  # last checkpoint: step 6, epoch 1 batch 1
@@ -194,7 +193,6 @@ def test_mid_epoch_resume_of_a_real_run_trains_on_the_same_batches(tiny_dataset,
         assert torch.equal(value, b[key]) if isinstance(value, torch.Tensor) else value == b[key], key
 
 
-@pytest.mark.usefixtures("one_thread")
 def test_without_a_resumable_loader_lightning_restarts_the_epoch_data(tiny_dataset, tmp_path):
     """The control: the same resume with a plain DataLoader warns and trains on other batches."""
     _, _, trace = fit(tiny_dataset, tmp_path / "reference", plain_loader=True)

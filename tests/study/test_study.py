@@ -5,19 +5,10 @@ from __future__ import annotations
 import json
 
 import pytest
-import torch
 
 from pepso_lightning.study import get_preset, main, plan_runs, run_study
 from pepso_lightning.study.presets import StudyPreset
 from pepso_lightning.study.runner import compose_run_config
-
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def test_plan_enumerates_the_protocol(tmp_path):
