@@ -111,11 +111,10 @@ def fit_and_test(
     trainer.fit(model, datamodule=datamodule)
     fit_time = time.perf_counter() - start
     test_metrics: dict[str, float] = {}
-    if test and not trainer.fast_dev_run:
+    if test:
         (results,) = trainer.test(model, datamodule=datamodule, verbose=False)
-        test_metrics = {k: float(v) for k, v in results.items()}
-    elif test:
-        trainer.test(model, datamodule=datamodule, verbose=False)
+        if not trainer.fast_dev_run:  # one batch is a check, not a measurement
+            test_metrics = {k: float(v) for k, v in results.items()}
     result = RunResult(name=name, out_dir=str(out), seed=seed, fit_time_s=fit_time, test=test_metrics,
                        epochs=recorder.epochs)
     write_json_atomic(out / "result.json", asdict(result))
