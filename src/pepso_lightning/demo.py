@@ -16,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pepso_lightning.data.synth_cli import parse_size
+from pepso_lightning.data.synth_cli import parse_depth_range, parse_size
 
 
 @dataclass(frozen=True)
@@ -26,14 +26,23 @@ class DemoConfig:
     n_images: int = 1200
     image_size: tuple[int, int] = (128, 96)
     max_angle_deg: float = 30.0
+    # Near enough that the 7.4 m spacecraft spans up to 32-95 of the image's 128 pixels (fx = 64 px).
+    depth_range: tuple[float, float] = (5.0, 15.0)
     variant: str = "easy"
     backbone: str = "resnet18_half"
+    bottleneck_batch_norm: bool = True
     num_bins: int = 10
+    # A kernel half as wide as URSONet's 6: at beta = 6 with 10 bins the soft targets of attitudes
+    # within 30 deg barely differ (0.24 nats between the best constant guess and the floor) and the
+    # orientation loss did not leave the constant guess in this budget; at 3 it did (docs/POSE.md).
+    beta: float = 3.0
     position_weight: float = 1.0
     orientation_weight: float = 1.0
-    lr: float = 1e-3
-    batch_size: int = 4
-    max_epochs: int = 10
+    lr: float = 2e-3
+    lr_scheduler: str = "cosine"
+    # Batch 8, not the paper's 4: twice the images per second on a 2-core CPU.
+    batch_size: int = 8
+    max_epochs: int = 16
     limit_train_batches: int | float | None = None
     omega: float = 0.3
     omega_damp: float = 0.5
@@ -116,8 +125,12 @@ def plot_slack(history_path: Path, path: Path, particles: Sequence[float] = (0.2
     positions = history["positions"]  # [E, N, D]
     epochs, n, d = positions.shape
     chosen = sorted({min(n - 1, int(f * n)) for f in particles})
-    fig, axes = plt.subplots(1, d, figsize=(3.4 * d, 3.0), squeeze=False)
-    for i, ax in enumerate(axes[0]):
+    columns = min(d, 4)  # a grid, not one long row, for batch sizes above 4
+    rows = math.ceil(d / columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(3.4 * columns, 3.0 * rows), squeeze=False)
+    for ax in axes.flat[d:]:
+        ax.set_visible(False)
+    for i, ax in enumerate(axes.flat[:d]):
         for k in chosen:
             ax.plot(history["epoch"].tolist(), positions[:, k, i].tolist(), marker="o", ms=3, label=f"batch {k}")
         ax.set_title(f"slack element {i + 1}", fontsize=10)
@@ -140,17 +153,19 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
     print(f"[1/4] dataset: {cfg.n_images} synthetic Soyuz images ({cfg.variant}, {cfg.image_size[0]}x"
-          f"{cfg.image_size[1]}, attitudes within {cfg.max_angle_deg:g} deg of the nominal one)", flush=True)
+          f"{cfg.image_size[1]}, {cfg.depth_range[0]:g}-{cfg.depth_range[1]:g} m away, attitudes within "
+          f"{cfg.max_angle_deg:g} deg of the nominal one)", flush=True)
     data_dir = synthetic_dataset(cfg.n_images, cfg.variant, cfg.image_size, cfg.max_angle_deg, cfg.seed,
-                                 root=cache_dir, progress=cfg.progress)
+                                 root=cache_dir, progress=cfg.progress, depth_range=cfg.depth_range)
     print(f"      in {data_dir}", flush=True)
 
     def datamodule() -> SpacecraftDataModule:
         return SpacecraftDataModule(data_dir, image_size=cfg.image_size, batch_size=cfg.batch_size, seed=cfg.seed)
 
     def model() -> URSONet:
-        return URSONet(backbone=cfg.backbone, image_size=cfg.image_size, num_bins=cfg.num_bins,
-                       position_weight=cfg.position_weight, orientation_weight=cfg.orientation_weight, lr=cfg.lr)
+        return URSONet(backbone=cfg.backbone, image_size=cfg.image_size, num_bins=cfg.num_bins, beta=cfg.beta,
+                       bottleneck_batch_norm=cfg.bottleneck_batch_norm, position_weight=cfg.position_weight,
+                       orientation_weight=cfg.orientation_weight, lr=cfg.lr, lr_scheduler=cfg.lr_scheduler)
 
     trainer_kwargs = dict(accelerator="cpu", devices=1, max_epochs=cfg.max_epochs, deterministic=True,
                           limit_train_batches=cfg.limit_train_batches, enable_progress_bar=cfg.progress,
@@ -208,6 +223,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="image and model input WxH")
     parser.add_argument("--max-angle", type=float, default=defaults.max_angle_deg,
                         help="attitudes within this many degrees of the nominal one")
+    parser.add_argument("--depth-range", type=parse_depth_range, default=defaults.depth_range, metavar="MIN,MAX",
+                        help="distance of the spacecraft along the optical axis, metres")
     parser.add_argument("--epochs", type=int, default=defaults.max_epochs, help="epochs per method")
     parser.add_argument("--limit-train-batches", type=int, default=None, help="batches per epoch (default: all)")
     parser.add_argument("--backbone", default=defaults.backbone)
@@ -222,6 +239,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not 0 < args.max_angle <= 180 or not math.isfinite(args.max_angle):
         parser.error(f"--max-angle must be in (0, 180], got {args.max_angle}")
     cfg = DemoConfig(n_images=args.n, image_size=args.size, max_angle_deg=args.max_angle, max_epochs=args.epochs,
+                     depth_range=args.depth_range,
                      limit_train_batches=args.limit_train_batches, backbone=args.backbone, omega=args.omega,
                      omega_damp=args.omega_damp, seed=args.seed, progress=not args.no_progress)
     out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")

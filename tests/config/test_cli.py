@@ -39,6 +39,24 @@ def test_cpu_config_fast_dev_run_with_pso(tmp_path):
     assert any((tmp_path / "cache").iterdir())  # the synthetic set was rendered into the cache
 
 
+def test_cpu_configs_hold_the_demo_settings():
+    # conf/soyuz_cpu.yaml and the Hydra model=cpu group say they are the demo's model: keep them so.
+    from dataclasses import asdict
+
+    from pepso_lightning.demo import DemoConfig
+
+    demo = asdict(DemoConfig())
+    cpu = yaml.safe_load((ROOT / "conf" / "soyuz_cpu.yaml").read_text())
+    group = yaml.safe_load((ROOT / "src" / "pepso_lightning" / "conf" / "model" / "cpu.yaml").read_text())
+    for model in (cpu["model"], group):
+        for key in ("backbone", "bottleneck_batch_norm", "num_bins", "beta", "lr", "lr_scheduler"):
+            assert model[key] == demo[key], key
+        assert model["image_size"] == list(demo["image_size"])
+    assert cpu["data"]["batch_size"] == demo["batch_size"] and cpu["trainer"]["max_epochs"] == demo["max_epochs"]
+    assert cpu["data"]["synthetic_depth_range"] == list(demo["depth_range"])
+    assert cpu["data"]["synthetic_max_angle_deg"] == demo["max_angle_deg"]
+
+
 def test_print_config_shows_the_callback_and_links_image_size(capsys):
     with pytest.raises(SystemExit) as exit_:
         cli.main(["fit", "-c", str(ROOT / "conf" / "soyuz.yaml"), "--print_config"])

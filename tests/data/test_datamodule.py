@@ -223,9 +223,17 @@ def test_synthetic_set_in_the_cache_when_no_data_dir(tmp_path, monkeypatch):
     other.setup()
     assert other.index.image_size == (48, 36) and other.index.root.parent == tmp_path / "elsewhere"
     assert next(iter(other.val_dataloader()))["image"].shape[-2:] == (24, 32)  # resized to image_size
+    near = SpacecraftDataModule(image_size=(32, 24), synthetic_n=12, synthetic_max_angle_deg=20.0,
+                                synthetic_depth_range=[6, 9])
+    near.setup()
+    assert near.index.root.name == "soyuz_easy_n12_32x24_cap20_d6-9_seed0" and near.index.root.parent == folder.parent
+    assert near.index.metadata["depth_range"] == [6.0, 9.0]
+    assert near.hparams["synthetic_depth_range"] == (6.0, 9.0)
     for kwargs, needle in (({"synthetic_n": 2}, "synthetic_n"), ({"synthetic_variant": "x"}, "synthetic_variant"),
                            ({"synthetic_size": (4, 4)}, "synthetic_size"),
-                           ({"synthetic_max_angle_deg": 0.0}, "synthetic_max_angle_deg")):
+                           ({"synthetic_max_angle_deg": 0.0}, "synthetic_max_angle_deg"),
+                           ({"synthetic_depth_range": (9, 6)}, "synthetic_depth_range"),
+                           ({"synthetic_depth_range": (0, 6)}, "synthetic_depth_range")):
         with pytest.raises(ValueError, match=needle):
             SpacecraftDataModule(**kwargs)
 

@@ -141,6 +141,29 @@ def test_max_angle_and_sun_options():
     assert max(angles) > 120  # uniform over SO(3) reaches far from the nominal attitude
 
 
+def test_depth_range_option(tmp_path):
+    size = (64, 48)
+    k = cv.urso_camera_matrix(size)
+    nominal = np.array(render_mod.NOMINAL_ATTITUDE)
+    depths = [render_mod.sample_pose(np.random.default_rng(i), k, size, 20.0, nominal, (5.0, 8.0))[0][2]
+              for i in range(50)]
+    assert 5.0 <= min(depths) and max(depths) <= 8.0 and max(depths) - min(depths) > 2.0
+    out = render_dataset(tmp_path / "near", 6, size=size, workers=1, progress=False, depth_range=(5, 8))
+    index = open_dataset(out)
+    assert index.metadata["depth_range"] == [5.0, 8.0]
+    assert all(5.0 <= s.position[2] <= 8.0 for s in index.samples)
+    # the range is part of the options a cached set is checked against: another range re-renders
+    stamp = (out / "gt.csv").stat().st_mtime_ns
+    assert ensure_dataset(out, 6, size=size, workers=1, progress=False, depth_range=(5, 8)) == out
+    assert (out / "gt.csv").stat().st_mtime_ns == stamp
+    ensure_dataset(out, 6, size=size, workers=1, progress=False, depth_range=(20, 30))
+    assert all(20.0 <= s.position[2] <= 30.0 for s in open_dataset(out).samples)
+    for bad in ((0, 8), (9, 8), (5, float("nan")), (5,)):
+        with pytest.raises(ValueError, match="depth_range"):
+            render_dataset(tmp_path / "bad", 2, size=size, workers=1, progress=False, depth_range=bad)
+    assert not (tmp_path / "bad").exists()
+
+
 def test_images_look_lit_not_noise(easy_dataset, hard_dataset):
     # Easy: mostly black with a lit object; hard: a textured background that is not white noise.
     easy = np.stack([cv2.imread(str(easy_dataset / f"{i}_rgb.png")) for i in range(20)]).astype(float)

@@ -14,11 +14,12 @@ from pepso_lightning.data.synth_cli import main as synth_main
 def test_pepso_synth_via_cli_dispatch(tmp_path, capsys):
     out = tmp_path / "hard"
     rc = cli.main(["synth", "--out", str(out), "--n", "6", "--variant", "hard", "--size", "48x36", "--seed", "2",
-                   "--max-angle", "30", "--workers", "1", "--quiet"])
+                   "--max-angle", "30", "--depth-range", "6,9", "--workers", "1", "--quiet"])
     assert rc == 0
     assert "wrote 6 hard images (48x36)" in capsys.readouterr().out
     index = open_dataset(out)
     assert len(index) == 6 and index.image_size == (48, 36) and index.metadata["max_angle_deg"] == 30.0
+    assert index.metadata["depth_range"] == [6.0, 9.0] and all(6 <= s.position[2] <= 9 for s in index.samples)
     nominal = np.array(index.metadata["nominal_attitude"])
     assert all(cv.rotation_angle_deg(s.quaternion, nominal) <= 30 + 1e-6 for s in index.samples)
 
@@ -29,7 +30,8 @@ def test_pepso_synth_refuses_bad_arguments(tmp_path, capsys):
     (out / "x").write_text("keep")
     assert synth_main(["--out", str(out), "--n", "2", "--quiet"]) == 2
     assert "not empty" in capsys.readouterr().err
-    for bad in (["--size", "320"], ["--n", "0"], ["--variant", "medium"], ["--nominal", "0,0,0,0"]):
+    for bad in (["--size", "320"], ["--n", "0"], ["--variant", "medium"], ["--nominal", "0,0,0,0"],
+                ["--depth-range", "15,5"], ["--depth-range", "5"], ["--depth-range", "0,5"]):
         with pytest.raises(SystemExit) as info:
             synth_main(["--out", str(tmp_path / "e"), *bad])
         assert info.value.code == 2

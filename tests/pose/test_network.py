@@ -51,6 +51,9 @@ def test_bottleneck_width_stride_and_optional_batch_norm():
     assert isinstance(net.bottleneck[1], torch.nn.BatchNorm2d)
     assert net.feature_size == 48 * 3 * 2  # 160x128 -> 5x4 after the backbone -> 3x2
     assert not isinstance(PoseNet("resnet18_half", (64, 48), orientation_outputs=4).bottleneck[1], torch.nn.BatchNorm2d)
+    # a 1x1 bottleneck map with BatchNorm: the size probe must not trip BN's one-value check
+    tiny = PoseNet("resnet18_half", (64, 48), bottleneck_batch_norm=True, orientation_outputs=4)
+    assert tiny.feature_size == tiny.bottleneck[0].out_channels * 1 * 1 and tiny.training
 
 
 def test_heads_are_fc_relu_fc():

@@ -45,6 +45,11 @@ def test_cpu_preset_follows_the_demo_config():
     cfg = compose_run_config(plan_runs(preset, "/tmp/unused")[1].overrides)
     assert cfg.model.backbone == demo.backbone and cfg.model.num_bins == demo.num_bins
     assert list(cfg.model.image_size) == list(demo.image_size) and cfg.data.batch_size == demo.batch_size
+    assert list(cfg.data.synthetic_depth_range) == list(demo.depth_range)
+    assert cfg.data.synthetic_max_angle_deg == demo.max_angle_deg
+    # every model setting of the demo reaches the study's runs
+    for name in ("beta", "lr", "lr_scheduler", "bottleneck_batch_norm", "position_weight", "orientation_weight"):
+        assert cfg.model[name] == getattr(demo, name), name
     paper = compose_run_config(plan_runs(get_preset("paper"), "/tmp/unused")[1].overrides)
     assert paper.model.backbone == "resnet50" and list(paper.model.image_size) == [640, 480]
     assert paper.trainer.max_epochs == 100 and paper.trainer.limit_train_batches == 1000

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -39,10 +40,11 @@ class SpacecraftDataModule(pl.LightningDataModule):
         cache: "memory" (default), "disk" (``cache_dir`` needed, .npy per split) or "none".
         predict_split: the split ``predict_dataloader`` serves (test by default).
         urso_y_up: URSO files hold y-up poses (see :mod:`.conventions`).
-        synthetic_n, synthetic_variant, synthetic_size, synthetic_max_angle_deg, synthetic_seed:
-            the synthetic set used when ``data_dir`` is None: number of images, "easy" or "hard",
-            rendered (width, height) (None = ``image_size``, else 320x240), attitudes within this
-            many degrees of the nominal one (None = all of SO(3)), renderer seed.
+        synthetic_n, synthetic_variant, synthetic_size, synthetic_max_angle_deg, synthetic_seed,
+        synthetic_depth_range: the synthetic set used when ``data_dir`` is None: number of images,
+            "easy" or "hard", rendered (width, height) (None = ``image_size``, else 320x240),
+            attitudes within this many degrees of the nominal one (None = all of SO(3)), renderer
+            seed, (min, max) distance along the optical axis in metres.
     """
 
     def __init__(self, data_dir: str | Path | None = None, image_size: tuple[int, int] | None = None, batch_size: int = 4,
@@ -53,7 +55,8 @@ class SpacecraftDataModule(pl.LightningDataModule):
                  predict_split: str = "test", drop_last: bool = False, persistent_workers: bool | None = None,
                  urso_y_up: bool = True, synthetic_n: int = 1200, synthetic_variant: str = "easy",
                  synthetic_size: tuple[int, int] | None = None, synthetic_max_angle_deg: float | None = 30.0,
-                 synthetic_seed: int = 0, synthetic_root: str | Path | None = None) -> None:
+                 synthetic_seed: int = 0, synthetic_root: str | Path | None = None,
+                 synthetic_depth_range: tuple[float, float] = (10.0, 40.0)) -> None:
         super().__init__()
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size={batch_size!r}: expected a positive integer")
@@ -88,10 +91,15 @@ class SpacecraftDataModule(pl.LightningDataModule):
                 raise ValueError(f"synthetic_size={synthetic_size!r}: expected None or (width, height), each >= 8")
             if synthetic_max_angle_deg is not None and not 0 < synthetic_max_angle_deg <= 180:
                 raise ValueError(f"synthetic_max_angle_deg={synthetic_max_angle_deg!r}: expected None or in (0, 180]")
+            depths = tuple(float(v) for v in synthetic_depth_range)
+            if len(depths) != 2 or not (math.isfinite(depths[0]) and math.isfinite(depths[1]) and 0 < depths[0] <= depths[1]):
+                raise ValueError(f"synthetic_depth_range={synthetic_depth_range!r}: expected (min, max) metres with "
+                                 "0 < min <= max")
         # Plain tuples before save_hyperparameters (which reads these locals): a Hydra ListConfig
         # would differ from the model's tuple image_size, and Lightning refuses differing hparams.
         image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         synthetic_size = None if synthetic_size is None else (int(synthetic_size[0]), int(synthetic_size[1]))
+        synthetic_depth_range = tuple(float(v) for v in synthetic_depth_range)
         split_fractions = fr
         # Paths as str: checkpoints keep these hparams, and `fit(ckpt_path=...)` loads with
         # weights_only=True, which refuses pathlib objects (a resume would fail to load).
@@ -103,7 +111,7 @@ class SpacecraftDataModule(pl.LightningDataModule):
         size = synthetic_size if synthetic_size is not None else (image_size or (320, 240))
         self.synthetic = dict(n=synthetic_n, variant=synthetic_variant, size=(int(size[0]), int(size[1])),
                               max_angle_deg=None if synthetic_max_angle_deg is None else float(synthetic_max_angle_deg),
-                              seed=int(synthetic_seed), root=synthetic_root)
+                              seed=int(synthetic_seed), root=synthetic_root, depth_range=synthetic_depth_range)
         self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         self.batch_size, self.num_workers, self.pin_memory = batch_size, num_workers, pin_memory
         self.seed, self.split, self.split_fractions = int(seed), split, fr

@@ -33,6 +33,7 @@ from .mesh import TriangleMesh, soyuz_mesh
 RENDERER_VERSION = 1
 VARIANTS = ("easy", "hard")
 SUN_MODES = ("camera_side", "any")
+#: Default (min, max) distance of the body centre along the optical axis, metres.
 DEPTH_RANGE = (10.0, 40.0)
 SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
 #: Oblique default attitude for ``max_angle_deg`` (scalar-last, body -> camera): the long axis runs
@@ -86,14 +87,14 @@ def _random_rotation_within(rng: np.random.Generator, max_angle_deg: float) -> n
 
 
 def sample_pose(rng: np.random.Generator, k: np.ndarray, size: tuple[int, int], max_angle_deg: float | None,
-                nominal: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
-    """(position, quaternion): depth uniform in DEPTH_RANGE, the hull's projection in the frame."""
+                nominal: Sequence[float], depth_range: Sequence[float] = DEPTH_RANGE) -> tuple[np.ndarray, np.ndarray]:
+    """(position, quaternion): depth uniform in ``depth_range``, the hull's projection in the frame."""
     if max_angle_deg is None:
         q = _random_unit_quaternion(rng)
     else:
         q = cv.canonical_quaternion(cv.quaternion_multiply(_random_rotation_within(rng, max_angle_deg),
                                                            np.asarray(nominal, float)))
-    depth = rng.uniform(*DEPTH_RANGE)
+    depth = rng.uniform(float(depth_range[0]), float(depth_range[1]))
     width, height = size
     # Keep the body centre far enough from the edges that the hull (half length 3.7 m) stays in view.
     half_px = k[0, 0] * 3.7 / depth
@@ -206,9 +207,10 @@ def draw_spacecraft(image: np.ndarray, mesh: TriangleMesh, position: np.ndarray,
 
 def render_image(rng: np.random.Generator, k: np.ndarray, size: tuple[int, int], variant: str = "easy",
                  max_angle_deg: float | None = None, nominal: Sequence[float] = NOMINAL_ATTITUDE,
-                 sun: str = "camera_side", with_mask: bool = False, mesh: TriangleMesh | None = None) -> RenderedImage:
+                 sun: str = "camera_side", with_mask: bool = False, mesh: TriangleMesh | None = None,
+                 depth_range: Sequence[float] = DEPTH_RANGE) -> RenderedImage:
     """Draw one random image; all randomness comes from ``rng``. ``mesh`` overrides the level of detail."""
-    position, quaternion = sample_pose(rng, k, size, max_angle_deg, nominal)
+    position, quaternion = sample_pose(rng, k, size, max_angle_deg, nominal, depth_range)
     if mesh is None:
         small = k[0, 0] * 7.4 / position[2] < LOD_PIXELS
         mesh = soyuz_mesh(LOD_SEGMENTS) if small else soyuz_mesh()
@@ -240,6 +242,7 @@ class RenderOptions:
     max_angle_deg: float | None = None
     nominal_attitude: tuple[float, ...] = NOMINAL_ATTITUDE
     sun: str = "camera_side"
+    depth_range: tuple[float, float] = DEPTH_RANGE
 
     def validate(self) -> None:
         if not isinstance(self.n, int) or self.n < 1:
@@ -255,14 +258,24 @@ class RenderOptions:
         q = np.asarray(self.nominal_attitude, float)
         if q.shape != (4,) or abs(np.linalg.norm(q) - 1) > 1e-6:
             raise ValueError(f"nominal_attitude={self.nominal_attitude!r}: expected a unit quaternion (x, y, z, w)")
+        lo, hi = self.depth_range
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+            raise ValueError(f"depth_range={self.depth_range!r}: expected (min, max) metres with 0 < min <= max")
 
     def metadata(self) -> dict:
         return {
             "generator": "pepso_lightning.data.render", "renderer_version": RENDERER_VERSION,
             "n": self.n, "variant": self.variant, "size": list(self.size), "seed": self.seed,
             "max_angle_deg": self.max_angle_deg, "nominal_attitude": list(self.nominal_attitude),
-            "sun": self.sun, "depth_range": list(DEPTH_RANGE), "split_fractions": list(SPLIT_FRACTIONS),
+            "sun": self.sun, "depth_range": list(self.depth_range), "split_fractions": list(SPLIT_FRACTIONS),
         }
+
+
+def _depth_pair(depth_range: Sequence[float]) -> tuple[float, float]:
+    values = tuple(float(v) for v in depth_range)
+    if len(values) != 2:
+        raise ValueError(f"depth_range={tuple(depth_range)!r}: expected (min, max) metres")
+    return values  # type: ignore[return-value]
 
 
 _WORKER: dict = {}
@@ -276,7 +289,8 @@ def _worker_init(options: RenderOptions, out_dir: str) -> None:
 def _render_one(index: int) -> tuple[int, np.ndarray, np.ndarray]:
     o: RenderOptions = _WORKER["options"]
     rng = np.random.default_rng(image_seed(o.seed, index))
-    out = render_image(rng, _WORKER["k"], o.size, o.variant, o.max_angle_deg, o.nominal_attitude, o.sun)
+    out = render_image(rng, _WORKER["k"], o.size, o.variant, o.max_angle_deg, o.nominal_attitude, o.sun,
+                       depth_range=o.depth_range)
     path = os.path.join(_WORKER["out_dir"], f"{index}_rgb.png")
     if not cv2.imwrite(path, out.image, PNG_PARAMS[o.variant]):
         raise OSError(f"could not write {path}")
@@ -318,17 +332,20 @@ def _write_layout(tmp: Path, options: RenderOptions, poses: list[tuple[np.ndarra
 def render_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tuple[int, int] = (320, 240),
                    seed: int = 0, max_angle_deg: float | None = None,
                    nominal_attitude: Sequence[float] = NOMINAL_ATTITUDE, sun: str = "camera_side",
-                   workers: int | None = None, progress: bool = True, overwrite: bool = False) -> Path:
+                   workers: int | None = None, progress: bool = True, overwrite: bool = False,
+                   depth_range: Sequence[float] = DEPTH_RANGE) -> Path:
     """Render ``n`` images into a complete URSO-layout folder ``out_dir`` and return its path.
 
     Writes ``<i>_rgb.png``, ``gt.csv``, ``{train,val,test}_images.csv`` and ``_poses_gt.csv``
     (seeded 80/10/10 split), ``camera.json`` and ``dataset.json`` (the options, for cache reuse).
     ``workers`` = processes (default ``os.cpu_count()``); the output does not depend on it.
+    ``depth_range`` = (min, max) distance of the body centre along the optical axis in metres (the
+    7.4 m spacecraft spans about ``fx * 7.4 / depth`` pixels).
     Refuses an existing non-empty ``out_dir`` unless ``overwrite``.
     """
     options = RenderOptions(n, variant, (int(size[0]), int(size[1])), int(seed),
                             None if max_angle_deg is None else float(max_angle_deg),
-                            tuple(float(v) for v in nominal_attitude), sun)
+                            tuple(float(v) for v in nominal_attitude), sun, _depth_pair(depth_range))
     options.validate()
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
@@ -375,13 +392,14 @@ def render_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
 def ensure_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tuple[int, int] = (320, 240),
                    seed: int = 0, max_angle_deg: float | None = None,
                    nominal_attitude: Sequence[float] = NOMINAL_ATTITUDE, sun: str = "camera_side",
-                   workers: int | None = None, progress: bool = True) -> Path:
+                   workers: int | None = None, progress: bool = True,
+                   depth_range: Sequence[float] = DEPTH_RANGE) -> Path:
     """Reuse ``out_dir`` if its dataset.json says it was rendered with exactly these options (and this
     renderer version); otherwise render it, replacing what is there. Returns the folder."""
     out_dir = Path(out_dir)
     wanted = RenderOptions(n, variant, (int(size[0]), int(size[1])), int(seed),
                            None if max_angle_deg is None else float(max_angle_deg),
-                           tuple(float(v) for v in nominal_attitude), sun)
+                           tuple(float(v) for v in nominal_attitude), sun, _depth_pair(depth_range))
     meta = out_dir / "dataset.json"
     if meta.is_file():
         try:
@@ -390,7 +408,7 @@ def ensure_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
         except json.JSONDecodeError:
             pass
     return render_dataset(out_dir, n, variant, size, seed, max_angle_deg, nominal_attitude, sun, workers,
-                          progress, overwrite=True)
+                          progress, overwrite=True, depth_range=depth_range)
 
 
 class _NoBar:

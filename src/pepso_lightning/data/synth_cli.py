@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 
@@ -41,8 +42,18 @@ def _quaternion(text: str) -> tuple[float, ...]:
     return tuple(v / norm for v in q)
 
 
+def parse_depth_range(text: str) -> tuple[float, float]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 2 or not all(math.isfinite(v) for v in values) or not 0 < values[0] <= values[1]:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected MIN,MAX metres with 0 < MIN <= MAX, e.g. 5,15")
+    return values  # type: ignore[return-value]
+
+
 def build_parser() -> argparse.ArgumentParser:
-    from .render import NOMINAL_ATTITUDE, SUN_MODES, VARIANTS
+    from .render import DEPTH_RANGE, NOMINAL_ATTITUDE, SUN_MODES, VARIANTS
 
     p = argparse.ArgumentParser(
         prog="pepso synth",
@@ -59,6 +70,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="orientations within DEG of the nominal attitude (default: uniform over all rotations)")
     p.add_argument("--nominal", type=_quaternion, default=NOMINAL_ATTITUDE, metavar="X,Y,Z,W",
                    help="nominal attitude for --max-angle, scalar-last body->camera quaternion (default: oblique view)")
+    p.add_argument("--depth-range", type=parse_depth_range, default=DEPTH_RANGE, metavar="MIN,MAX",
+                   help="distance of the spacecraft along the optical axis, metres (default %s,%s)" % DEPTH_RANGE)
     p.add_argument("--sun", choices=SUN_MODES, default="camera_side",
                    help="sun direction: camera_side (lit from the camera's side, default) or any")
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
@@ -75,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         out = render_dataset(args.out, args.n, variant=args.variant, size=args.size, seed=args.seed,
                              max_angle_deg=args.max_angle, nominal_attitude=args.nominal, sun=args.sun,
-                             workers=args.workers, progress=not args.quiet, overwrite=args.overwrite)
+                             workers=args.workers, progress=not args.quiet, overwrite=args.overwrite,
+                             depth_range=args.depth_range)
     except (FileExistsError, ValueError) as err:
         print(f"pepso synth: error: {err}", file=sys.stderr)
         return 2

@@ -154,13 +154,14 @@ class PoseNet(nn.Module):
     @torch.no_grad()
     def _flattened_size(self) -> int:
         # A dry run on the meta device: exact for any backbone, costs no compute, touches no BN stats.
+        # Two images, not one: a training-mode BatchNorm refuses one value per channel (1x1 maps).
         width, height = self.image_size
         features = nn.Sequential(self.backbone, self.bottleneck)
         try:
             meta = torch.func.functional_call(
                 features,
                 {k: v.to("meta") for k, v in features.state_dict(keep_vars=True).items()},
-                (torch.zeros(1, 3, height, width, device="meta"),),
+                (torch.zeros(2, 3, height, width, device="meta"),),
             )
             return int(meta[0].numel())
         except (RuntimeError, NotImplementedError):  # pragma: no cover - fallback for ops without meta kernels

@@ -99,6 +99,8 @@ def _demo_overrides() -> tuple[str, ...]:
             out.append(f"model.image_size=[{value[0]},{value[1]}]")
         elif f.name == "max_angle_deg":
             out.append(f"data.synthetic_max_angle_deg={value}")
+        elif f.name == "depth_range":
+            out.append(f"data.synthetic_depth_range=[{value[0]},{value[1]}]")
         elif f.name == "batch_size":
             out.append(f"data.batch_size={value}")
         elif f.name in model_args:
