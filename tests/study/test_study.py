@@ -108,6 +108,21 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     records = json.loads((study / "runs" / "user" / "c3" / "seed0" / "batch_losses.json").read_text())["records"]
     assert [r["batch"] for r in records] == [0, 1, 2] and all(r["epoch"] == 0 for r in records)
 
+    assert "Machine: " in report and "logical cores" in report
+    assert f"Command: `pepso study --preset tiny --out {study} --cache-dir {cache}`" in report
+    recorded = json.loads((study / "summary.json").read_text())
+    # report-only keeps what the invocation that made the runs recorded, and publishes the page
+    page = tmp_path / "docs" / "RESULTS.md"
+    assert main(["--preset", "tiny", "--out", str(study), "--cache-dir", str(cache), "--report-only",
+                 "--publish", str(page)]) == 0
+    rebuilt = (study / "report.md").read_text()
+    assert f"Wall time of this invocation: {recorded['wall_time_s']:.0f} s" in rebuilt
+    assert f"Command: `pepso study --preset tiny --out {study} --cache-dir {cache}`" in rebuilt
+    assert page.read_text() == rebuilt.replace("](figures/", "](results_figures/")
+    assert "](results_figures/fig5_slack.png)" in page.read_text()
+    assert (page.parent / "results_figures" / "fig4_losses_per_epoch.png").read_bytes()[:4] == b"\x89PNG"
+    assert not list(page.parent.glob("*.tmp"))
+
     # resume: an interrupted run (no result.json) is made again, the others are skipped
     (study / "runs" / "user" / "c3" / "seed1" / "result.json").unlink()
     log: list[str] = []
@@ -149,6 +164,14 @@ def test_verdicts_read_the_interval():
     assert len(lines) == 4  # only ESA-score rows
     assert "lower error" in lines[0] and "higher error" in lines[1]
     assert "no difference detected" in lines[2] and "no conclusion" in lines[3]
+
+
+def test_publish_needs_a_report(tmp_path):
+    from pepso_lightning.study.report import publish_report
+
+    with pytest.raises(FileNotFoundError, match="report.md"):
+        publish_report(tmp_path / "nothing", tmp_path / "RESULTS.md")
+    assert not (tmp_path / "RESULTS.md").exists()
 
 
 def test_extra_overrides_reach_every_run(tmp_path, capsys):

@@ -1,19 +1,21 @@
 """``pepso study``: the paper's protocol on synthetic Soyuz data, in one command.
 
     pepso study --preset tiny --out runs/study-tiny            # seconds: a check
-    pepso study --preset cpu --out runs/study-cpu              # ~25-50 min on 2 cores
+    pepso study --preset cpu --out runs/study-cpu              # under an hour on 2 cores
     pepso study --preset paper --out runs/study-paper          # the paper's budget, on a GPU
     pepso study --preset cpu --out runs/study-cpu --seeds 0 1 2 3 --jobs 2
     pepso study --preset cpu --out runs/study-cpu -- model.weights=IMAGENET1K_V1   # any Hydra override
 
 Re-running the same command resumes: finished runs (those with ``result.json``) are skipped, and
-the report is rebuilt from every run folder. ``--report-only`` only rebuilds the report.
+the report is rebuilt from every run folder. ``--report-only`` only rebuilds the report;
+``--publish docs/RESULTS.md`` also copies it, with its figures, to a page.
 """
 
 from __future__ import annotations
 
 import argparse
 import shlex
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -25,13 +27,18 @@ __all__ = ["main", "run_study"]
 
 def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None = None, jobs: int | None = None,
               cases: Sequence[str] | None = None, overrides: Sequence[str] = (), cache_dir: str | Path | None = None, report_only: bool = False,
-              command: str = "", log=print) -> Path:
+              command: str = "", publish: str | Path | None = None, log=print) -> Path:
     """Runs (or resumes) the study of ``preset_name`` into ``out``; returns the report's path.
 
     ``overrides`` are Hydra overrides added to every run after the preset's (e.g.
     ``model.weights=IMAGENET1K_V1`` for the "user" initialisation; the hard-initialised runs still
-    load the pretraining checkpoint, and the pretraining run itself starts from these weights)."""
-    from pepso_lightning.study.report import write_report
+    load the pretraining checkpoint, and the pretraining run itself starts from these weights).
+    With ``report_only`` the wall time, run times, machine and command recorded by the invocation
+    that made the runs (``summary.json``) are kept. ``publish`` also copies the report and its
+    figures to that page (:func:`~pepso_lightning.study.report.publish_report`)."""
+    import json
+
+    from pepso_lightning.study.report import machine_description, publish_report, write_report
     from pepso_lightning.study.runner import compose_run_config, plan_runs, run_all
 
     preset = get_preset(preset_name)
@@ -48,6 +55,11 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
     study = Path(out)
     study.mkdir(parents=True, exist_ok=True)
     runs = plan_runs(preset, study, cache_dir=cache_dir)
+    recorded: dict = {}
+    if report_only and (study / "summary.json").is_file():
+        recorded = json.loads((study / "summary.json").read_text())
+    machine = recorded.get("machine") or machine_description()
+    command = recorded.get("command") or command
     start = time.perf_counter()
     log(f"study '{preset.name}': {len(runs)} runs into {study.resolve()} ({preset.jobs} worker process(es))")
     times = {} if report_only else run_all(runs, study, jobs=preset.jobs, torch_threads=preset.torch_threads, log=log)
@@ -59,9 +71,15 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
         from pepso_lightning.demo import constant_guess
 
         baseline = constant_guess(instantiate(compose_run_config(grid.overrides).data))
-    report = write_report(preset, runs, study, baseline=baseline, command=command,
-                          wall_time_s=None if report_only else time.perf_counter() - start, run_times=times)
+    if report_only:
+        wall_time, times = recorded.get("wall_time_s"), recorded.get("run_times_s") or {}
+    else:
+        wall_time = time.perf_counter() - start
+    report = write_report(preset, runs, study, baseline=baseline, command=command, wall_time_s=wall_time,
+                          run_times=times, machine=machine)
     log(f"report: {report}")
+    if publish is not None:
+        log(f"published: {publish_report(study, publish)}")
     return report
 
 
@@ -78,6 +96,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
                         help="Hydra overrides for every run, e.g. model.weights=IMAGENET1K_V1 (after `--`)")
     parser.add_argument("--report-only", action="store_true", help="rebuild report.md from the run folders")
+    parser.add_argument("--publish", type=Path, default=None, metavar="PAGE",
+                        help="also copy the report to PAGE (e.g. docs/RESULTS.md), its figures beside it")
     parser.add_argument("--print-commands", action="store_true",
                         help="print each run as a `python -m pepso_lightning.sweep` command and exit")
     args = parser.parse_args(None if argv is None else list(argv))
@@ -100,13 +120,18 @@ def main(argv: Sequence[str] | None = None) -> int:
         for line in sweep_commands(plan_runs(preset, args.out, cache_dir=args.cache_dir), args.out):
             print(line)
         return 0
-    command = "pepso study " + " ".join(shlex.quote(a) for a in (argv if argv is not None else []))
+    # The command that makes these runs (without the report-only and publishing flags).
+    given = list(argv if argv is not None else sys.argv[1:])
+    kept = [a for i, a in enumerate(given) if a not in ("--report-only", "--publish")
+            and not (i > 0 and given[i - 1] == "--publish") and not a.startswith("--publish=")]
+    command = "pepso study " + " ".join(shlex.quote(a) for a in kept)
     try:
         bad = [o for o in args.overrides if "=" not in o]
         if bad:
             parser.error(f"overrides must be KEY=VALUE, got {bad}")
         run_study(args.preset, args.out, seeds=args.seeds, jobs=args.jobs, cases=args.cases, overrides=args.overrides,
-                  cache_dir=args.cache_dir, report_only=args.report_only, command=command.strip())
+                  cache_dir=args.cache_dir, report_only=args.report_only, command=command.strip(),
+                  publish=args.publish)
     except ValueError as error:
         parser.error(str(error))
     return 0

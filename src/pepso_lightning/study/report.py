@@ -17,7 +17,8 @@ from pepso_lightning.study.presets import CASE_LABELS, StudyPreset
 from pepso_lightning.study.runner import RunSpec
 from pepso_lightning.study.stats import paired_summary
 
-__all__ = ["load_results", "summarise", "write_report", "TRAIN_KEYS", "TEST_KEYS", "KFOLD_KEYS"]
+__all__ = ["load_results", "summarise", "write_report", "publish_report", "machine_description", "TRAIN_KEYS",
+           "TEST_KEYS", "KFOLD_KEYS"]
 
 # Tables 2-3: means over the epochs of the training losses (the paper's Error_total = position +
 # orientation terms of the loss) and of the training errors in metres / degrees.
@@ -176,6 +177,59 @@ def verdicts(paired: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def machine_description() -> str:
+    """One line naming the machine: CPU model and cores, memory, load average, library versions."""
+    import os
+    import platform
+
+    import lightning
+    import torch
+
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+        cpu = names[0] if names else cpu
+    except OSError:
+        pass
+    memory = ""
+    try:
+        with open("/proc/meminfo") as f:
+            kib = next(int(line.split()[1]) for line in f if line.startswith("MemTotal"))
+        memory = f", {kib / 2**20:.0f} GiB memory"
+    except (OSError, StopIteration, ValueError):
+        pass
+    load = ""
+    if hasattr(os, "getloadavg"):
+        load = ", load average " + " ".join(f"{v:.2f}" for v in os.getloadavg())
+    gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ", no GPU"
+    return (f"{cpu}, {os.cpu_count()} logical cores{memory}{gpu}{load}; {platform.system()} {platform.release()}, "
+            f"Python {platform.python_version()}, torch {torch.__version__}, lightning {lightning.__version__}")
+
+
+def publish_report(study_dir: str | Path, page: str | Path) -> Path:
+    """Copies ``report.md`` to ``page`` (e.g. ``docs/RESULTS.md``) with its figures beside it.
+
+    The figures go to ``<page stem>_figures/`` next to the page and the links are rewritten to
+    point there; nothing else in the text changes. The page is written atomically.
+    """
+    import shutil
+
+    study, page = Path(study_dir), Path(page)
+    report = study / "report.md"
+    if not report.is_file():
+        raise FileNotFoundError(f"{report}: no report to publish; run the study (or --report-only) first")
+    figures = page.parent / f"{page.stem.lower()}_figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    for png in sorted((study / "figures").glob("*.png")):
+        shutil.copyfile(png, figures / png.name)
+    text = report.read_text().replace("](figures/", f"]({figures.name}/")
+    tmp = page.with_name(page.name + ".tmp")
+    tmp.write_text(text)
+    tmp.replace(page)
+    return page
+
+
 def _plt():
     import matplotlib
 
@@ -250,7 +304,7 @@ def plot_epochs(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str,
 
 def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | Path, *,
                  baseline: dict[str, float] | None = None, command: str = "", wall_time_s: float | None = None,
-                 run_times: dict[str, float] | None = None) -> Path:
+                 run_times: dict[str, float] | None = None, machine: str = "") -> Path:
     """Writes ``summary.json``, the figures and ``report.md`` into ``study_dir``; returns the report path."""
     from pepso_lightning.demo import plot_slack
     from pepso_lightning.experiment import write_json_atomic
@@ -269,6 +323,8 @@ def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | 
               f"{preset.limit_train_batches or 'all'} batches; {preset.n_images} synthetic easy images "
               f"(hard pretraining: {preset.pretrain_epochs} epochs on the hard variant).",
               f"Overrides of every run: `{' '.join(preset.base_overrides) or '(none)'}`.", ""]
+    if machine:
+        parts += [f"Machine: {machine}.", ""]
     if wall_time_s is not None:
         parts += [f"Wall time of this invocation: {wall_time_s:.0f} s"
                   + (f" ({len(run_times)} runs made, {sum(run_times.values()):.0f} run-seconds)" if run_times else "")
@@ -317,7 +373,8 @@ def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | 
             parts += [f"Figure 5 analogue, slack values of particles at 25/50/75% of the batches "
                       f"({CASE_LABELS[pso_case]}, seed {preset.seeds[0]}):", "", "![slack](figures/fig5_slack.png)", ""]
     write_json_atomic(study / "summary.json", {"preset": preset.name, "summary": summary, "baseline": baseline,
-                                               "run_times_s": run_times or {}, "wall_time_s": wall_time_s})
+                                               "run_times_s": run_times or {}, "wall_time_s": wall_time_s,
+                                               "machine": machine, "command": command})
     report = study / "report.md"
     tmp = report.with_suffix(".md.tmp")
     tmp.write_text("\n".join(parts))
