@@ -116,9 +116,12 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     assert main(["--preset", "tiny", "--out", str(study), "--cache-dir", str(cache), "--report-only",
                  "--publish", str(page)]) == 0
     rebuilt = (study / "report.md").read_text()
-    assert f"Wall time of this invocation: {recorded['wall_time_s']:.0f} s" in rebuilt
+    assert f"Wall time of the last invocation that made runs: {recorded['wall_time_s']:.0f} s" in rebuilt
+    assert recorded["machine"].endswith("(load average at the start of the runs)") and recorded["machine"] in rebuilt
     assert f"Command: `pepso study --preset tiny --out {study} --cache-dir {cache}`" in rebuilt
-    assert page.read_text() == rebuilt.replace("](figures/", "](results_figures/")
+    published = page.read_text()
+    assert published.startswith("# PE-PSO study, preset `tiny`\n\n*Written by `pepso study --publish`")
+    assert published.split("\n", 3)[3] == rebuilt.replace("](figures/", "](results_figures/").split("\n", 1)[1]
     assert "](results_figures/fig5_slack.png)" in page.read_text()
     assert (page.parent / "results_figures" / "fig4_losses_per_epoch.png").read_bytes()[:4] == b"\x89PNG"
     assert not list(page.parent.glob("*.tmp"))
@@ -164,6 +167,21 @@ def test_verdicts_read_the_interval():
     assert len(lines) == 4  # only ESA-score rows
     assert "lower error" in lines[0] and "higher error" in lines[1]
     assert "no difference detected" in lines[2] and "no conclusion" in lines[3]
+
+
+def test_overall_verdict_counts_intervals_and_states_the_limits():
+    from pepso_lightning.study.report import overall_verdict
+
+    base = dict(study="user init", case="c3", metric="test/esa_score", n=3, mean_difference=0.0, mean_control=0.5,
+                relative_change=0.0, p_value=0.5)
+    none = overall_verdict([dict(base, ci_low=-0.02, ci_high=0.03), dict(base, ci_low=-0.01, ci_high=0.01, n=5)])
+    assert "did not detectably change" in none and "all 2 95% intervals include zero" in none
+    assert "still allows is 4.0%" in none and "cannot go below p = 0.25" in none
+    some = overall_verdict([dict(base, ci_low=-0.1, ci_high=-0.05), dict(base, ci_low=0.01, ci_high=0.02),
+                            dict(base, metric="test/position_error_m", ci_low=-1.0, ci_high=-0.5)])
+    assert "Of 2 95% intervals, 1 exclude zero on the side of PE-PSO" in some and "1 on the side of the conv" in some
+    assert "still allows is 20.0%" in some
+    assert "no conclusion" in overall_verdict([dict(base, n=1, ci_low=float("nan"), ci_high=float("nan"))])
 
 
 def test_publish_needs_a_report(tmp_path):

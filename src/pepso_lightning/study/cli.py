@@ -58,7 +58,9 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
     recorded: dict = {}
     if report_only and (study / "summary.json").is_file():
         recorded = json.loads((study / "summary.json").read_text())
-    machine = recorded.get("machine") or machine_description()
+    machine = recorded.get("machine") or machine_description() + (
+        " (described when this report was rebuilt, not during the runs)" if report_only
+        else " (load average at the start of the runs)")
     command = recorded.get("command") or command
     start = time.perf_counter()
     log(f"study '{preset.name}': {len(runs)} runs into {study.resolve()} ({preset.jobs} worker process(es))")

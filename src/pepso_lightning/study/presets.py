@@ -2,8 +2,7 @@
 
 ``tiny`` is for tests (seconds). ``cpu`` takes the demo's model settings (read from
 :class:`pepso_lightning.demo.DemoConfig` when the preset is built, so that tuning the demo tunes the
-study) and scales the budget to about 25-50 minutes on 2 cores; the arithmetic is in
-``docs/PERFORMANCE.md`` and :data:`CPU_BUDGET_NOTE`. ``paper`` is the paper's budget for a GPU.
+study) with 8 epochs of 100 batches per run: 45 minutes on 2 cores (:data:`CPU_BUDGET_NOTE`). ``paper`` is the paper's budget for a GPU.
 """
 
 from __future__ import annotations
@@ -24,13 +23,12 @@ CASE_LABELS = {
 }
 
 CPU_BUDGET_NOTE = """\
-Measured on the shared 2-core machine, one torch thread, the demo's model (mobilenet_v3_small,
-128x96, batch 4): one grid run of this preset (8 epochs x 100 batches, validation on 120 images
-per epoch, test) took 76.5 s; one K-fold run (1000 images, K = 5, 8 x 100 batches, validation on
-200 images per epoch) 78.8 s. 31 grid runs (5 cases x 3 seeds x 2 initialisations + the hard
-pretraining) x 76.5 s + 10 K-fold runs (2 methods x 5 folds) x 78.8 s = 3,160 run-seconds; on 2
-worker processes ~1,580 s = ~26 min plus rendering and start-up. Allow up to twice that on a loaded
-machine: still under 60 min. (docs/PERFORMANCE.md)"""
+Measured by `pepso study --preset cpu --out runs/study-cpu` on the 2-core machine with the demo's
+model (resnet18_half, 128x96, batch 8): 41 runs (5 cases x 3 seeds x 2 initialisations, the hard
+pretraining, 2 methods x 5 folds) on 2 worker processes of one thread each took 5,226 run-seconds
+(grid runs median 125 s, range 113-157 s; K-fold runs median 126 s) and 2,715 s = 45 min of wall
+time, rendering included. A more loaded machine takes longer; the study resumes where it stopped.
+(docs/RESULTS.md, docs/PERFORMANCE.md)"""
 
 
 @dataclass(frozen=True)

@@ -17,7 +17,8 @@ from pepso_lightning.study.presets import CASE_LABELS, StudyPreset
 from pepso_lightning.study.runner import RunSpec
 from pepso_lightning.study.stats import paired_summary
 
-__all__ = ["load_results", "summarise", "write_report", "publish_report", "machine_description", "TRAIN_KEYS",
+__all__ = ["load_results", "summarise", "write_report", "publish_report", "machine_description", "overall_verdict",
+           "TRAIN_KEYS",
            "TEST_KEYS", "KFOLD_KEYS"]
 
 # Tables 2-3: means over the epochs of the training losses (the paper's Error_total = position +
@@ -177,6 +178,28 @@ def verdicts(paired: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def overall_verdict(paired: list[dict[str, Any]]) -> str:
+    """One paragraph over every ESA-score comparison: how many intervals exclude zero, which way,
+    and the largest improvement any interval still allows (relative to the conventional score)."""
+    rows = [r for r in paired if r["metric"] in ("test/esa_score", "val/esa_score") and not math.isnan(r["ci_low"])]
+    if not rows:
+        return "No comparison has two or more pairs: no conclusion."
+    lower = sum(r["ci_high"] < 0 for r in rows)
+    higher = sum(r["ci_low"] > 0 for r in rows)
+    allowed = max(-r["ci_low"] / r["mean_control"] for r in rows if r["mean_control"])
+    smallest_n = min(r["n"] for r in rows)
+    if lower == 0 and higher == 0:
+        head = (f"On this data and budget PE-PSO did not detectably change the ESA score: all {len(rows)} "
+                f"95% intervals include zero.")
+    else:
+        head = (f"Of {len(rows)} 95% intervals, {lower} exclude zero on the side of PE-PSO (lower ESA score) and "
+                f"{higher} on the side of the conventional method; the rest include zero.")
+    return (f"{head} The largest improvement any interval still allows is {100 * max(allowed, 0.0):.1f}% of the "
+            f"conventional method's score. The intervals are per comparison, without a correction for making "
+            f"{len(rows)} of them; with {smallest_n} pairs the sign-flip test cannot go below "
+            f"p = {2 / 2 ** smallest_n:.3g}.")
+
+
 def machine_description() -> str:
     """One line naming the machine: CPU model and cores, memory, load average, library versions."""
     import os
@@ -223,7 +246,10 @@ def publish_report(study_dir: str | Path, page: str | Path) -> Path:
     figures.mkdir(parents=True, exist_ok=True)
     for png in sorted((study / "figures").glob("*.png")):
         shutil.copyfile(png, figures / png.name)
-    text = report.read_text().replace("](figures/", f"]({figures.name}/")
+    lines = report.read_text().replace("](figures/", f"]({figures.name}/").split("\n")
+    note = (f"*Written by `pepso study --publish` from `{report}`: the numbers are the run's, unedited. "
+            "Rebuild with the same command and `--report-only --publish`.*")
+    text = "\n".join([lines[0], "", note, *lines[1:]])
     tmp = page.with_name(page.name + ".tmp")
     tmp.write_text(text)
     tmp.replace(page)
@@ -326,7 +352,7 @@ def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | 
     if machine:
         parts += [f"Machine: {machine}.", ""]
     if wall_time_s is not None:
-        parts += [f"Wall time of this invocation: {wall_time_s:.0f} s"
+        parts += [f"Wall time of the last invocation that made runs: {wall_time_s:.0f} s"
                   + (f" ({len(run_times)} runs made, {sum(run_times.values()):.0f} run-seconds)" if run_times else "")
                   + ".", ""]
     parts += ["Each case's value is the mean ± standard deviation over seeds; *change* is relative to case 1. "
@@ -354,7 +380,8 @@ def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | 
             parts += [f"### Table {no} analogue: {label}", "", _kfold_table(summary["kfold"], key), ""]
     if summary["paired"]:
         parts += ["## Paired statistics: PE-PSO minus conventional", "", _paired_table(summary["paired"]), "",
-                  "## Verdict (ESA score: test set, or held-out fold)", "", *verdicts(summary["paired"]), ""]
+                  "## Verdict (ESA score: test set, or held-out fold)", "", overall_verdict(summary["paired"]), "",
+                  *verdicts(summary["paired"]), ""]
     parts += ["## Figures", ""]
     if preset.inits and preset.seeds:
         init = preset.inits[0]
