@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import lightning.pytorch as pl
@@ -80,7 +79,7 @@ class SpacecraftDataModule(pl.LightningDataModule):
             raise ValueError(f"predict_split={predict_split!r}: expected one of {SPLITS}")
         if image_size is not None and (len(image_size) != 2 or min(int(s) for s in image_size) < 1):
             raise ValueError(f"image_size={image_size!r}: expected None or (width, height)")
-        from .render import VARIANTS
+        from .render import VARIANTS, check_depth_range
 
         if data_dir is None:
             if not isinstance(synthetic_n, int) or synthetic_n < 3:
@@ -91,10 +90,7 @@ class SpacecraftDataModule(pl.LightningDataModule):
                 raise ValueError(f"synthetic_size={synthetic_size!r}: expected None or (width, height), each >= 8")
             if synthetic_max_angle_deg is not None and not 0 < synthetic_max_angle_deg <= 180:
                 raise ValueError(f"synthetic_max_angle_deg={synthetic_max_angle_deg!r}: expected None or in (0, 180]")
-            depths = tuple(float(v) for v in synthetic_depth_range)
-            if len(depths) != 2 or not (math.isfinite(depths[0]) and math.isfinite(depths[1]) and 0 < depths[0] <= depths[1]):
-                raise ValueError(f"synthetic_depth_range={synthetic_depth_range!r}: expected (min, max) metres with "
-                                 "0 < min <= max")
+            check_depth_range(synthetic_depth_range, "synthetic_depth_range")
         # Plain tuples before save_hyperparameters (which reads these locals): a Hydra ListConfig
         # would differ from the model's tuple image_size, and Lightning refuses differing hparams.
         image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))

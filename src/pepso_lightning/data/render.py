@@ -258,9 +258,7 @@ class RenderOptions:
         q = np.asarray(self.nominal_attitude, float)
         if q.shape != (4,) or abs(np.linalg.norm(q) - 1) > 1e-6:
             raise ValueError(f"nominal_attitude={self.nominal_attitude!r}: expected a unit quaternion (x, y, z, w)")
-        lo, hi = self.depth_range
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
-            raise ValueError(f"depth_range={self.depth_range!r}: expected (min, max) metres with 0 < min <= max")
+        check_depth_range(self.depth_range)
 
     def metadata(self) -> dict:
         return {
@@ -271,11 +269,15 @@ class RenderOptions:
         }
 
 
-def _depth_pair(depth_range: Sequence[float]) -> tuple[float, float]:
-    values = tuple(float(v) for v in depth_range)
-    if len(values) != 2:
-        raise ValueError(f"depth_range={tuple(depth_range)!r}: expected (min, max) metres")
-    return values  # type: ignore[return-value]
+def check_depth_range(value: Sequence[float], name: str = "depth_range") -> tuple[float, float]:
+    """``value`` as a (min, max) pair of floats, or a ValueError naming ``name`` and what is expected."""
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}={value!r}: expected (min, max) metres with 0 < min <= max") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+        raise ValueError(f"{name}={value!r}: expected (min, max) metres with 0 < min <= max")
+    return lo, hi
 
 
 _WORKER: dict = {}
@@ -345,7 +347,7 @@ def render_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
     """
     options = RenderOptions(n, variant, (int(size[0]), int(size[1])), int(seed),
                             None if max_angle_deg is None else float(max_angle_deg),
-                            tuple(float(v) for v in nominal_attitude), sun, _depth_pair(depth_range))
+                            tuple(float(v) for v in nominal_attitude), sun, check_depth_range(depth_range))
     options.validate()
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
@@ -399,7 +401,7 @@ def ensure_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
     out_dir = Path(out_dir)
     wanted = RenderOptions(n, variant, (int(size[0]), int(size[1])), int(seed),
                            None if max_angle_deg is None else float(max_angle_deg),
-                           tuple(float(v) for v in nominal_attitude), sun, _depth_pair(depth_range))
+                           tuple(float(v) for v in nominal_attitude), sun, check_depth_range(depth_range))
     meta = out_dir / "dataset.json"
     if meta.is_file():
         try:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 
@@ -43,13 +42,13 @@ def _quaternion(text: str) -> tuple[float, ...]:
 
 
 def parse_depth_range(text: str) -> tuple[float, float]:
+    """``"MIN,MAX"`` metres, e.g. ``"5,15"``."""
+    from .render import check_depth_range
+
     try:
-        values = tuple(float(v) for v in text.split(","))
+        return check_depth_range(text.split(","), "--depth-range")
     except ValueError:
-        values = ()
-    if len(values) != 2 or not all(math.isfinite(v) for v in values) or not 0 < values[0] <= values[1]:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected MIN,MAX metres with 0 < MIN <= MAX, e.g. 5,15")
-    return values  # type: ignore[return-value]
+        raise argparse.ArgumentTypeError(f"{text!r}: expected MIN,MAX metres with 0 < MIN <= MAX, e.g. 5,15") from None
 
 
 def build_parser() -> argparse.ArgumentParser:
