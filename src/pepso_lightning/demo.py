@@ -34,7 +34,8 @@ class DemoConfig:
     num_bins: int = 10
     # A kernel half as wide as URSONet's 6: at beta = 6 with 10 bins the soft targets of attitudes
     # within 30 deg barely differ (0.24 nats between the best constant guess and the floor) and the
-    # orientation loss did not leave the constant guess in this budget; at 3 it did (docs/POSE.md).
+    # test orientation error barely moved in this budget (19.2 deg, constant guess 21.6); at 3 it
+    # learned (12.6 deg; docs/POSE.md).
     beta: float = 3.0
     position_weight: float = 1.0
     orientation_weight: float = 1.0
