@@ -8,7 +8,6 @@ reads the step's losses back.
 from __future__ import annotations
 
 import os
-import tempfile
 from collections.abc import Mapping, MutableMapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from torch import Tensor
 from typing_extensions import override
 
+from pepso_lightning.checkpoint import atomic_torch_save
 from pepso_lightning.pso import Swarm, SwarmConfig
 
 _STATE_VERSION = 1
@@ -348,7 +348,7 @@ class PSOSlackCallback(Callback):
         log_dir = trainer.log_dir  # a collective in DDP: every rank asks, rank 0 writes
         if trainer.is_global_zero:
             path = Path(log_dir or trainer.default_root_dir) / self.history_file
-            _atomic_save(self.history(), path)
+            atomic_torch_save(self.history(), path, fsync=False)  # a kill mid-write keeps the last one
 
     def history(self) -> dict[str, Tensor]:
         """Every finished epoch so far: ``positions [E, N, D]``, ``fitness [E, N]`` (the loss each particle
@@ -453,16 +453,3 @@ def _loader_batch_size(loader: Any) -> int | None:
     if size is None:
         size = getattr(getattr(loader, "batch_sampler", None), "batch_size", None)
     return int(size) if isinstance(size, int) and size > 0 else None
-
-
-def _atomic_save(obj: Any, path: Path) -> None:
-    """Writes next to ``path`` and renames, so a kill mid-write never leaves a truncated file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(obj, f)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise

@@ -148,7 +148,7 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
     from pepso_lightning import PSOSlackCallback
     from pepso_lightning.data import SpacecraftDataModule
     from pepso_lightning.data.cache import synthetic_dataset
-    from pepso_lightning.experiment import fit_and_test, write_json_atomic
+    from pepso_lightning.experiment import fit_and_test, write_json_atomic, write_text_atomic
     from pepso_lightning.pose import URSONet
 
     start = time.perf_counter()
@@ -204,8 +204,8 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
         "wall_time_s": time.perf_counter() - start,
     }
     write_json_atomic(out_dir / "results.json", summary)
-    (out_dir / "results.md").write_text(
-        f"# pepso demo\n\n{table}\n\nDataset: `{data_dir}`. Total wall time {summary['wall_time_s']:.0f} s.\n")
+    write_text_atomic(out_dir / "results.md",
+                      f"# pepso demo\n\n{table}\n\nDataset: `{data_dir}`. Total wall time {summary['wall_time_s']:.0f} s.\n")
     print()
     print(table)
     print(f"\nwall time {summary['wall_time_s']:.0f} s; results, plots and logs in {out_dir.resolve()}")

@@ -121,18 +121,23 @@ def fit_and_test(
     return result
 
 
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """JSON with non-finite numbers written as null; a kill mid-write never leaves a partial file."""
+def write_text_atomic(path: Path, text: str) -> None:
+    """Writes ``text`` beside ``path`` and renames it there: a kill mid-write never leaves a partial file."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w") as f:
-            json.dump(_finite(obj), f, indent=2, sort_keys=True)
-            f.write("\n")
+            f.write(text)
         os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_json_atomic(path: Path, obj: Any) -> None:
+    """JSON with non-finite numbers written as null; a kill mid-write never leaves a partial file."""
+    write_text_atomic(path, json.dumps(_finite(obj), indent=2, sort_keys=True) + "\n")
 
 
 def _finite(obj: Any) -> Any:

@@ -238,6 +238,8 @@ def publish_report(study_dir: str | Path, page: str | Path) -> Path:
     """
     import shutil
 
+    from pepso_lightning.experiment import write_text_atomic
+
     study, page = Path(study_dir), Path(page)
     report = study / "report.md"
     if not report.is_file():
@@ -249,10 +251,7 @@ def publish_report(study_dir: str | Path, page: str | Path) -> Path:
     lines = report.read_text().replace("](figures/", f"]({figures.name}/").split("\n")
     note = (f"*Written by `pepso study --publish` from `{report}`: the numbers are the run's, unedited. "
             "Rebuild with the same command and `--report-only --publish`.*")
-    text = "\n".join([lines[0], "", note, *lines[1:]])
-    tmp = page.with_name(page.name + ".tmp")
-    tmp.write_text(text)
-    tmp.replace(page)
+    write_text_atomic(page, "\n".join([lines[0], "", note, *lines[1:]]))
     return page
 
 
@@ -333,7 +332,7 @@ def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | 
                  run_times: dict[str, float] | None = None, machine: str = "") -> Path:
     """Writes ``summary.json``, the figures and ``report.md`` into ``study_dir``; returns the report path."""
     from pepso_lightning.demo import plot_slack
-    from pepso_lightning.experiment import write_json_atomic
+    from pepso_lightning.experiment import write_json_atomic, write_text_atomic
 
     study = Path(study_dir)
     results = load_results(runs, study)
@@ -403,7 +402,5 @@ def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | 
                                                "run_times_s": run_times or {}, "wall_time_s": wall_time_s,
                                                "machine": machine, "command": command})
     report = study / "report.md"
-    tmp = report.with_suffix(".md.tmp")
-    tmp.write_text("\n".join(parts))
-    tmp.replace(report)
+    write_text_atomic(report, "\n".join(parts))
     return report
