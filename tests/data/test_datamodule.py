@@ -1,3 +1,4 @@
+import inspect
 import shutil
 
 import lightning.pytorch as pl
@@ -223,6 +224,10 @@ def test_synthetic_set_in_the_cache_when_no_data_dir(tmp_path, monkeypatch):
     other.setup()
     assert other.index.image_size == (48, 36) and other.index.root.parent == tmp_path / "elsewhere"
     assert next(iter(other.val_dataloader()))["image"].shape[-2:] == (24, 32)  # resized to image_size
+    from pepso_lightning.data.render import DEPTH_RANGE
+
+    default = inspect.signature(SpacecraftDataModule).parameters["synthetic_depth_range"].default
+    assert default == DEPTH_RANGE  # the literal default is the renderer's
     near = SpacecraftDataModule(image_size=(32, 24), synthetic_n=12, synthetic_max_angle_deg=20.0,
                                 synthetic_depth_range=[6, 9])
     near.setup()

@@ -19,13 +19,13 @@ def synthetic_dataset(n: int = 1200, variant: str = "easy", size: tuple[int, int
     The folder name carries the options, and :func:`~pepso_lightning.data.ensure_dataset` checks the
     folder's ``dataset.json`` against them, so a set is reused only when it is the one asked for.
     """
-    from .render import DEPTH_RANGE, ensure_dataset
+    from .render import DEPTH_RANGE, check_depth_range, ensure_dataset
 
     width, height = (int(v) for v in size)
     cap = "so3" if max_angle_deg is None else f"cap{float(max_angle_deg):g}"
-    depth = DEPTH_RANGE if depth_range is None else tuple(float(v) for v in depth_range)
+    depth = check_depth_range(DEPTH_RANGE if depth_range is None else depth_range)
     # The default range keeps the name it had before depth_range existed (caches stay valid).
-    near = "" if depth == tuple(DEPTH_RANGE) else f"_d{depth[0]:g}-{depth[1]:g}"
+    near = "" if depth == DEPTH_RANGE else f"_d{depth[0]:g}-{depth[1]:g}"
     name = f"soyuz_{variant}_n{int(n)}_{width}x{height}_{cap}{near}_seed{int(seed)}"
     folder = (Path(root) if root is not None else default_cache_dir()) / name
     return ensure_dataset(folder, int(n), variant=variant, size=(width, height), max_angle_deg=max_angle_deg,

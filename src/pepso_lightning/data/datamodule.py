@@ -105,10 +105,10 @@ class SpacecraftDataModule(pl.LightningDataModule):
         self.save_hyperparameters()
         self.data_dir = None if data_dir is None else Path(data_dir)
         size = synthetic_size if synthetic_size is not None else (image_size or (320, 240))
-        self.synthetic = dict(n=synthetic_n, variant=synthetic_variant, size=(int(size[0]), int(size[1])),
+        self.synthetic = dict(n=synthetic_n, variant=synthetic_variant, size=size,  # ints already
                               max_angle_deg=None if synthetic_max_angle_deg is None else float(synthetic_max_angle_deg),
                               seed=int(synthetic_seed), root=synthetic_root, depth_range=synthetic_depth_range)
-        self.image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
+        self.image_size = image_size
         self.batch_size, self.num_workers, self.pin_memory = batch_size, num_workers, pin_memory
         self.seed, self.split, self.split_fractions = int(seed), split, fr
         self.num_folds, self.fold = num_folds, fold

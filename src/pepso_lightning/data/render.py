@@ -244,6 +244,14 @@ class RenderOptions:
     sun: str = "camera_side"
     depth_range: tuple[float, float] = DEPTH_RANGE
 
+    @classmethod
+    def of(cls, n: int, variant: str, size: Sequence[int], seed: int, max_angle_deg: float | None,
+           nominal_attitude: Sequence[float], sun: str, depth_range: Sequence[float]) -> "RenderOptions":
+        """The options with plain Python values (as ``dataset.json`` stores and compares them)."""
+        return cls(n, variant, (int(size[0]), int(size[1])), int(seed),
+                   None if max_angle_deg is None else float(max_angle_deg),
+                   tuple(float(v) for v in nominal_attitude), sun, check_depth_range(depth_range))
+
     def validate(self) -> None:
         if not isinstance(self.n, int) or self.n < 1:
             raise ValueError(f"n={self.n!r}: expected a positive integer number of images")
@@ -345,9 +353,7 @@ def render_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
     7.4 m spacecraft spans about ``fx * 7.4 / depth`` pixels).
     Refuses an existing non-empty ``out_dir`` unless ``overwrite``.
     """
-    options = RenderOptions(n, variant, (int(size[0]), int(size[1])), int(seed),
-                            None if max_angle_deg is None else float(max_angle_deg),
-                            tuple(float(v) for v in nominal_attitude), sun, check_depth_range(depth_range))
+    options = RenderOptions.of(n, variant, size, seed, max_angle_deg, nominal_attitude, sun, depth_range)
     options.validate()
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
@@ -399,9 +405,7 @@ def ensure_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
     """Reuse ``out_dir`` if its dataset.json says it was rendered with exactly these options (and this
     renderer version); otherwise render it, replacing what is there. Returns the folder."""
     out_dir = Path(out_dir)
-    wanted = RenderOptions(n, variant, (int(size[0]), int(size[1])), int(seed),
-                           None if max_angle_deg is None else float(max_angle_deg),
-                           tuple(float(v) for v in nominal_attitude), sun, check_depth_range(depth_range))
+    wanted = RenderOptions.of(n, variant, size, seed, max_angle_deg, nominal_attitude, sun, depth_range)
     meta = out_dir / "dataset.json"
     if meta.is_file():
         try:
