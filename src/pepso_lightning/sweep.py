@@ -19,13 +19,18 @@ import inspect
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import hydra
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import MISSING, DictConfig, OmegaConf
+
+if TYPE_CHECKING:
+    from lightning.pytorch.callbacks import Callback
+
+    from pepso_lightning.experiment import RunResult
 
 CONFIG_MODULE = "pepso_lightning.conf"
 
@@ -80,29 +85,37 @@ def pso_enabled(cfg: DictConfig) -> bool:
     return node is not None and "_target_" in node
 
 
-def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
-    """Trains and tests one composed config; returns the metric named by ``cfg.monitor``."""
-    from pepso_lightning.experiment import fit_and_test, write_json_atomic
+def fit_config(cfg: DictConfig, out_dir: str | Path, extra_callbacks: Sequence[Callback] = ()) -> RunResult:
+    """Trains and tests one composed config into ``out_dir`` (which gets ``config.yaml``, the logs and
+    ``result.json``); ``extra_callbacks`` join the PSO callback. Shared by :func:`run` and the study."""
+    from pepso_lightning.experiment import fit_and_test
 
     seed = cfg.get("seed")
     if isinstance(seed, bool) or not isinstance(seed, int):
         raise ValueError(f"seed={seed!r}: expected an integer (e.g. seed=0)")
-    if out_dir is None:
-        out_dir = HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else "outputs/run"
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     datamodule = instantiate(cfg.data)
-    callbacks = [instantiate(cfg.pso)] if pso_enabled(cfg) else []
+    pso = [instantiate(cfg.pso)] if pso_enabled(cfg) else []
     trainer_kwargs = OmegaConf.to_container(cfg.trainer, resolve=True)
     assert isinstance(trainer_kwargs, dict)
-    name = "pe-pso" if callbacks else "conventional"
-    result = fit_and_test(lambda: instantiate(cfg.model), datamodule, out_dir=out, seed=seed,
-                          callbacks=callbacks, trainer_kwargs=trainer_kwargs, name=name, test=bool(cfg.run_test))
-    if trainer_kwargs.get("fast_dev_run"):
+    return fit_and_test(lambda: instantiate(cfg.model), datamodule, out_dir=out, seed=seed,
+                        callbacks=[*pso, *extra_callbacks], trainer_kwargs=trainer_kwargs,
+                        name="pe-pso" if pso else "conventional", test=bool(cfg.run_test))
+
+
+def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
+    """Trains and tests one composed config; returns the metric named by ``cfg.monitor``."""
+    from pepso_lightning.experiment import write_json_atomic
+
+    if out_dir is None:
+        out_dir = HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else "outputs/run"
+    result = fit_config(cfg, out_dir)
+    if cfg.trainer.get("fast_dev_run"):
         return float("nan")
     value = result.metric(str(cfg.monitor))
-    write_json_atomic(out / "monitor.json", {"monitor": str(cfg.monitor), "value": value})
+    write_json_atomic(Path(out_dir) / "monitor.json", {"monitor": str(cfg.monitor), "value": value})
     return value
 
 

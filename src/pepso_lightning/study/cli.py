@@ -20,9 +20,25 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from pepso_lightning.study.presets import CASE_LABELS, PRESETS, get_preset
+from pepso_lightning.study.presets import CASE_LABELS, PRESETS, StudyPreset, get_preset
 
 __all__ = ["main", "run_study"]
+
+
+def configured_preset(name: str, *, seeds: Sequence[int] | None = None, jobs: int | None = None,
+                      cases: Sequence[str] | None = None, overrides: Sequence[str] = ()) -> StudyPreset:
+    """The preset ``name`` with the command line's seeds, jobs, cases and extra overrides applied."""
+    preset = get_preset(name)
+    changes: dict[str, object] = {}
+    if seeds is not None:
+        changes["seeds"] = tuple(int(s) for s in seeds)
+    if jobs is not None:
+        changes["jobs"] = int(jobs)
+    if cases is not None:
+        changes["cases"] = tuple(cases)
+    if overrides:
+        changes["base_overrides"] = (*preset.base_overrides, *overrides)
+    return preset.replace(**changes) if changes else preset
 
 
 def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None = None, jobs: int | None = None,
@@ -41,17 +57,7 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
     from pepso_lightning.study.report import machine_description, publish_report, write_report
     from pepso_lightning.study.runner import compose_run_config, plan_runs, run_all
 
-    preset = get_preset(preset_name)
-    changes: dict[str, object] = {}
-    if seeds is not None:
-        changes["seeds"] = tuple(int(s) for s in seeds)
-    if jobs is not None:
-        changes["jobs"] = int(jobs)
-    if cases is not None:
-        changes["cases"] = tuple(cases)
-    if overrides:
-        changes["base_overrides"] = (*preset.base_overrides, *overrides)
-    preset = preset.replace(**changes) if changes else preset
+    preset = configured_preset(preset_name, seeds=seeds, jobs=jobs, cases=cases, overrides=overrides)
     study = Path(out)
     study.mkdir(parents=True, exist_ok=True)
     runs = plan_runs(preset, study, cache_dir=cache_dir)
@@ -64,7 +70,10 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
     command = recorded.get("command") or command
     start = time.perf_counter()
     log(f"study '{preset.name}': {len(runs)} runs into {study.resolve()} ({preset.jobs} worker process(es))")
-    times = {} if report_only else run_all(runs, study, jobs=preset.jobs, torch_threads=preset.torch_threads, log=log)
+    if report_only:
+        times, wall_time = recorded.get("run_times_s") or {}, recorded.get("wall_time_s")
+    else:
+        times, wall_time = run_all(runs, study, jobs=preset.jobs, torch_threads=preset.torch_threads, log=log), None
     baseline = None
     grid = next((s for s in runs if s.kind == "grid"), None)
     if grid is not None:
@@ -73,9 +82,7 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
         from pepso_lightning.demo import constant_guess
 
         baseline = constant_guess(instantiate(compose_run_config(grid.overrides).data))
-    if report_only:
-        wall_time, times = recorded.get("wall_time_s"), recorded.get("run_times_s") or {}
-    else:
+    if not report_only:
         wall_time = time.perf_counter() - start
     report = write_report(preset, runs, study, baseline=baseline, command=command, wall_time_s=wall_time,
                           run_times=times, machine=machine)
@@ -112,13 +119,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.print_commands:
         from pepso_lightning.study.runner import plan_runs, sweep_commands
 
-        preset = get_preset(args.preset)
-        if args.overrides:
-            preset = preset.replace(base_overrides=(*preset.base_overrides, *args.overrides))
-        if args.seeds is not None:
-            preset = preset.replace(seeds=tuple(args.seeds))
-        if args.cases is not None:
-            preset = preset.replace(cases=tuple(args.cases))
+        preset = configured_preset(args.preset, seeds=args.seeds, cases=args.cases, overrides=args.overrides)
         for line in sweep_commands(plan_runs(preset, args.out, cache_dir=args.cache_dir), args.out):
             print(line)
         return 0

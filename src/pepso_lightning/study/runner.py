@@ -157,42 +157,28 @@ class BatchLossRecorder(pl.Callback):
 
 def execute_run(overrides: Sequence[str], out_dir: str | os.PathLike[str], torch_threads: int | None = 1,
                 pretrained_to: str | os.PathLike[str] | None = None) -> dict[str, Any]:
-    """Composes and runs one config into ``out_dir`` (as :func:`pepso_lightning.sweep.run` does, plus
-    the per-batch loss record); ``pretrained_to`` copies the last checkpoint there. Returns the
-    result's dict."""
-    from hydra.utils import instantiate
-    from omegaconf import OmegaConf
-
-    from pepso_lightning.experiment import fit_and_test
-    from pepso_lightning.sweep import pso_enabled
+    """Composes and runs one config into ``out_dir`` (:func:`pepso_lightning.sweep.fit_config`, as
+    ``pepso sweep`` does, plus the per-batch loss record); ``pretrained_to`` copies the last
+    checkpoint there. Returns the result's dict."""
+    from pepso_lightning.sweep import fit_config
 
     if torch_threads:
         torch.set_num_threads(int(torch_threads))
     cfg = compose_run_config(overrides)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
     (out / "overrides.json").write_text(json.dumps(list(overrides), indent=1) + "\n")
-    datamodule = instantiate(cfg.data)
-    callbacks: list[pl.Callback] = [instantiate(cfg.pso)] if pso_enabled(cfg) else []
-    callbacks.append(BatchLossRecorder(out / "batch_losses.json"))
-    trainer_kwargs = OmegaConf.to_container(cfg.trainer, resolve=True)
-    assert isinstance(trainer_kwargs, dict)
-    name = "pe-pso" if pso_enabled(cfg) else "conventional"
+    callbacks: list[pl.Callback] = [BatchLossRecorder(out / "batch_losses.json")]
     if pretrained_to is not None:
         # result.json marks a finished run, so the checkpoint must be in place before it is written.
-        from lightning.pytorch.callbacks import Callback
-
-        class _CopyLast(Callback):
+        class _CopyLast(pl.Callback):
             def on_fit_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
                 tmp = Path(str(pretrained_to) + ".tmp")
                 trainer.save_checkpoint(tmp, weights_only=True)
                 os.replace(tmp, pretrained_to)
 
         callbacks.append(_CopyLast())
-    result = fit_and_test(lambda: instantiate(cfg.model), datamodule, out_dir=out, seed=int(cfg.seed),
-                          callbacks=callbacks, trainer_kwargs=trainer_kwargs, name=name, test=bool(cfg.run_test))
-    return asdict(result)
+    return asdict(fit_config(cfg, out, callbacks))
 
 
 def _execute_spec(spec: RunSpec, study_dir: str, torch_threads: int) -> tuple[str, float]:
