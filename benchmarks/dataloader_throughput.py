@@ -22,7 +22,8 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pipeline_efficiency import bare_images_per_s, demo_model_kwargs, load, make_model, size_arg  # noqa: E402
+from pipeline_efficiency import bare_images_per_s, demo_model_kwargs, load, make_model  # noqa: E402
+from pepso_lightning.data.synth_cli import parse_size  # noqa: E402
 
 
 def loader_images_per_s(dm, epochs: int = 2) -> list[float]:
@@ -42,7 +43,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     model_defaults = demo_model_kwargs()
     parser.add_argument("--n", type=int, default=600, help="images in the synthetic set (80%% train)")
-    parser.add_argument("--size", type=size_arg, default=tuple(model_defaults.get("image_size", (128, 96))))
+    parser.add_argument("--size", type=parse_size, default=tuple(model_defaults.get("image_size", (128, 96))))
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--workers", type=int, nargs="+", default=[0, 2])
     parser.add_argument("--augment", action="store_true", help="URSONet augmentation on")

@@ -21,7 +21,8 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pipeline_efficiency import bare_images_per_s, lightning_images_per_s, load, make_model, size_arg  # noqa: E402
+from pipeline_efficiency import bare_images_per_s, dataset_for, lightning_images_per_s, load, make_model  # noqa: E402
+from pepso_lightning.data.synth_cli import parse_size  # noqa: E402
 
 PAPER_IMAGES_PER_S = 400_000 / 59_131.978  # Table 2, case 1: 100 epochs x 1000 batches x 4 images
 
@@ -32,7 +33,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200, help="training batches per epoch measured")
     parser.add_argument("--epochs", type=int, default=2, help="epochs (the last one is the steady state)")
     parser.add_argument("--backbone", default="resnet50")
-    parser.add_argument("--size", type=size_arg, default=(640, 480))
+    parser.add_argument("--size", type=parse_size, default=(640, 480))
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--precision", default="32", choices=["32", "16-mixed", "bf16-mixed"])
     parser.add_argument("--channels-last", action="store_true")
@@ -48,14 +49,12 @@ def main() -> None:
     if args.threads:
         torch.set_num_threads(args.threads)
     from pepso_lightning.data import SpacecraftDataModule
-    from pepso_lightning.data.cache import synthetic_dataset
 
     import lightning.pytorch as pl
 
     pl.seed_everything(0, verbose=False)
     train_images = args.steps * args.batch_size
-    root = synthetic_dataset(max(10, -(-train_images * 10 // 8) + 2), "easy", args.size, 30.0, 0,
-                             root=args.cache_dir, progress=False)
+    root = dataset_for(train_images, args.size, args.cache_dir)
     device_name = torch.cuda.get_device_name() if args.device == "cuda" else "cpu"
     kwargs = dict(backbone=args.backbone, image_size=args.size)
     print(f"paper setup: {args.backbone} {args.size[0]}x{args.size[1]} batch {args.batch_size}, precision "

@@ -26,6 +26,8 @@ import lightning.pytorch as pl
 import torch
 from lightning.pytorch.callbacks import Callback
 
+from pepso_lightning.data.synth_cli import parse_size
+
 
 class EpochStepTimer(Callback):
     """Seconds per training batch in each epoch, from the start of batch ``skip`` (warm-up steps
@@ -68,14 +70,6 @@ class ChannelsLast(Callback):
 
     def on_train_batch_start(self, trainer, pl_module, batch, batch_idx) -> None:
         batch["image"] = batch["image"].contiguous(memory_format=torch.channels_last)
-
-
-def size_arg(text: str) -> tuple[int, int]:
-    try:
-        width, height = (int(v) for v in text.lower().split("x"))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 128x96") from None
-    return width, height
 
 
 def demo_model_kwargs() -> dict[str, Any]:
@@ -184,7 +178,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     model_defaults = demo_model_kwargs()
     parser.add_argument("--backbone", default=model_defaults.get("backbone", "mobilenet_v3_small"))
-    parser.add_argument("--size", type=size_arg, default=tuple(model_defaults.get("image_size", (128, 96))))
+    parser.add_argument("--size", type=parse_size, default=tuple(model_defaults.get("image_size", (128, 96))))
     parser.add_argument("--batch-size", type=int, default=4)
     parser.add_argument("--steps", type=int, default=40, help="training batches per epoch (and bare steps)")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved (bare, Lightning) pairs")

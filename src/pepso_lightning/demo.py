@@ -41,7 +41,8 @@ class DemoConfig:
     orientation_weight: float = 1.0
     lr: float = 2e-3
     lr_scheduler: str = "cosine"
-    # Batch 8, not the paper's 4: twice the images per second on a 2-core CPU.
+    # Batch 8, not the paper's 4: about 1.6x the training images per second on a 2-core CPU
+    # (measured 52-64 img/s at batch 4, 85-101 at batch 8, two threads).
     batch_size: int = 8
     max_epochs: int = 16
     limit_train_batches: int | float | None = None
