@@ -209,6 +209,13 @@ class URSONet(pl.LightningModule):
         return {"position": position.float(), "quaternion": self.decode_orientation(orientation)}
 
     # ------------------------------------------------------------------------- slack
+    @property
+    def slack_key(self) -> str | None:
+        """The batch key this model reads its slack from, ``None`` when it reads none (``slack_mode="none"``).
+
+        A slack-producing callback (``PSOSlackCallback``) checks its own key against this one."""
+        return None if self.hparams.slack_mode == "none" else self.hparams.slack_key
+
     def batch_slack(self, batch: Mapping[str, Any], stage: str) -> Tensor | None:
         """The slack ``[B]`` this stage uses, or None for "neutral" (see the module docstring)."""
         if self.hparams.slack_mode == "none":
