@@ -27,25 +27,20 @@ def test_hamilton_product_composes_matrices():
                        cv.quaternion_to_matrix(a) @ cv.quaternion_to_matrix(b), atol=1e-12)
 
 
-def test_urso_flip_is_the_y_mirror_of_camera_and_body():
-    rng = np.random.default_rng(2)
-    f = cv.URSO_FLIP
-    points_ours = rng.uniform(-3, 3, (20, 3))
-    for _ in range(10):
-        t_u, q_u = rng.uniform(-2, 2, 3) + [0, 0, 20], _random_q(rng)
-        t, q = cv.urso_to_internal(t_u, q_u)
-        assert q[3] >= 0
-        assert np.allclose(cv.quaternion_to_matrix(q), f @ cv.quaternion_to_matrix(q_u) @ f, atol=1e-12)
-        # A point of the (mirrored) URSO model, seen by URSO's y-up camera, then mirrored into ours.
-        p_urso_cam = (points_ours @ f) @ cv.quaternion_to_matrix(q_u).T + t_u
-        p_ours_cam = points_ours @ cv.quaternion_to_matrix(q).T + t
-        assert np.allclose(p_ours_cam, p_urso_cam @ f, atol=1e-9)
-        # The reference code's negative fy on URSO values gives our pixels.
-        k_ref = np.array([[640.0, 0, 640], [0, -cv.URSO_FY, 480], [0, 0, 1]])
-        uvw = p_urso_cam @ k_ref.T
-        assert np.allclose(uvw[:, :2] / uvw[:, 2:], cv.project_points(points_ours, t, q, cv.urso_camera_matrix()))
-        t2, q2 = cv.internal_to_urso(t, q)
-        assert np.allclose(t2, t_u) and np.allclose(q2, cv.canonical_quaternion(q_u))
+def test_urso_conversion_by_hand():
+    """UrsoNet's R_u = quat2SO3(q) = R(q)^T, mirrored by F = diag(1, -1, 1): worked for a quarter turn.
+
+    q = (0, 0, sin 45, cos 45): quat2SO3 gives [[0, 1, 0], [-1, 0, 0], [0, 0, 1]] (pedropro/UrsoNet
+    se3lib.quat2SO3, entries 2(xy + zw) = 1 at [0, 1], 2(xy - zw) = -1 at [1, 0]); F R_u F =
+    [[0, -1, 0], [1, 0, 0], [0, 0, 1]], a +90 deg turn about z: Hamilton (0, 0, sin 45, cos 45).
+    """
+    s = math.sin(math.pi / 4)
+    t, q = cv.urso_to_internal([1.0, 2.0, 10.0], [0.0, 0.0, s, s])
+    assert np.allclose(t, [1.0, -2.0, 10.0])
+    assert np.allclose(cv.quaternion_to_matrix(q), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
+    # y-down camera (no mirror): the transpose alone, a -90 deg turn about z.
+    _, q2 = cv.urso_to_internal([1.0, 2.0, 10.0], [0.0, 0.0, s, s], y_up=False)
+    assert np.allclose(cv.quaternion_to_matrix(q2), [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=1e-12)
 
 
 def test_urso_camera_matches_field_of_view():

@@ -188,7 +188,7 @@ def test_disk_cache_is_reused_and_keyed_by_files(easy_dataset, tmp_path, monkeyp
 @pytest.mark.parametrize("kwargs, needle", [
     ({"batch_size": 0}, "batch_size"), ({"num_workers": -1}, "num_workers"), ({"split": "x"}, "split="),
     ({"split_fractions": (0.5, 0.5, 0.5)}, "split_fractions"), ({"num_folds": 1}, "num_folds"),
-    ({"cache": "gpu"}, "cache="), ({"cache": "disk"}, "cache_dir"), ({"predict_split": "all"}, "predict_split"),
+    ({"cache": "gpu"}, "cache="), ({"cache": "disk"}, "cache_dir"), ({"predict_split": ""}, "predict_split"), ({"speedplus_domain": "moon"}, "speedplus_domain"),
     ({"image_size": (0, 3)}, "image_size"),
 ])
 def test_bad_arguments(tmp_path, kwargs, needle):

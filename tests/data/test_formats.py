@@ -22,8 +22,9 @@ def test_urso_folder_reads_in_file_order_with_y_flip(tmp_path):
     assert index.image_size == (16, 12) and index.camera_matrix[0, 2] == 7.5
     s0, s2 = index.samples[0], index.samples[2]
     assert np.allclose(s0.position, [0.5, 0.25, 12]) and np.allclose(s0.quaternion, [0, 0, 0, 1])
-    # URSO (0.6, 0, 0, -0.8): hemisphere flip to (-0.6, 0, 0, 0.8), y-mirror (0.6, 0, 0, 0.8).
-    assert np.allclose(s2.quaternion, [0.6, 0, 0, 0.8])
+    # URSO (0.6, 0, 0, -0.8): JPL transpose (-0.6, 0, 0, -0.8), y mirror (0.6, 0, 0, -0.8) (conjugation by
+    # a half turn about y negates x and z), hemisphere (-0.6, 0, 0, 0.8).
+    assert np.allclose(s2.quaternion, [-0.6, 0, 0, 0.8])
     assert s2.origin.endswith("gt.csv line 4")
     assert all(s.quaternion[3] >= 0 for s in index.samples)
     assert index.splits == {}
@@ -280,6 +281,10 @@ def test_speed_empty_split_and_missing_camera(tmp_path):
     root = _write_speed(tmp_path / "s", [], k)
     with pytest.raises(DatasetFormatError, match="train.json: empty split"):
         read_speed(root)
+    # Without camera.json, SPEED+ labels (q_vbs2tango_true) are refused: SPEED's fixed camera is not SPEED+'s.
     (root / "camera.json").unlink()
-    with pytest.raises(DatasetFormatError, match="camera.json: file not found"):
+    (root / "train.json").write_text(json.dumps([{"filename": "a.png", "q_vbs2tango_true": [1, 0, 0, 0],
+                                                  "r_Vo2To_vbs_true": [0, 0, 5]}]))
+    cv2.imwrite(str(root / "images" / "train" / "a.png"), np.zeros((4, 4, 3), np.uint8))
+    with pytest.raises(DatasetFormatError, match=r"camera.json: file not found.*speedplus/camera.json"):
         read_speed(root)

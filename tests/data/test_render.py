@@ -30,7 +30,7 @@ def test_reader_loads_exactly_the_poses_written(request, which):
     meta = json.loads((root / "dataset.json").read_text())
     k = cv.urso_camera_matrix(tuple(meta["size"]))
     for i in (0, len(rows) - 1):
-        rng = np.random.default_rng(render_mod.image_seed(meta["seed"], i))
+        rng = np.random.default_rng(render_mod.image_seed(meta["seed"], i, meta["variant"]))
         t, q = render_mod.sample_pose(rng, k, tuple(meta["size"]), None, render_mod.NOMINAL_ATTITUDE)
         assert np.allclose(index.samples[i].position, t, rtol=1e-8, atol=0)
         assert np.allclose(index.samples[i].quaternion, q, rtol=0, atol=1e-8)
@@ -190,3 +190,33 @@ def test_ensure_dataset_reuses_only_matching_options(tmp_path):
     assert (out / "gt.csv").stat().st_mtime_ns == stamp
     ensure_dataset(out, 3, size=(32, 24), seed=2, workers=1, progress=False)
     assert json.loads((out / "dataset.json").read_text())["seed"] == 2
+
+
+def test_renders_in_the_old_convention_are_rebuilt_not_reused(tmp_path):
+    """A cached render of renderer version 1 (gt.csv in the inverse rotation convention) is rendered
+    again by ensure_dataset, and refused by open_dataset when opened directly."""
+    out = render_dataset(tmp_path / "c", 4, size=(32, 24), seed=1, workers=1, progress=False)
+    meta_path = out / "dataset.json"
+    meta = json.loads(meta_path.read_text())
+    assert meta["renderer_version"] == 2
+    meta["renderer_version"] = 1
+    meta_path.write_text(json.dumps(meta))
+    (out / "marker").write_text("old")
+    with pytest.raises(Exception, match=r"renderer_version=1.*old \(inverse\) rotation convention"):
+        open_dataset(out)
+    again = ensure_dataset(out, 4, size=(32, 24), seed=1, workers=1, progress=False)
+    assert not (again / "marker").exists()
+    assert json.loads((again / "dataset.json").read_text())["renderer_version"] == 2
+
+
+def test_hard_variant_draws_its_own_poses_and_suns():
+    """Issue 12, section 6: the variant is part of each image's random stream."""
+    k = cv.urso_camera_matrix((64, 48))
+    for i in range(20):
+        easy = render_mod.render_image(np.random.default_rng(render_mod.image_seed(0, i, "easy")), k, (64, 48))
+        hard = render_mod.render_image(np.random.default_rng(render_mod.image_seed(0, i, "hard")), k, (64, 48),
+                                       variant="hard")
+        assert not np.allclose(easy.position, hard.position)
+        assert cv.rotation_angle_deg(easy.quaternion, hard.quaternion) > 1e-3
+    with pytest.raises(ValueError, match="variant="):
+        render_mod.image_seed(0, 0, "medium")

@@ -14,20 +14,24 @@ Internal convention (every sample the data package serves uses it):
   from ``W0 x H0`` to ``W x H`` maps ``u' + 0.5 = (u + 0.5) * W / W0`` (what ``cv2.resize`` does),
   so intrinsics scale as ``fx' = fx * W / W0`` and ``cx' = (cx + 0.5) * W / W0 - 0.5``.
 
-URSO (``gt.csv``, ``*_poses_gt.csv``; columns ``x,y,z,q1,q2,q3,q4``, q4 the scalar): the quaternion
-is the object's orientation in the camera frame (body -> camera, the same direction as ours) and
-the position is the object in the camera frame with z the depth. The URSONet reference code builds
-its intrinsics with a NEGATIVE ``fy`` (``v = cy - |fy| * y / z``), so in URSO files the camera's y
-axis points UP in the image. We take URSO's frame to be ours with y mirrored, in the camera frame
-and in the body frame alike (the Soyuz model is mirror-symmetric about that plane): with
-``F = diag(1, -1, 1)``::
+URSO (``gt.csv``, ``*_poses_gt.csv``; columns ``x,y,z,q1,q2,q3,q4``, q4 the scalar), read as the
+makers' code reads it (pedropro/UrsoNet): ``se3lib.quat2SO3(q)`` turns the four numbers into the
+matrix ``R_u`` (Trawny & Roumeliotis' JPL convention; it equals the TRANSPOSE of the Hamilton matrix
+of the same numbers, ``R_u = R(q)^T = R(q*)``), and ``utils.visualize_axes`` draws a pose as
+``p = R_u @ p_body + t`` through ``urso.Camera.K``, whose ``fy`` is NEGATIVE
+(``v = cy - |fy| y / z``): URSO's camera y axis points up in the image. ``utils.rotate_cam`` composes
+a camera rotation the same way (``t' = R_c t``, ``R_u' = R_c R_u``). Into our y-down frame with
+``F = diag(1, -1, 1)``, mirroring the camera frame and the body frame alike (the Soyuz model is
+mirror-symmetric about its x-z plane, so the mirrored body is the same craft)::
 
-    p_cam_ours = F @ p_cam_urso,   R_ours = F @ R_urso @ F,   t_ours = F @ t_urso
+    t_ours = F @ t,   R_ours = F @ R_u @ F = F @ R(q*) @ F
 
-``F R F`` is conjugation by a 180-degree turn about y (``F = -R_y(pi)``), a proper rotation whose
-quaternion is ``(-x, y, -z, w)`` of URSO's ``(x, y, z, w)``. Our renderer writes URSO files through
-the inverse of the same map, so what it writes is exactly what the reader reads back. Should a real
-URSO folder turn out to be y-down already, pass ``urso_y_up=False`` to the reader.
+``F R F`` is conjugation by a half turn about y (``F = -R_y(pi)``), which maps a Hamilton
+quaternion ``(a, b, c, w)`` to ``(-a, b, -c, w)``; applied to ``q* = (-x, -y, -z, w)`` it gives
+``q_ours = (x, -y, z, w)`` and ``t_ours = (tx, -ty, tz)``: our pose projects every body point ``p``
+through ``K`` (``fy > 0``) to the pixel where UrsoNet's formula projects ``F p``. The map is its own
+inverse, so the writer uses it too (:func:`internal_to_urso`). ``y_up=False`` is for a folder whose
+camera is y-down (positive fy): then only the JPL transpose applies, ``q_ours = q*``.
 
 SPEED / SPEED+ (``q_vbs2tango`` scalar FIRST, ``r_Vo2To_vbs_true``): ESA's reference code projects
 with ``p_cam = quat2dcm(q).T @ p_body + r`` where ``quat2dcm`` builds the direction cosine matrix of
@@ -52,11 +56,18 @@ URSO_FX = 640.0  # = 1280 / (2 tan 45 deg), written exactly
 URSO_FY = URSO_HEIGHT / (2.0 * math.tan(math.radians(73.7) / 2.0))
 URSO_CX, URSO_CY = URSO_WIDTH / 2.0, URSO_HEIGHT / 2.0
 
+#: SPEED (ESA/SLAB 2019) has no camera.json: its camera is fixed. Focal length 17.6 mm, pixel pitch
+#: 5.86 um, 1920 x 1200 pixels, principal point at the image centre (pedropro/UrsoNet speed.py Camera).
+SPEED_WIDTH, SPEED_HEIGHT = 1920, 1200
+SPEED_FOCAL_M, SPEED_PIXEL_PITCH_M = 0.0176, 5.86e-6
+SPEED_FX = SPEED_FY = SPEED_FOCAL_M / SPEED_PIXEL_PITCH_M
+SPEED_CX, SPEED_CY = SPEED_WIDTH / 2.0, SPEED_HEIGHT / 2.0
+
 #: A quaternion read from a file may be off unit norm by rounding (files hold 6-9 digits); beyond
 #: this it is a wrong value rather than rounding and the readers refuse it.
 UNIT_NORM_TOLERANCE = 1e-3
 
-#: URSO's y-up frame <-> ours (module docstring).
+#: URSO's y-up camera frame <-> ours, and the body mirror that goes with it (module docstring).
 URSO_FLIP = np.diag([1.0, -1.0, 1.0])
 
 
@@ -136,12 +147,19 @@ def rotation_angle_deg(q_a: np.ndarray, q_b: np.ndarray) -> float:
 # --- URSO <-> internal -------------------------------------------------------------------------
 
 def urso_to_internal(position: np.ndarray, quaternion_xyzw: np.ndarray, y_up: bool = True):
-    """URSO file pose (position, scalar-last quaternion) -> internal (position, quaternion)."""
+    """URSO file pose (position, the file's q1..q4 with q4 the scalar) -> internal (position, quaternion).
+
+    >>> t, q = urso_to_internal([1.0, 2.0, 10.0], [0.5, 0.5, 0.5, 0.5])
+    >>> t.tolist(), q.tolist()
+    ([1.0, -2.0, 10.0], [0.5, -0.5, 0.5, 0.5])
+    """
     t = np.asarray(position, dtype=np.float64)
     q = np.asarray(quaternion_xyzw, dtype=np.float64)
-    if y_up:
+    if y_up:  # F R(q*) F: the JPL transpose and the y mirror together flip only y
         t = t * np.array([1.0, -1.0, 1.0])
-        q = q * np.array([-1.0, 1.0, -1.0, 1.0])
+        q = q * np.array([1.0, -1.0, 1.0, 1.0])
+    else:  # the JPL transpose alone: R(q*)
+        q = q * np.array([-1.0, -1.0, -1.0, 1.0])
     return t, canonical_quaternion(q)
 
 
@@ -194,10 +212,46 @@ def urso_camera_matrix(size: tuple[int, int] = (URSO_WIDTH, URSO_HEIGHT)) -> np.
     return scale_camera_matrix(k, (URSO_WIDTH, URSO_HEIGHT), tuple(size))
 
 
+def distort_normalized(xy: np.ndarray, dist_coeffs) -> np.ndarray:
+    """OpenCV's lens distortion of normalised image points [N, 2] (``x/z, y/z``); ``dist_coeffs`` =
+    ``(k1, k2, p1, p2[, k3])`` as in SPEED+'s camera.json (``distCoeffs``). None or zeros: unchanged."""
+    xy = np.asarray(xy, dtype=np.float64)
+    d = np.zeros(5) if dist_coeffs is None else np.asarray(dist_coeffs, dtype=np.float64).ravel()
+    if d.size not in (4, 5):
+        raise ValueError(f"dist_coeffs={dist_coeffs!r}: expected 4 or 5 numbers (k1, k2, p1, p2[, k3])")
+    k1, k2, p1, p2 = d[:4]
+    k3 = d[4] if d.size == 5 else 0.0
+    x, y = xy[..., 0], xy[..., 1]
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return np.stack([xd, yd], axis=-1)
+
+
+def has_distortion(dist_coeffs) -> bool:
+    """True when ``dist_coeffs`` holds any non-zero coefficient."""
+    return dist_coeffs is not None and bool(np.any(np.asarray(dist_coeffs, dtype=np.float64) != 0))
+
+
+def speed_camera_matrix() -> np.ndarray:
+    """SPEED's built-in intrinsics (1920 x 1200 images)."""
+    return camera_matrix(SPEED_FX, SPEED_FY, SPEED_CX, SPEED_CY)
+
+
 def project_points(points_body: np.ndarray, position: np.ndarray, quaternion_xyzw: np.ndarray,
-                   k: np.ndarray) -> np.ndarray:
-    """Pixel coordinates [N, 2] of body-frame points [N, 3] under the internal convention."""
-    p_cam = np.asarray(points_body, dtype=np.float64) @ quaternion_to_matrix(quaternion_xyzw).T
+                   k: np.ndarray, dist_coeffs=None) -> np.ndarray:
+    """Pixel coordinates [N, 2] of body-frame points [N, 3] under the internal convention.
+
+    ``p_cam = R(q) p_body + position``; then OpenCV's distortion model with ``dist_coeffs`` (the
+    dataset's ``distCoeffs``, e.g. SPEED+; None = a pinhole camera) and the intrinsics ``k``. With
+    coefficients it is what ``cv2.projectPoints`` computes (tested).
+    """
+    p_cam = np.asarray(points_body, dtype=np.float64).reshape(-1, 3) @ quaternion_to_matrix(quaternion_xyzw).T
     p_cam = p_cam + np.asarray(position, dtype=np.float64)
-    uvw = p_cam @ np.asarray(k, dtype=np.float64).T
+    k = np.asarray(k, dtype=np.float64)
+    xy = p_cam[:, :2] / p_cam[:, 2:3]
+    if has_distortion(dist_coeffs):
+        xy = distort_normalized(xy, dist_coeffs)
+    uvw = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ k.T
     return uvw[:, :2] / uvw[:, 2:3]

@@ -37,8 +37,12 @@ class SpacecraftDataModule(pl.LightningDataModule):
             ``num_folds`` seeded folds; fold ``fold`` is validation, the rest training; test unchanged.
         augment: URSONet augmentation on the training split only, with probability ``augment_p``.
         cache: "memory" (default), "disk" (``cache_dir`` needed, .npy per split) or "none".
-        predict_split: the split ``predict_dataloader`` serves (test by default).
-        urso_y_up: URSO files hold y-up poses (see :mod:`.conventions`).
+        predict_split: what ``predict_dataloader`` serves: a split ("test" by default, or a labelled
+            list such as SPEED's "real"), or an unlabelled list of the folder by its file
+            ("test.json", "real_test.json" of SPEED; "lightbox/test.json" of SPEED+ 2021).
+        urso_y_up: URSO files come from a camera with negative fy, as UrsoNet's (see :mod:`.conventions`).
+        speedplus_domain: for the SPEED+ root, the test domain: "synthetic" (no test list),
+            "lightbox" or "sunlamp".
         synthetic_n, synthetic_variant, synthetic_size, synthetic_max_angle_deg, synthetic_seed,
         synthetic_depth_range: the synthetic set used when ``data_dir`` is None: number of images,
             "easy" or "hard", rendered (width, height) (None = ``image_size``, else 320x240),
@@ -55,7 +59,8 @@ class SpacecraftDataModule(pl.LightningDataModule):
                  urso_y_up: bool = True, synthetic_n: int = 1200, synthetic_variant: str = "easy",
                  synthetic_size: tuple[int, int] | None = None, synthetic_max_angle_deg: float | None = 30.0,
                  synthetic_seed: int = 0, synthetic_root: str | Path | None = None,
-                 synthetic_depth_range: tuple[float, float] = (10.0, 40.0)) -> None:
+                 synthetic_depth_range: tuple[float, float] = (10.0, 40.0),
+                 speedplus_domain: str = "synthetic") -> None:
         super().__init__()
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size={batch_size!r}: expected a positive integer")
@@ -75,8 +80,13 @@ class SpacecraftDataModule(pl.LightningDataModule):
             raise ValueError(f"cache={cache!r}: expected one of {CACHE_MODES}")
         if cache == "disk" and cache_dir is None:
             raise ValueError("cache='disk' needs cache_dir")
-        if predict_split not in SPLITS:
-            raise ValueError(f"predict_split={predict_split!r}: expected one of {SPLITS}")
+        if not isinstance(predict_split, str) or not predict_split:
+            raise ValueError(f"predict_split={predict_split!r}: expected a split name ({', '.join(SPLITS)}, ...) "
+                             "or an unlabelled list of the folder (e.g. 'real_test.json')")
+        from .formats import SPEEDPLUS_DOMAINS
+
+        if speedplus_domain not in SPEEDPLUS_DOMAINS:
+            raise ValueError(f"speedplus_domain={speedplus_domain!r}: expected one of {SPEEDPLUS_DOMAINS}")
         if image_size is not None and (len(image_size) != 2 or min(int(s) for s in image_size) < 1):
             raise ValueError(f"image_size={image_size!r}: expected None or (width, height)")
         from .render import VARIANTS, check_depth_range
@@ -117,6 +127,7 @@ class SpacecraftDataModule(pl.LightningDataModule):
         self.predict_split, self.drop_last = predict_split, drop_last
         self.persistent_workers = (num_workers > 0) if persistent_workers is None else bool(persistent_workers)
         self.urso_y_up = urso_y_up
+        self.speedplus_domain = speedplus_domain
         self.index: DatasetIndex | None = None
         self.splits: dict[str, list[PoseSample]] = {}
         self._datasets: dict[str, SpacecraftPoseDataset] = {}
@@ -128,7 +139,9 @@ class SpacecraftDataModule(pl.LightningDataModule):
         return g
 
     def _make_splits(self, index: DatasetIndex) -> dict[str, list[PoseSample]]:
-        use_files = self.split == "files" or (self.split == "auto" and bool(index.splits))
+        # auto: the folder's lists when they give train and val (URSO split files, SPEED+'s synthetic
+        # lists); SPEED has train.json only, split at random then.
+        use_files = self.split == "files" or (self.split == "auto" and {"train", "val"} <= set(index.splits))
         if use_files:
             if not index.splits:
                 raise DatasetFormatError(f"{index.root}: split='files' but the folder has no split files")
@@ -170,22 +183,23 @@ class SpacecraftDataModule(pl.LightningDataModule):
     def setup(self, stage: str | None = None) -> None:
         if self.index is None:
             root = self._synthetic_dir() if self.data_dir is None else self.data_dir
-            self.index = open_dataset(root, y_up=self.urso_y_up)
+            self.index = open_dataset(root, y_up=self.urso_y_up, domain=self.speedplus_domain)
             self.splits = self._make_splits(self.index)
 
     def dataset(self, split: str) -> SpacecraftPoseDataset:
         """The dataset of ``split`` ("train", "val" or "test"), built on first use."""
         self.setup()
         if split not in self._datasets:
-            samples = self.splits.get(split)
-            if not samples:
-                root = self.index.root if self.index is not None else self.data_dir
-                raise DatasetFormatError(f"{root}: no {split!r} split (available: {sorted(self.splits)})")
             assert self.index is not None
+            samples = self.splits.get(split) or self.index.unlabelled.get(split)
+            if not samples:
+                raise DatasetFormatError(f"{self.index.root}: no {split!r} split (available: {sorted(self.splits)}; "
+                                         f"unlabelled lists: {sorted(self.index.unlabelled)})")
             self._datasets[split] = SpacecraftPoseDataset(
                 samples, self.index.camera_matrix, self.index.image_size, self.image_size,
                 augment=self.augmentation if split == "train" else None, seed=self.seed, cache=self.cache,
-                cache_dir=None if self.cache_dir is None else Path(self.cache_dir), name=split)
+                cache_dir=None if self.cache_dir is None else Path(self.cache_dir), name=split.replace("/", "_"),
+                dist_coeffs=self.index.dist_coeffs)
         return self._datasets[split]
 
     @property
@@ -197,6 +211,15 @@ class SpacecraftDataModule(pl.LightningDataModule):
 
         size = self.image_size or self.index.image_size
         return scale_camera_matrix(self.index.camera_matrix, self.index.image_size, size)
+
+    @property
+    def dist_coeffs(self) -> np.ndarray | None:
+        """The camera's OpenCV distortion coefficients (SPEED+'s distCoeffs), None for a pinhole camera;
+        unchanged by resizing (they act on normalised coordinates). Project with
+        :func:`~pepso_lightning.data.conventions.project_points`."""
+        self.setup()
+        assert self.index is not None
+        return self.index.dist_coeffs
 
     @property
     def train_batches_per_epoch(self) -> int:

@@ -2,7 +2,9 @@
 
 A sample is the dict of the team convention (:mod:`.conventions`): ``image`` float32 [3, H, W] RGB
 in [0, 1], ``position`` float32 [3], ``quaternion`` float32 [4] (x, y, z, w), ``camera_matrix``
-float32 [3, 3] of the image as served, ``sample_id`` str.
+float32 [3, 3] of the image as served, ``sample_id`` str. Samples of an unlabelled list (SPEED's
+test.json, for predict) have no ``position`` and ``quaternion``. Grayscale files (SPEED's JPGs) are
+served as three equal channels.
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ _CACHE_VERSION = 1
 
 def decode_image(sample: PoseSample, source_size: tuple[int, int], image_size: tuple[int, int]) -> np.ndarray:
     """uint8 RGB [H, W, 3] of ``sample`` resized to ``image_size``; errors name the file and label row."""
-    bgr = cv2.imread(str(sample.image_path), cv2.IMREAD_COLOR)
+    bgr = cv2.imread(str(sample.image_path), cv2.IMREAD_COLOR)  # grayscale -> three equal channels
     if bgr is None:
         what = "not found" if not sample.image_path.exists() else "not a readable image"
         raise DatasetFormatError(f"{sample.image_path} ({sample.origin}): {what}; expected an image OpenCV can decode")
@@ -66,12 +68,15 @@ class SpacecraftPoseDataset(Dataset):
             the fixed seed ``(seed, i)``.
         cache: "none", "memory" (decoded, resized images kept per process after first use) or
             "disk" (all images decoded once into ``cache_dir/<name>-<W>x<H>-<key>.npy``, memory-mapped).
+        dist_coeffs: the camera's lens distortion (SPEED+'s distCoeffs). The camera-rotation warp
+            ``K R K^-1`` holds for a pinhole camera only, so ``augment`` with non-zero coefficients is
+            refused.
     """
 
     def __init__(self, samples: Sequence[PoseSample], camera_matrix: np.ndarray, source_size: tuple[int, int],
                  image_size: tuple[int, int] | None = None, augment: URSONetAugment | None = None,
                  seed: int = 0, cache: str = "memory", cache_dir: str | Path | None = None,
-                 name: str = "split") -> None:
+                 name: str = "split", dist_coeffs=None) -> None:
         if cache not in CACHE_MODES:
             raise ValueError(f"cache={cache!r}: expected one of {CACHE_MODES}")
         if cache == "disk" and cache_dir is None:
@@ -79,6 +84,15 @@ class SpacecraftPoseDataset(Dataset):
         if len(samples) == 0:
             raise ValueError(f"{name}: no samples; expected a non-empty split")
         self.samples = list(samples)
+        if augment is not None and cv.has_distortion(dist_coeffs):
+            raise ValueError(
+                f"{name}: augment with a distorted camera (distCoeffs={np.asarray(dist_coeffs).tolist()}): the "
+                "camera-rotation warp K R K^-1 is exact only for a pinhole camera, and warping distorted images "
+                "with it would write labels that do not match the pixels; train without augment, or undistort "
+                "the images first (cv2.undistort) and drop distCoeffs")
+        if augment is not None and not all(s.labelled for s in self.samples):
+            raise ValueError(f"{name}: augment needs labelled samples; this split has images without poses")
+        self.dist_coeffs = None if dist_coeffs is None else np.asarray(dist_coeffs, np.float64)
         self.source_size = (int(source_size[0]), int(source_size[1]))
         self.image_size = self.source_size if image_size is None else (int(image_size[0]), int(image_size[1]))
         if min(self.image_size) < 1:
@@ -144,13 +158,13 @@ class SpacecraftPoseDataset(Dataset):
             rng = np.random.default_rng([self.seed, index] if aug_seed is None else [aug_seed])
             image, position, quaternion = self.augment(image, position, quaternion, self.camera_matrix, rng)
         tensor = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div_(255.0)
-        return {
-            "image": tensor,
-            "position": torch.as_tensor(position, dtype=torch.float32),
-            "quaternion": torch.as_tensor(quaternion, dtype=torch.float32),
-            "camera_matrix": torch.as_tensor(self.camera_matrix, dtype=torch.float32),
-            "sample_id": sample.sample_id,
-        }
+        out = {"image": tensor}
+        if sample.labelled:
+            out["position"] = torch.as_tensor(position, dtype=torch.float32)
+            out["quaternion"] = torch.as_tensor(quaternion, dtype=torch.float32)
+        out["camera_matrix"] = torch.as_tensor(self.camera_matrix, dtype=torch.float32)
+        out["sample_id"] = sample.sample_id
+        return out
 
 
 class SeededEpochSampler(Sampler):

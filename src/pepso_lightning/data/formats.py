@@ -1,4 +1,5 @@
-"""Readers of the URSO and SPEED/SPEED+ dataset layouts, both into the internal convention.
+"""Readers (and label writers) of the URSO, SPEED and SPEED+ dataset layouts as their makers
+release them, all into the internal convention of :mod:`.conventions`.
 
 A reader returns a :class:`DatasetIndex`: the camera, every labelled sample in file order, and the
 splits the folder defines. It checks the files fully (names, numbers, unit quaternions, depths,
@@ -13,7 +14,9 @@ import csv
 import difflib
 import json
 import math
-import warnings
+import os
+import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,7 +29,16 @@ SPLITS = ("train", "val", "test")
 POSE_COLUMNS = ("x", "y", "z", "q1", "q2", "q3", "q4")
 # The ICRA paper names the scalar q0 and lists it last: x,y,z,q1,q2,q3,q0.
 POSE_COLUMNS_Q0 = ("x", "y", "z", "q1", "q2", "q3", "q0")
-SPEED_SPLIT_FILES = {"train": ("train.json",), "val": ("val.json", "validation.json"), "test": ("test.json",)}
+#: SPEED (2019) label lists in its root, and the split each becomes (images in images/<stem>/).
+SPEED_LISTS = {"train.json": "train", "val.json": "val", "validation.json": "val", "test.json": "test",
+               "real.json": "real", "real_test.json": "real_test"}
+#: SPEED+ (2021): domain folders under the speedplus/ root; synthetic holds the training lists.
+SPEEDPLUS_DOMAINS = ("synthetic", "lightbox", "sunlamp")
+SPEEDPLUS_LISTS = {"synthetic": {"train.json": "train", "validation.json": "val"},
+                   "lightbox": {"test.json": "test"}, "sunlamp": {"test.json": "test"}}
+#: Pose keys of a SPEED entry: SPEED writes q_vbs2tango, SPEED+ q_vbs2tango_true; both r_Vo2To_vbs_true.
+SPEED_QUATERNION_KEYS = ("q_vbs2tango", "q_vbs2tango_true")
+SPEED_POSITION_KEY = "r_Vo2To_vbs_true"
 
 
 class DatasetFormatError(ValueError):
@@ -39,9 +51,13 @@ class PoseSample:
 
     sample_id: str
     image_path: Path
-    position: np.ndarray  # float64 [3], metres, camera frame
-    quaternion: np.ndarray  # float64 [4], scalar last, w >= 0, body -> camera
+    position: np.ndarray | None  # float64 [3], metres, camera frame; None = unlabelled (predict only)
+    quaternion: np.ndarray | None  # float64 [4], scalar last, w >= 0, body -> camera; None = unlabelled
     origin: str  # where the label came from, for error messages: "gt.csv line 5"
+
+    @property
+    def labelled(self) -> bool:
+        return self.position is not None
 
 
 @dataclass(frozen=True)
@@ -49,12 +65,17 @@ class DatasetIndex:
     """What a reader found in a dataset folder."""
 
     root: Path
-    format: str  # "urso" or "speed"
+    format: str  # "urso", "speed" or "speedplus"
     camera_matrix: np.ndarray  # float64 [3, 3], for images of image_size
     image_size: tuple[int, int]  # (width, height) of the image files, as the camera describes
-    samples: list[PoseSample]  # all labelled samples, file order
-    splits: dict[str, list[PoseSample]] = field(default_factory=dict)  # from split files, if any
+    samples: list[PoseSample]  # the labelled samples of the train/val/test lists, file order
+    splits: dict[str, list[PoseSample]] = field(default_factory=dict)  # labelled lists / split files
     metadata: dict[str, Any] = field(default_factory=dict)  # dataset.json, if any
+    #: OpenCV distortion coefficients (k1, k2, p1, p2, k3) of the camera (SPEED+'s distCoeffs); None = none.
+    dist_coeffs: np.ndarray | None = None
+    #: label lists without poses (SPEED's test.json, real_test.json; SPEED+ 2021's lightbox/sunlamp
+    #: test.json), by their path under the root, e.g. "real_test.json", "lightbox/test.json": predict only.
+    unlabelled: dict[str, list[PoseSample]] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(self.samples)
@@ -99,7 +120,7 @@ def _load_json(path: Path, what: str) -> Any:
 
 
 def _read_camera_json(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
-    """camera.json: ours {width,height,fx,fy,cx,cy}, or SPEED's {Nu,Nv,cameraMatrix} or {Nu,Nv,fx,fy,ppx,ppy}."""
+    """camera.json: ours {width,height,fx,fy,cx,cy}, or SPEED+'s {Nu,Nv,cameraMatrix,...} or {Nu,Nv,fx,fy,ppx,ppy}."""
     data = _load_json(path, "camera JSON")
     if not isinstance(data, dict):
         raise DatasetFormatError(f"{path}: expected a JSON object with the camera intrinsics")
@@ -131,6 +152,18 @@ def _read_camera_json(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
     if k[0, 0] <= 0 or width <= 0 or height <= 0:
         raise DatasetFormatError(f"{path}: expected positive width, height and fx; got {width}, {height}, {k[0, 0]}")
     return k, (width, height)
+
+
+def _read_dist_coeffs(path: Path) -> np.ndarray | None:
+    """SPEED+'s ``distCoeffs`` (OpenCV order k1, k2, p1, p2, k3) from camera.json; None when absent."""
+    data = _load_json(path, "camera JSON")
+    if not isinstance(data, dict) or "distCoeffs" not in data:
+        return None
+    raw = data["distCoeffs"]
+    flat = np.asarray(raw, dtype=object).ravel().tolist() if isinstance(raw, list) else None
+    if flat is None or len(flat) not in (4, 5):
+        raise DatasetFormatError(f"{path}: distCoeffs = {raw!r}; expected a list of 4 or 5 numbers (k1, k2, p1, p2[, k3])")
+    return np.array([_number(v, path, str(path), f"distCoeffs[{i}]") for i, v in enumerate(flat)])
 
 
 def _read_metadata(root: Path) -> dict[str, Any]:
@@ -193,6 +226,45 @@ def read_urso_poses(path: Path, y_up: bool = True) -> list[tuple[np.ndarray, np.
             t, q = cv.urso_to_internal(t, q, y_up=y_up)
             out.append((t, q, line))
     return out
+
+
+def write_text_atomic(path: str | Path, text: str) -> Path:
+    """Write ``text`` to a temporary file beside ``path`` and rename it into place."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".tmp-", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as handle:
+            handle.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def urso_pose_rows(positions: Sequence, quaternions: Sequence, y_up: bool = True) -> list[str]:
+    """CSV rows ``x,y,z,q1,q2,q3,q4`` (``%.9g``) of internal poses, in UrsoNet's convention (the
+    inverse of what :func:`read_urso_poses` does; see :mod:`.conventions`)."""
+    positions, quaternions = list(positions), list(quaternions)
+    if len(positions) != len(quaternions):
+        raise ValueError(f"{len(positions)} positions but {len(quaternions)} quaternions; expected one of each per row")
+    rows = []
+    for i, (t, q) in enumerate(zip(positions, quaternions)):
+        t, q = np.asarray(t, np.float64).ravel(), np.asarray(q, np.float64).ravel()
+        if t.shape != (3,) or q.shape != (4,) or not (np.isfinite(t).all() and np.isfinite(q).all()):
+            raise ValueError(f"pose {i}: position {t.tolist()} / quaternion {q.tolist()}; expected 3 and 4 finite numbers")
+        tu, qu = cv.internal_to_urso(t, q, y_up)
+        rows.append(",".join(f"{v:.9g}" for v in (*tu, *qu)))  # 9 digits: float32-exact, float64 to ~1e-9
+    return rows
+
+
+def write_urso_poses(path: str | Path, positions: Sequence, quaternions: Sequence, y_up: bool = True) -> Path:
+    """Write internal poses (position [3], quaternion (x, y, z, w) body -> camera) as an URSO pose
+    CSV (``gt.csv`` or ``<split>_poses_gt.csv``: header ``x,y,z,q1,q2,q3,q4``) that UrsoNet reads
+    and draws as the same pixels. Row ``i`` is image ``<i>_rgb.png`` in a ``gt.csv``. Atomic."""
+    rows = urso_pose_rows(positions, quaternions, y_up)
+    return write_text_atomic(path, "\n".join([",".join(POSE_COLUMNS), *rows]) + "\n")
 
 
 def _read_image_list(path: Path) -> list[tuple[str, int]]:
@@ -268,63 +340,171 @@ def read_urso(root: str | Path, y_up: bool = True) -> DatasetIndex:
 
 # --- SPEED / SPEED+ ----------------------------------------------------------------------------
 
-def _speed_labels(path: Path, y_split: str) -> list[PoseSample]:
+def _speed_list(path: Path, name: str, stem: str, root: Path) -> tuple[bool, list[PoseSample], str | None]:
+    """One SPEED label list: (labelled, samples, the quaternion key used). Entries are
+    ``{"filename", "q_vbs2tango" | "q_vbs2tango_true" (scalar first), "r_Vo2To_vbs_true"}``, or
+    ``{"filename"}`` alone in an unlabelled list. Images in ``images/<stem>/``, ``images/`` or beside."""
     entries = _load_json(path, "SPEED label JSON")
     if not isinstance(entries, list):
-        raise DatasetFormatError(f"{path}: expected a JSON list of {{filename, q_vbs2tango, r_Vo2To_vbs_true}} objects")
+        raise DatasetFormatError(f"{path}: expected a JSON list of {{filename, q_vbs2tango (or q_vbs2tango_true), "
+                                 f"{SPEED_POSITION_KEY}}} objects; found a {type(entries).__name__}")
     if not entries:
-        raise DatasetFormatError(f"{path}: empty split; expected at least one labelled image")
+        raise DatasetFormatError(f"{path}: empty split; expected at least one image entry")
+    pose_keys = (*SPEED_QUATERNION_KEYS, SPEED_POSITION_KEY)
+    labelled = any(isinstance(e, dict) and any(k in e for k in pose_keys) for e in entries)
     base = path.parent
-    out = []
+    out, q_key_used = [], None
     for number, entry in enumerate(entries, start=1):
         where = f"{path} entry {number}"
-        if not isinstance(entry, dict):
-            raise DatasetFormatError(f"{where}: expected an object with filename, q_vbs2tango, r_Vo2To_vbs_true")
-        missing = [k for k in ("filename", "q_vbs2tango", "r_Vo2To_vbs_true") if k not in entry]
-        if missing:
-            raise DatasetFormatError(f"{where}: missing key(s) {missing}; found {sorted(entry)}")
-        q_raw, r_raw = entry["q_vbs2tango"], entry["r_Vo2To_vbs_true"]
-        if not isinstance(q_raw, list) or len(q_raw) != 4:
-            raise DatasetFormatError(f"{where}: q_vbs2tango = {q_raw!r}; expected a list of 4 numbers (scalar first)")
-        if not isinstance(r_raw, list) or len(r_raw) != 3:
-            raise DatasetFormatError(f"{where}: r_Vo2To_vbs_true = {r_raw!r}; expected a list of 3 numbers (metres)")
-        q = np.array([_number(v, path, where, f"q_vbs2tango[{i}]") for i, v in enumerate(q_raw)])
-        r = np.array([_number(v, path, where, f"r_Vo2To_vbs_true[{i}]") for i, v in enumerate(r_raw)])
-        q = _check_pose(r, q, where, "r_Vo2To_vbs_true[2]")
-        t, q = cv.speed_to_internal(r, q)
-        name = str(entry["filename"])
-        candidates = [base / "images" / y_split / name, base / "images" / name, base / name]
+        if not isinstance(entry, dict) or "filename" not in entry:
+            found = sorted(entry) if isinstance(entry, dict) else type(entry).__name__
+            raise DatasetFormatError(f"{where}: missing key 'filename'; expected an object with filename"
+                                     f"{', a quaternion and ' + SPEED_POSITION_KEY if labelled else ''}; found {found}")
+        file_name = entry["filename"]
+        if not isinstance(file_name, str) or not file_name:
+            raise DatasetFormatError(f"{where}: filename = {file_name!r}; expected an image file name")
+        candidates = [base / "images" / stem / file_name, base / "images" / file_name, base / file_name]
         image = next((c for c in candidates if c.is_file()), None)
         if image is None:
-            raise DatasetFormatError(f"{where}: image {name!r} not found; looked for {[str(c) for c in candidates]}")
-        out.append(PoseSample(Path(name).stem, image, t, q, where))
-    return out
+            raise DatasetFormatError(f"{where}: image {file_name!r} not found; looked for {[str(c) for c in candidates]}")
+        if not labelled:
+            out.append(PoseSample(Path(file_name).stem, image, None, None, where))
+            continue
+        q_key = next((k for k in SPEED_QUATERNION_KEYS if k in entry), None)
+        missing = ([] if q_key else ["q_vbs2tango (or q_vbs2tango_true)"]) + \
+                  ([] if SPEED_POSITION_KEY in entry else [SPEED_POSITION_KEY])
+        if missing:
+            raise DatasetFormatError(f"{where}: missing key(s) {missing}; found {sorted(entry)} (the list's other "
+                                     "entries have poses: expected every entry labelled)")
+        q_key_used = q_key_used or q_key
+        q_raw, r_raw = entry[q_key], entry[SPEED_POSITION_KEY]
+        if not isinstance(q_raw, list) or len(q_raw) != 4:
+            raise DatasetFormatError(f"{where}: {q_key} = {q_raw!r}; expected a list of 4 numbers (scalar first)")
+        if not isinstance(r_raw, list) or len(r_raw) != 3:
+            raise DatasetFormatError(f"{where}: {SPEED_POSITION_KEY} = {r_raw!r}; expected a list of 3 numbers (metres)")
+        q = np.array([_number(v, path, where, f"{q_key}[{i}]") for i, v in enumerate(q_raw)])
+        r = np.array([_number(v, path, where, f"{SPEED_POSITION_KEY}[{i}]") for i, v in enumerate(r_raw)])
+        q = _check_pose(r, q, where, f"{SPEED_POSITION_KEY}[2]")
+        t, q = cv.speed_to_internal(r, q)
+        out.append(PoseSample(Path(file_name).stem, image, t, q, where))
+    return labelled, out, q_key_used
+
+
+def _speed_camera(root: Path, speedplus_keys: bool) -> tuple[np.ndarray, tuple[int, int], np.ndarray | None]:
+    """camera.json in ``root`` or its parent; SPEED (2019) has none: its fixed camera then."""
+    camera = next((p for p in (root / "camera.json", root.parent / "camera.json") if p.is_file()), None)
+    if camera is not None:
+        k, size = _read_camera_json(camera)
+        return k, size, _read_dist_coeffs(camera)
+    if speedplus_keys:  # SPEED+'s camera differs from SPEED's and has distortion: never guess it
+        raise DatasetFormatError(f"{root / 'camera.json'}: file not found (nor in {root.parent}); the labels use "
+                                 "SPEED+'s q_vbs2tango_true, and a SPEED+ folder needs speedplus/camera.json")
+    return cv.speed_camera_matrix(), (cv.SPEED_WIDTH, cv.SPEED_HEIGHT), None
+
+
+def _speed_index(root: Path, lists: list[tuple[Path, str, str]], fmt: str, extra_root: Path | None = None,
+                 metadata: dict | None = None) -> DatasetIndex:
+    """Read ``lists`` [(json path, split name, images stem)] into one index."""
+    splits: dict[str, list[PoseSample]] = {}
+    unlabelled: dict[str, list[PoseSample]] = {}
+    plus_keys = False
+    for path, split, stem in lists:
+        labelled, samples, q_key = _speed_list(path, split, stem, root)
+        plus_keys |= q_key == "q_vbs2tango_true"
+        if labelled:
+            if split in splits:
+                raise DatasetFormatError(f"{path}: a second {split!r} list (also {splits[split][0].origin.split(' entry')[0]}); "
+                                         "expected one list per split")
+            splits[split] = samples
+        else:
+            unlabelled[path.relative_to(root).as_posix()] = samples
+    if not splits and not unlabelled:
+        raise DatasetFormatError(f"{root}: no SPEED label list found")
+    k, size, dist = _speed_camera(extra_root or root, plus_keys or fmt == "speedplus")
+    samples = [s for split in SPLITS for s in splits.get(split, [])]
+    return DatasetIndex(root, fmt, k, size, samples, splits, metadata or _read_metadata(root), dist, unlabelled)
 
 
 def read_speed(root: str | Path) -> DatasetIndex:
-    """Read a SPEED / SPEED+ folder: ``camera.json`` and label lists ``train.json``, ``val.json`` or
-    ``validation.json``, ``test.json`` (in the folder; images in ``images/<split>/``, ``images/`` or
-    beside the JSON). A label list without poses (SPEED's unlabelled test set) is skipped with a warning."""
+    """Read a SPEED folder as ESA released it (2019): ``train.json`` (labelled, images/train/),
+    ``test.json`` and ``real_test.json`` (file names only; images/test/, images/real_test/),
+    ``real.json`` (labelled, images/real/); no camera.json: SPEED's fixed camera. Also one SPEED+
+    domain folder (``speedplus/synthetic``: train.json, validation.json, images/; camera.json in the
+    parent). Labelled lists become splits (train.json -> "train", val.json / validation.json ->
+    "val", a labelled test.json -> "test", real.json -> "real"); unlabelled ones go to
+    ``index.unlabelled`` under their file name (for predict)."""
     root = Path(root)
-    camera = next((p for p in (root / "camera.json", root.parent / "camera.json") if p.is_file()), None)
-    if camera is None:
-        raise DatasetFormatError(f"{root / 'camera.json'}: file not found; a SPEED folder needs camera.json")
-    k, size = _read_camera_json(camera)
-    splits: dict[str, list[PoseSample]] = {}
-    for split, names in SPEED_SPLIT_FILES.items():
-        path = next((root / n for n in names if (root / n).is_file()), None)
-        if path is None:
-            continue
-        first = _load_json(path, "SPEED label JSON")
-        if isinstance(first, list) and first and isinstance(first[0], dict) and "q_vbs2tango" not in first[0] \
-                and all(isinstance(e, dict) and "q_vbs2tango" not in e for e in first):
-            warnings.warn(f"{path}: no poses (an unlabelled test list); not used as a labelled split", stacklevel=2)
-            continue
-        splits[split] = _speed_labels(path, path.stem)
-    if not splits:
-        raise DatasetFormatError(f"{root}: no labelled SPEED split; looked for {sorted(sum(SPEED_SPLIT_FILES.values(), ()))}")
-    samples = [s for split in SPLITS for s in splits.get(split, [])]
-    return DatasetIndex(root, "speed", k, size, samples, splits, _read_metadata(root))
+    lists = [(root / name, split, Path(name).stem) for name, split in SPEED_LISTS.items() if (root / name).is_file()]
+    if not lists:
+        raise DatasetFormatError(f"{root}: no SPEED label list; looked for {', '.join(SPEED_LISTS)}")
+    return _speed_index(root, lists, "speed")
+
+
+def read_speedplus(root: str | Path, domain: str = "synthetic") -> DatasetIndex:
+    """Read the SPEED+ tree as SLAB released it (2021), from its ``speedplus/`` root: ``camera.json``
+    (cameraMatrix, distCoeffs, Nu, Nv, ...), ``synthetic/train.json`` and ``synthetic/validation.json``
+    (entries with q_vbs2tango_true, r_Vo2To_vbs_true; images in synthetic/images/), and the
+    ``lightbox/`` and ``sunlamp/`` domains (test.json, images/). The synthetic lists are the "train"
+    and "val" splits; ``domain`` picks the test domain: "lightbox" or "sunlamp" makes its test.json
+    the "test" split when labelled, else an unlabelled list ("lightbox/test.json") for predict;
+    "synthetic" has no test list. The camera's distCoeffs are kept on the index."""
+    root = Path(root)
+    if domain not in SPEEDPLUS_DOMAINS:
+        raise ValueError(f"domain={domain!r}: expected one of {SPEEDPLUS_DOMAINS}")
+    if not (root / "camera.json").is_file():
+        raise DatasetFormatError(f"{root / 'camera.json'}: file not found; the SPEED+ root holds camera.json "
+                                 "beside synthetic/, lightbox/ and sunlamp/")
+    lists = []
+    for d in ("synthetic",) + ((domain,) if domain != "synthetic" else ()):
+        folder = root / d
+        if not folder.is_dir():
+            raise DatasetFormatError(f"{folder}: not found; domain={domain!r} needs the {d}/ folder of SPEED+")
+        for name, split in SPEEDPLUS_LISTS[d].items():
+            if (folder / name).is_file():
+                lists.append((folder / name, split, "images"))
+    if not any(split == "train" for _, split, _ in lists):
+        raise DatasetFormatError(f"{root / 'synthetic' / 'train.json'}: file not found; SPEED+ trains on synthetic/train.json")
+    if domain != "synthetic" and not any(p.parent.name == domain for p, _, _ in lists):
+        raise DatasetFormatError(f"{root / domain / 'test.json'}: file not found; expected the {domain} domain's test.json")
+    index = _speed_index(root, lists, "speedplus")
+    return index
+
+
+def speed_label_entries(filenames: Sequence[str], positions: Sequence | None = None,
+                        quaternions: Sequence | None = None, speedplus: bool = False) -> list[dict]:
+    """SPEED label entries of internal poses: ``{"filename", "q_vbs2tango" (scalar first, >= 0),
+    "r_Vo2To_vbs_true"}``; ``speedplus=True`` names the quaternion ``q_vbs2tango_true`` as SPEED+
+    does. Without poses: ``{"filename"}`` only (an unlabelled list)."""
+    names = [str(n) for n in filenames]
+    if (positions is None) != (quaternions is None):
+        raise ValueError("positions and quaternions: give both or neither")
+    if positions is None:
+        return [{"filename": n} for n in names]
+    positions, quaternions = list(positions), list(quaternions)
+    if not len(names) == len(positions) == len(quaternions):
+        raise ValueError(f"{len(names)} file names, {len(positions)} positions, {len(quaternions)} quaternions; "
+                         "expected one of each per entry")
+    q_key = SPEED_QUATERNION_KEYS[1] if speedplus else SPEED_QUATERNION_KEYS[0]
+    out = []
+    for i, (n, t, q) in enumerate(zip(names, positions, quaternions)):
+        t, q = np.asarray(t, np.float64).ravel(), np.asarray(q, np.float64).ravel()
+        if t.shape != (3,) or q.shape != (4,) or not (np.isfinite(t).all() and np.isfinite(q).all()):
+            raise ValueError(f"entry {i + 1} ({n}): expected a position of 3 and a quaternion of 4 finite numbers")
+        r, q_wxyz = cv.internal_to_speed(t, q)
+        out.append({"filename": n, q_key: [float(v) for v in q_wxyz], SPEED_POSITION_KEY: [float(v) for v in r]})
+    return out
+
+
+def write_speed_labels(path: str | Path, filenames: Sequence[str], positions: Sequence | None = None,
+                       quaternions: Sequence | None = None, speedplus: bool = False) -> Path:
+    """Write a SPEED / SPEED+ label JSON (:func:`speed_label_entries`) that :func:`read_speed`, ESA's
+    and SLAB's utilities read as the same poses. Atomic."""
+    entries = speed_label_entries(filenames, positions, quaternions, speedplus)
+    return write_text_atomic(path, json.dumps(entries, indent=1) + "\n")
+
+
+def is_speedplus_root(root: Path) -> bool:
+    return (root / "synthetic").is_dir() and (root / "synthetic" / "train.json").is_file()
 
 
 def _check_render_complete(index: DatasetIndex) -> DatasetIndex:
@@ -333,6 +513,11 @@ def _check_render_complete(index: DatasetIndex) -> DatasetIndex:
     if meta.get("generator") != "pepso_lightning.data.render":
         return index
     where = index.root / "dataset.json"
+    if not isinstance(meta.get("renderer_version"), int) or meta["renderer_version"] < 2:
+        # Version 1 wrote gt.csv quaternions as the inverse rotation of UrsoNet's convention.
+        raise DatasetFormatError(f"{where}: renderer_version={meta.get('renderer_version')!r}; renders before "
+                                 "version 2 wrote gt.csv in the old (inverse) rotation convention: render it again "
+                                 "(pepso synth --overwrite, or delete the folder)")
     if meta.get("n") != len(index.samples):
         raise DatasetFormatError(f"{where}: says n={meta.get('n')!r} rendered images but {index.root / 'gt.csv'} has "
                                  f"{len(index.samples)} rows; an incomplete or altered render: render it again")
@@ -342,21 +527,24 @@ def _check_render_complete(index: DatasetIndex) -> DatasetIndex:
     return index  # split files may be removed on purpose (a random split then)
 
 
-def open_dataset(root: str | Path, y_up: bool = True) -> DatasetIndex:
-    """Read whichever format ``root`` holds (URSO if it has gt.csv, SPEED if it has label JSONs)."""
+def open_dataset(root: str | Path, y_up: bool = True, domain: str = "synthetic") -> DatasetIndex:
+    """Read whichever format ``root`` holds: URSO (gt.csv or split pose files), the SPEED+ root
+    (synthetic/train.json beside camera.json; ``domain`` = its test domain), or a SPEED folder (label
+    JSONs in it)."""
     root = Path(root)
     if not root.is_dir():
-        raise DatasetFormatError(f"{root}: not a directory; expected an URSO or SPEED dataset folder")
+        raise DatasetFormatError(f"{root}: not a directory; expected an URSO, SPEED or SPEED+ dataset folder")
     if ".tmp-" in root.name or ".old-" in root.name:  # render_dataset's names before the final rename
         raise DatasetFormatError(
             f"{root}: a renderer's temporary folder (an unfinished or interrupted render, renamed to its final "
             "name only when complete); use the finished folder or render again (pepso synth)")
     if (root / "gt.csv").exists() or any((root / f"{s}_poses_gt.csv").exists() for s in SPLITS):
         return _check_render_complete(read_urso(root, y_up))
-    speed_files = [n for names in SPEED_SPLIT_FILES.values() for n in names]
-    if any((root / n).exists() for n in speed_files):
+    if is_speedplus_root(root):
+        return read_speedplus(root, domain)
+    if any((root / n).exists() for n in SPEED_LISTS):
         return read_speed(root)
     raise DatasetFormatError(
-        f"{root}: neither an URSO folder (looked for gt.csv, {{train,val,test}}_poses_gt.csv) nor a SPEED "
-        f"folder (looked for {', '.join(speed_files)} with camera.json)"
+        f"{root}: neither an URSO folder (looked for gt.csv, {{train,val,test}}_poses_gt.csv), nor the SPEED+ "
+        f"root (synthetic/train.json), nor a SPEED folder (looked for {', '.join(SPEED_LISTS)})"
     )

@@ -6,8 +6,9 @@ the rest shaded (Lambert under a sun plus ambient) and painted far to near with
 (``easy``), or an Earth limb with cloud texture, an atmosphere glow, optical blur and sensor noise
 (``hard``).
 
-Every random choice of image ``i`` comes from ``numpy.random.SeedSequence(seed, spawn_key=(i,))``,
-so a dataset depends only on (seed, options), never on the number of worker processes.
+Every random choice of image ``i`` comes from ``numpy.random.SeedSequence(seed, spawn_key=(v, i))``
+(``v`` = 0 for easy, 1 for hard), so a dataset depends only on (seed, variant, options), never on the
+number of worker processes, and the two variants of one seed are independent draws.
 The output folder is rendered as a sibling ``DIR.tmp-XXXX`` and renamed into place at the end, so an
 interrupted run never leaves a folder that looks complete.
 """
@@ -28,9 +29,12 @@ import cv2
 import numpy as np
 
 from . import conventions as cv
+from .formats import POSE_COLUMNS, urso_pose_rows
 from .mesh import TriangleMesh, soyuz_mesh
 
-RENDERER_VERSION = 1
+#: 2: gt.csv in UrsoNet's rotation convention (1 wrote the inverse rotation), and the variant is part
+#: of every image's random stream (in 1 the hard set drew the easy set's poses and suns).
+RENDERER_VERSION = 2
 VARIANTS = ("easy", "hard")
 SUN_MODES = ("camera_side", "any")
 #: Default (min, max) distance of the body centre along the optical axis, metres.
@@ -61,9 +65,13 @@ LOD_SEGMENTS = 10
 _SUN_STRENGTH = 0.95
 
 
-def image_seed(seed: int, index: int) -> np.random.SeedSequence:
-    """The seed sequence of image ``index`` (independent streams per image)."""
-    return np.random.SeedSequence(seed, spawn_key=(index,))
+def image_seed(seed: int, index: int, variant: str = "easy") -> np.random.SeedSequence:
+    """The seed sequence of image ``index`` of ``variant`` (independent streams per image). The variant
+    is part of the key, so the easy and hard sets of one seed share no pose, sun or background: a
+    model pretrained on hard has not seen the easy set's test poses."""
+    if variant not in VARIANTS:
+        raise ValueError(f"variant={variant!r}: expected one of {VARIANTS}")
+    return np.random.SeedSequence(seed, spawn_key=(VARIANTS.index(variant), index))
 
 
 # --- random pose, sun --------------------------------------------------------------------------
@@ -201,8 +209,9 @@ def draw_spacecraft(image: np.ndarray, mesh: TriangleMesh, position: np.ndarray,
     fill = cv2.fillConvexPoly
     for p, c in zip(pts, colours):
         fill(image, p, c, cv2.LINE_8, 4)
-    if mask is not None:
-        cv2.fillPoly(mask, list(pts), 255, cv2.LINE_8, 4)
+    if mask is not None:  # one polygon at a time: cv2.fillPoly of many leaves holes where they overlap
+        for p in pts:
+            fill(mask, p, 255, cv2.LINE_8, 4)
 
 
 def render_image(rng: np.random.Generator, k: np.ndarray, size: tuple[int, int], variant: str = "easy",
@@ -298,7 +307,7 @@ def _worker_init(options: RenderOptions, out_dir: str) -> None:
 
 def _render_one(index: int) -> tuple[int, np.ndarray, np.ndarray]:
     o: RenderOptions = _WORKER["options"]
-    rng = np.random.default_rng(image_seed(o.seed, index))
+    rng = np.random.default_rng(image_seed(o.seed, index, o.variant))
     out = render_image(rng, _WORKER["k"], o.size, o.variant, o.max_angle_deg, o.nominal_attitude, o.sun,
                        depth_range=o.depth_range)
     path = os.path.join(_WORKER["out_dir"], f"{index}_rgb.png")
@@ -307,17 +316,9 @@ def _render_one(index: int) -> tuple[int, np.ndarray, np.ndarray]:
     return index, out.position, out.quaternion
 
 
-def _pose_rows(poses: list[tuple[np.ndarray, np.ndarray]]) -> list[str]:
-    rows = []
-    for t, q in poses:
-        tu, qu = cv.internal_to_urso(t, q)
-        rows.append(",".join(f"{v:.9g}" for v in (*tu, *qu)))  # 9 digits: float32-exact, float64 to ~1e-9
-    return rows
-
-
 def _write_layout(tmp: Path, options: RenderOptions, poses: list[tuple[np.ndarray, np.ndarray]]) -> None:
-    header = ",".join(("x", "y", "z", "q1", "q2", "q3", "q4"))
-    rows = _pose_rows(poses)
+    header = ",".join(POSE_COLUMNS)
+    rows = urso_pose_rows([t for t, _ in poses], [q for _, q in poses])  # UrsoNet's convention
     (tmp / "gt.csv").write_text("\n".join([header, *rows]) + "\n")
     rng = np.random.default_rng(np.random.SeedSequence(options.seed, spawn_key=(2**32 - 1,)))
     order = rng.permutation(options.n)
@@ -334,7 +335,8 @@ def _write_layout(tmp: Path, options: RenderOptions, poses: list[tuple[np.ndarra
     k = cv.urso_camera_matrix(options.size)
     camera = {"width": options.size[0], "height": options.size[1], "fx": k[0, 0], "fy": k[1, 1],
               "cx": k[0, 2], "cy": k[1, 2],
-              "note": "OpenCV pixel convention (pixel centres at integers), fy > 0; gt.csv poses are URSO y-up"}
+              "note": "OpenCV pixel convention (pixel centres at integers), fy > 0; gt.csv is in UrsoNet's "
+                      "convention (se3lib.quat2SO3, camera y up as urso.Camera's negative fy)"}
     (tmp / "camera.json").write_text(json.dumps(camera, indent=1) + "\n")
     (tmp / "dataset.json").write_text(json.dumps(options.metadata(), indent=1) + "\n")
 
