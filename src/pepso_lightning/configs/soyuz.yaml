@@ -1,0 +1,39 @@
+# The paper's setup (Kamsing et al. 2025, Section 4): ResNet-50 URSONet, batch 4, 100 epochs of up
+# to 1000 batches, SGD (momentum 0.9, lr 1e-3, weight decay 1e-4, clip 5), PE-PSO with w = 0.3,
+# w_damp = 0.5 and the Eq. 5 fitness.
+#   lightning fit -c conf/soyuz.yaml                       # synthetic Soyuz set, rendered once
+#   lightning fit -c conf/soyuz.yaml --data.data_dir /data/soyuz_easy
+#   lightning fit -c conf/soyuz.yaml --trainer.fast_dev_run=true
+# Arguments not named here take the constructors' defaults (`--print_config` lists them all).
+seed_everything: 0
+trainer:
+  accelerator: auto
+  devices: 1
+  max_epochs: 100
+  limit_train_batches: 1000
+  callbacks:
+    - class_path: pepso_lightning.PSOSlackCallback
+      init_args:
+        omega: 0.3
+        omega_damp: 0.5
+        fitness_keys: [loss, loss_position, loss_orientation]
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        save_last: true
+        monitor: val/esa_score
+        mode: min
+model:
+  backbone: resnet50
+  weights: null            # e.g. IMAGENET1K_V2, or a path to a checkpoint / state dict
+  image_size: [640, 480]   # half of URSO's 1280x960, as URSONet
+  num_bins: 24
+  lr: 0.001
+  momentum: 0.9
+  weight_decay: 0.0001
+  gradient_clip_val: 5.0
+data:
+  data_dir: null           # null: a synthetic Soyuz set in the cache folder ($PEPSO_CACHE)
+  synthetic_n: 5000        # URSO's soyuz_easy size; split 80/10/10
+  synthetic_max_angle_deg: null   # attitudes over all of SO(3), as URSO
+  batch_size: 4
+  augment: true

@@ -1,0 +1,384 @@
+"""Predicted poses on disk, in the dataset's own format, and drawn on the images.
+
+* :func:`write_pose_file` writes poses in the format of the folder they were predicted on: an URSO
+  pose CSV (``filename`` then URSO's ``x,y,z,q1,q2,q3,q4`` columns, which
+  :func:`~pepso_lightning.data.formats.read_urso_poses` reads back) or a SPEED label list
+  (``[{"filename", "q_vbs2tango", "r_Vo2To_vbs_true"}]``, the layout of SPEED's ``train.json``).
+  The file conventions are those of :mod:`pepso_lightning.data.conventions`
+  (``internal_to_urso`` / ``internal_to_speed``); nothing here restates them.
+* :func:`draw_pose_overlay` draws a predicted pose (and the true one) on an image: the body axes,
+  the projected outline of the spacecraft model (our renderer's Soyuz) or, for a dataset without
+  a model, the projected edges of a body-frame box, and the errors in a corner.
+* :class:`PosePredictionWriter` is the Lightning callback behind ``pepso predict``: it writes
+  ``predictions.csv`` (URSO) or ``predictions.json`` (SPEED), ``errors.csv`` (per-image position
+  and orientation errors and ESA score) and, on request, one overlay PNG per image.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import torch
+from lightning.pytorch.callbacks import BasePredictionWriter
+
+from pepso_lightning.data import conventions as cv
+from pepso_lightning.data.formats import POSE_COLUMNS, DatasetFormatError, PoseSample
+from pepso_lightning.experiment import write_text_atomic
+
+__all__ = ["PosePrediction", "PosePredictionWriter", "draw_pose_overlay", "pose_file_name", "write_pose_file",
+           "write_errors_file"]
+
+FORMATS = ("urso", "speed")
+MODELS = ("auto", "soyuz", "box")
+_DIGITS = "{:.9g}"  # float32-exact, as the renderer writes gt.csv
+
+
+@dataclass(frozen=True, eq=False)
+class PosePrediction:
+    """One image's predicted pose (internal convention) and, where known, its true pose and errors."""
+
+    sample: PoseSample
+    position: np.ndarray  # [3] metres, camera frame
+    quaternion: np.ndarray  # [4] scalar last, body -> camera
+    position_error_m: float
+    orientation_error_deg: float
+    esa_score: float
+
+    @property
+    def image_name(self) -> str:
+        return self.sample.image_path.name
+
+
+def pose_file_name(fmt: str) -> str:
+    """``predictions.csv`` for URSO folders, ``predictions.json`` for SPEED ones."""
+    _check_format(fmt)
+    return "predictions.csv" if fmt == "urso" else "predictions.json"
+
+
+def _check_format(fmt: str) -> None:
+    if fmt not in FORMATS:
+        raise ValueError(f"format={fmt!r}: expected one of {FORMATS}")
+
+
+def write_pose_file(path: str | Path, names: Sequence[str], positions: np.ndarray, quaternions: np.ndarray,
+                    fmt: str, urso_y_up: bool = True) -> Path:
+    """Writes poses (internal convention, ``positions`` [N, 3], ``quaternions`` [N, 4]) of the images
+    ``names`` in format ``fmt`` ("urso" or "speed"); atomic (a kill leaves no partial file)."""
+    _check_format(fmt)
+    positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
+    quaternions = np.asarray(quaternions, dtype=np.float64).reshape(-1, 4)
+    if not len(names) == len(positions) == len(quaternions):
+        raise ValueError(f"{len(names)} names, {len(positions)} positions and {len(quaternions)} quaternions; "
+                         "expected one of each per image")
+    path = Path(path)
+    if fmt == "urso":
+        buffer = io.StringIO()
+        writer = csv.writer(buffer, lineterminator="\n")
+        writer.writerow(("filename", *POSE_COLUMNS))
+        for name, t, q in zip(names, positions, quaternions):
+            tu, qu = cv.internal_to_urso(t, q, y_up=urso_y_up)
+            writer.writerow((name, *(_DIGITS.format(v) for v in (*tu, *qu))))
+        write_text_atomic(path, buffer.getvalue())
+    else:
+        entries = []
+        for name, t, q in zip(names, positions, quaternions):
+            r, q_wxyz = cv.internal_to_speed(t, q)
+            entries.append({"filename": name, "q_vbs2tango": [float(_DIGITS.format(v)) for v in q_wxyz],
+                            "r_Vo2To_vbs_true": [float(_DIGITS.format(v)) for v in r]})
+        write_text_atomic(path, json.dumps(entries, indent=1) + "\n")
+    return path
+
+
+def write_errors_file(path: str | Path, predictions: Sequence[PosePrediction]) -> Path:
+    """``filename,position_error_m,orientation_error_deg,esa_score`` per image (atomic)."""
+    buffer = io.StringIO()
+    writer = csv.writer(buffer, lineterminator="\n")
+    writer.writerow(("filename", "position_error_m", "orientation_error_deg", "esa_score"))
+    for p in predictions:
+        writer.writerow((p.image_name, f"{p.position_error_m:.6g}", f"{p.orientation_error_deg:.6g}",
+                         f"{p.esa_score:.6g}"))
+    path = Path(path)
+    write_text_atomic(path, buffer.getvalue())
+    return path
+
+
+# --- drawing -------------------------------------------------------------------------------------
+
+_TRUE_COLOUR = (255, 230, 0)  # BGR cyan
+_PRED_COLOUR = (0, 150, 255)  # BGR orange
+_AXIS_COLOURS = ((60, 60, 255), (60, 230, 60), (255, 140, 40))  # x red, y green, z blue (BGR)
+
+
+def box_edges(half_extent: Sequence[float]) -> np.ndarray:
+    """The 12 edges [12, 2, 3] of the body-frame box ``|x_i| <= half_extent[i]``."""
+    h = np.asarray(half_extent, dtype=np.float64)
+    corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64) * h
+    edges = [(i, j) for i in range(8) for j in range(i + 1, 8) if bin(i ^ j).count("1") == 1]
+    return np.stack([corners[[i, j]] for i, j in edges])
+
+
+def _outline(triangles: np.ndarray, position: np.ndarray, quaternion: np.ndarray, k: np.ndarray,
+             size: tuple[int, int]) -> list[np.ndarray]:
+    """Contours (pixel polylines) of the projected silhouette of a triangle mesh."""
+    pts = triangles.reshape(-1, 3)
+    depth = (pts @ cv.quaternion_to_matrix(quaternion).T + position)[:, 2]
+    if (depth <= 0.05).any():  # behind the camera: no silhouette to speak of
+        return []
+    uv = cv.project_points(pts, position, quaternion, k).reshape(-1, 3, 2)
+    margin = 4 * max(size)
+    uv = np.clip(np.round(uv * 4), -margin * 4, margin * 4).astype(np.int32)  # 2 fractional bits
+    mask = np.zeros((size[1], size[0]), np.uint8)
+    cv2.fillPoly(mask, list(uv), 255, cv2.LINE_8, 2)
+    contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    return list(contours)
+
+
+def _draw_pose(image: np.ndarray, k: np.ndarray, position: np.ndarray, quaternion: np.ndarray,
+               colour: tuple[int, int, int], triangles: np.ndarray | None, edges: np.ndarray | None,
+               axis_length: float, thickness: int) -> bool:
+    """Draws one pose; False (nothing drawn) when its origin is not in front of the camera."""
+    if not position[2] > 0:
+        return False
+    size = (image.shape[1], image.shape[0])
+    if triangles is not None:
+        cv2.polylines(image, _outline(triangles, position, quaternion, k, size), True, colour, thickness,
+                      cv2.LINE_AA)
+    if edges is not None:
+        uv = cv.project_points(edges.reshape(-1, 3), position, quaternion, k).reshape(-1, 2, 2)
+        for a, b in uv:
+            if np.isfinite([*a, *b]).all():
+                cv2.line(image, _pixel(a), _pixel(b), colour, thickness, cv2.LINE_AA)
+    axes = np.vstack([np.zeros(3), np.eye(3) * axis_length])
+    uv = cv.project_points(axes, position, quaternion, k)
+    for i in range(3):
+        cv2.arrowedLine(image, _pixel(uv[0]), _pixel(uv[i + 1]), _AXIS_COLOURS[i], thickness + 1, cv2.LINE_AA,
+                        tipLength=0.15)
+    cv2.circle(image, _pixel(uv[0]), thickness + 2, colour, -1, cv2.LINE_AA)
+    return True
+
+
+def _pixel(uv: np.ndarray) -> tuple[int, int]:
+    limit = 1e5
+    return int(round(float(np.clip(uv[0], -limit, limit)))), int(round(float(np.clip(uv[1], -limit, limit))))
+
+
+def draw_pose_overlay(image_bgr: np.ndarray, camera_matrix: np.ndarray, position: np.ndarray,
+                      quaternion: np.ndarray, true_position: np.ndarray | None = None,
+                      true_quaternion: np.ndarray | None = None, triangles: np.ndarray | None = None,
+                      edges: np.ndarray | None = None, axis_length: float = 2.0, width: int | None = 640,
+                      lines: Sequence[str] = ()) -> np.ndarray:
+    """A copy of ``image_bgr`` (its intrinsics ``camera_matrix``) with poses drawn on it.
+
+    The predicted pose in orange, the true one (if given) in cyan: the outline of ``triangles``
+    (a body-frame mesh [T, 3, 3]) and/or the segments ``edges`` [E, 2, 3], and the body axes
+    (x red, y green, z blue, ``axis_length`` metres). The image is first resized to ``width``
+    pixels across (intrinsics scaled with it); ``lines`` are written in the top-left corner.
+    """
+    image = np.ascontiguousarray(image_bgr)
+    k = np.asarray(camera_matrix, dtype=np.float64)
+    if width is not None and image.shape[1] != width:
+        height = max(1, int(round(image.shape[0] * width / image.shape[1])))
+        k = cv.scale_camera_matrix(k, (image.shape[1], image.shape[0]), (width, height))
+        shrink = width < image.shape[1]
+        image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
+    else:
+        image = image.copy()
+    thickness = max(1, image.shape[1] // 320)
+    lines = list(lines)
+    if true_position is not None and true_quaternion is not None:
+        _draw_pose(image, k, np.asarray(true_position, np.float64), np.asarray(true_quaternion, np.float64),
+                   _TRUE_COLOUR, triangles, edges, axis_length, thickness)
+    if not _draw_pose(image, k, np.asarray(position, np.float64), np.asarray(quaternion, np.float64), _PRED_COLOUR,
+                      triangles, edges, axis_length, thickness + 1):
+        lines.append(f"predicted position z = {float(position[2]):.2f} m: behind the camera, not drawn")
+    scale = 0.4 * image.shape[1] / 320
+    y = 0
+    for text in lines:
+        (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+        cv2.rectangle(image, (0, y), (w + 8, y + h + base + 6), (0, 0, 0), -1)
+        cv2.putText(image, text, (4, y + h + 3), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
+        y += h + base + 6
+    return image
+
+
+def error_lines(p: PosePrediction) -> list[str]:
+    return [f"{p.image_name}: position error {p.position_error_m:.2f} m",
+            f"orientation error {p.orientation_error_deg:.1f} deg, ESA {p.esa_score:.3f}",
+            "cyan: truth, orange: predicted; axes x red, y green, z blue"]
+
+
+def render_prediction(p: PosePrediction, camera_matrix: np.ndarray, image_size: tuple[int, int],
+                      triangles: np.ndarray | None, edges: np.ndarray | None, axis_length: float,
+                      width: int | None = 640) -> np.ndarray:
+    """The overlay of one prediction on its image file (``camera_matrix`` is of ``image_size``,
+    rescaled to the file's size)."""
+    image = cv2.imread(str(p.sample.image_path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise DatasetFormatError(f"{p.sample.image_path} ({p.sample.origin}): not a readable image")
+    k = cv.scale_camera_matrix(camera_matrix, image_size, (image.shape[1], image.shape[0]))
+    return draw_pose_overlay(image, k, p.position, p.quaternion, p.sample.position, p.sample.quaternion,
+                             triangles, edges, axis_length, width, error_lines(p))
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    """PNG via a temp file beside ``path`` and a rename."""
+    ok, data = cv2.imencode(".png", image)
+    if not ok:
+        raise OSError(f"could not encode {path}")
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_bytes(data.tobytes())
+    tmp.replace(path)
+
+
+# --- the callback --------------------------------------------------------------------------------
+
+class PosePredictionWriter(BasePredictionWriter):
+    """Writes the poses that ``trainer.predict`` computes, in the input dataset's own format.
+
+    Args:
+        output_dir: the folder for ``predictions.csv`` / ``predictions.json``, ``errors.csv`` and
+            ``overlays/``; None = ``predictions/`` in the run's log directory (the Trainer's
+            ``default_root_dir`` without a logger).
+        overlays: how many images get an overlay PNG (``overlays/<image>.png``), in the order
+            served; 0 = none, -1 = all.
+        overlay_width: width in pixels of the overlay images (the image is resized to it).
+        model: what is drawn: ``"soyuz"`` = the outline of our renderer's Soyuz mesh, ``"box"``
+            = the edges of a body-frame box of half-size ``box_half_extent_m``, ``"auto"`` =
+            the Soyuz for folders that our renderer wrote (their ``dataset.json``), a box otherwise.
+        box_half_extent_m: half-sizes (x, y, z) of that box, metres.
+        axis_length_m: length of the drawn body axes, metres.
+        verbose: print where the files went.
+
+    It needs a datamodule with the served dataset's samples (``trainer.predict_dataloaders``'
+    dataset has ``samples`` and ``camera_matrix``, as :class:`~pepso_lightning.data.SpacecraftPoseDataset`)
+    and predictions ``{"position", "quaternion", "sample_id"}`` (``URSONet.predict_step``). The
+    format is the datamodule's ``index.format`` ("urso" or "speed"). On several processes each rank
+    writes its own files, suffixed ``.rank<r>``.
+    """
+
+    def __init__(self, output_dir: str | Path | None = None, overlays: int = 0, overlay_width: int = 640,
+                 model: str = "auto", box_half_extent_m: tuple[float, float, float] = (2.0, 2.0, 2.0),
+                 axis_length_m: float = 2.0, verbose: bool = True) -> None:
+        super().__init__(write_interval="batch")
+        if isinstance(overlays, bool) or not isinstance(overlays, int) or overlays < -1:
+            raise ValueError(f"overlays={overlays!r}: expected an integer >= 0 (images to draw) or -1 (all)")
+        if isinstance(overlay_width, bool) or not isinstance(overlay_width, int) or overlay_width < 16:
+            raise ValueError(f"overlay_width={overlay_width!r}: expected an integer >= 16 (pixels)")
+        if model not in MODELS:
+            raise ValueError(f"model={model!r}: expected one of {MODELS}")
+        extent = tuple(float(v) for v in box_half_extent_m)
+        if len(extent) != 3 or not all(math.isfinite(v) and v > 0 for v in extent):
+            raise ValueError(f"box_half_extent_m={box_half_extent_m!r}: expected 3 positive numbers (metres)")
+        if not (math.isfinite(axis_length_m) and axis_length_m > 0):
+            raise ValueError(f"axis_length_m={axis_length_m!r}: expected a positive number (metres)")
+        self.output_dir = None if output_dir is None else Path(output_dir)
+        self.overlays = overlays
+        self.overlay_width = overlay_width
+        self.model = model
+        self.box_half_extent_m = extent
+        self.axis_length_m = float(axis_length_m)
+        self.verbose = verbose
+        self.predictions: list[PosePrediction] = []
+        self.written: dict[str, Path] = {}
+        self._out: Path | None = None
+        self._lookup: dict[int, dict[str, PoseSample]] = {}
+
+    # --- where and what ----------------------------------------------------------------------------
+    def _resolve_dir(self, trainer: Any) -> Path:
+        if self.output_dir is not None:
+            return self.output_dir
+        base = trainer.log_dir if trainer.loggers else trainer.default_root_dir
+        return Path(base) / "predictions"
+
+    def _format(self, trainer: Any) -> tuple[str, bool]:
+        index = getattr(trainer.datamodule, "index", None)
+        fmt = getattr(index, "format", "urso")
+        return fmt, bool(getattr(trainer.datamodule, "urso_y_up", True))
+
+    def _shapes(self, trainer: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
+        model = self.model
+        if model == "auto":
+            index = getattr(trainer.datamodule, "index", None)
+            rendered = getattr(index, "metadata", {}).get("generator") == "pepso_lightning.data.render"
+            model = "soyuz" if rendered else "box"
+        if model == "soyuz":
+            from pepso_lightning.data.mesh import soyuz_mesh
+
+            return soyuz_mesh().triangles, None
+        return None, box_edges(self.box_half_extent_m)
+
+    def _dataset(self, trainer: Any, dataloader_idx: int) -> Any:
+        loaders = trainer.predict_dataloaders
+        loader = loaders[dataloader_idx] if isinstance(loaders, (list, tuple)) else loaders
+        dataset = loader.dataset
+        if not hasattr(dataset, "samples") or not hasattr(dataset, "camera_matrix"):
+            raise TypeError(f"{type(self).__name__} needs a dataset with `samples` and `camera_matrix` "
+                            f"(SpacecraftPoseDataset); got {type(dataset).__name__}")
+        return dataset
+
+    # --- hooks -----------------------------------------------------------------------------------
+    def on_predict_start(self, trainer: Any, pl_module: Any) -> None:
+        self.predictions = []
+        self.written = {}
+        self._lookup = {}
+        self._out = self._resolve_dir(trainer)
+
+    def write_on_batch_end(self, trainer: Any, pl_module: Any, prediction: Any, batch_indices: Any, batch: Any,
+                           batch_idx: int, dataloader_idx: int = 0) -> None:
+        from pepso_lightning.pose import esa_score, orientation_error_deg, position_error
+
+        missing = [k for k in ("position", "quaternion", "sample_id") if k not in prediction]
+        if missing:
+            raise KeyError(f"{type(self).__name__}: the predict step's output lacks {missing}; expected "
+                           "{'position', 'quaternion', 'sample_id'} (URSONet.predict_step)")
+        dataset = self._dataset(trainer, dataloader_idx)
+        lookup = self._lookup.get(dataloader_idx)
+        if lookup is None:
+            lookup = self._lookup[dataloader_idx] = {s.sample_id: s for s in dataset.samples}
+        t_pred = prediction["position"].detach().double().cpu()
+        q_pred = prediction["quaternion"].detach().double().cpu()
+        samples = [lookup[str(i)] for i in prediction["sample_id"]]
+        t_true = torch.tensor(np.stack([s.position for s in samples]))
+        q_true = torch.tensor(np.stack([s.quaternion for s in samples]))
+        pos_err = position_error(t_pred, t_true).tolist()
+        ori_err = orientation_error_deg(q_pred, q_true).tolist()
+        esa = esa_score(t_pred, t_true, q_pred, q_true).tolist()
+        start = len(self.predictions)
+        for i, s in enumerate(samples):
+            self.predictions.append(PosePrediction(s, t_pred[i].numpy(), q_pred[i].numpy(), pos_err[i], ori_err[i],
+                                                   esa[i]))
+        wanted = len(self.predictions) if self.overlays == -1 else min(self.overlays, len(self.predictions))
+        if wanted > start:
+            assert self._out is not None
+            folder = self._out / "overlays"
+            folder.mkdir(parents=True, exist_ok=True)
+            triangles, edges = self._shapes(trainer)
+            for p in self.predictions[start:wanted]:
+                image = render_prediction(p, dataset.camera_matrix, dataset.image_size, triangles, edges,
+                                          self.axis_length_m, self.overlay_width)
+                write_png(folder / f"{Path(p.image_name).stem}.png", image)
+
+    def on_predict_epoch_end(self, trainer: Any, pl_module: Any) -> None:
+        assert self._out is not None
+        fmt, y_up = self._format(trainer)
+        suffix = f".rank{trainer.global_rank}" if trainer.world_size > 1 else ""
+        names = [p.image_name for p in self.predictions]
+        pose_file = self._out / (pose_file_name(fmt) + suffix)
+        write_pose_file(pose_file, names, np.array([p.position for p in self.predictions]).reshape(-1, 3),
+                        np.array([p.quaternion for p in self.predictions]).reshape(-1, 4), fmt, urso_y_up=y_up)
+        errors = write_errors_file(self._out / f"errors.csv{suffix}", self.predictions)
+        self.written = {"poses": pose_file, "errors": errors}
+        if self.verbose and trainer.is_global_zero:
+            drawn = len(list((self._out / "overlays").glob("*.png"))) if (self._out / "overlays").is_dir() else 0
+            print(f"predictions: {len(self.predictions)} poses in {pose_file.resolve()} ({fmt} format), per-image "
+                  f"errors in {errors.name}" + (f", {drawn} overlays in {self._out.resolve() / 'overlays'}"
+                                                 if drawn else ""), flush=True)
