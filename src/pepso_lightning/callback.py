@@ -22,16 +22,21 @@ from typing_extensions import override
 from pepso_lightning.checkpoint import atomic_torch_save
 from pepso_lightning.pso import Swarm, SwarmConfig
 
-_STATE_VERSION = 1
+_STATE_VERSION = 2  # 2: the tuning arguments are saved with the swarm (`arguments`)
 NONFINITE_POLICIES = ("continue", "raise")
+_UNDECLARED = object()
+# The arguments whose change on resume takes effect from then on (and is warned about).
+_TUNING = ("omega", "omega_damp", "c1", "c2", "lower", "upper", "velocity_fraction", "velocity_mirror",
+           "fitness_keys")
 
 
 class PSOSlackCallback(Callback):
     r"""Runs PE-PSO alongside training: one particle per training batch, one PSO iteration per epoch.
 
     At each training batch ``k`` the particle of that batch is moved (Eqs. 7-8) and its position,
-    the slack vector :math:`\xi` (Eq. 4), is written into the batch under ``slack_key`` as a float
-    tensor ``[B]`` on the batch's device and dtype; the model reads it (Eq. 6). After the step the
+    the slack vector :math:`\xi` (Eq. 4), is written into the batch under ``slack_key`` as a float32
+    tensor ``[B]`` on the batch's device; the model reads it (Eq. 6) and casts it where it needs
+    another dtype (float32 keeps the values exact: bfloat16 would quantise +-20 to steps of 0.125). After the step the
     particle is scored by the step's loss (Eq. 5) and the personal and global bests are updated.
     After each epoch the inertia weight is damped: ``w <- w * omega_damp``.
 
@@ -47,10 +52,14 @@ class PSOSlackCallback(Callback):
         lower: lower bound of every slack value (paper's LB = -20).
         upper: upper bound (UB = 20), ``> lower``.
         velocity_fraction: velocity clamp as a fraction of ``upper - lower`` (Eq. 8: 0.1).
+        velocity_mirror: reverse the velocity of every slack value that left ``[lower, upper]``
+            before clipping it (the PSO template's "velocity mirror effect"); ``False`` only clips.
         fitness_keys: keys of the ``training_step`` output whose mean is the fitness. ``("loss",)``
             scores by the optimised loss; ``("loss", "loss_position", "loss_orientation")`` is the
             paper's Eq. 5. Lightning's division of ``"loss"`` by ``accumulate_grad_batches`` is undone.
-        slack_key: the batch key the slack is written to.
+        slack_key: the batch key the slack is written to. A model that declares the key it reads (an
+            attribute ``slack_key``: the key, or ``None`` for a model that reads no slack; else
+            ``hparams["slack_key"]``) is checked against it when training starts.
         seed: seed of the swarm's own random generator (initial positions, r1, r2). ``None`` takes
             ``torch.initial_seed()``, i.e. the seed of ``seed_everything``; the global random stream
             is never drawn from, so adding the callback does not change the model's random numbers.
@@ -68,6 +77,12 @@ class PSOSlackCallback(Callback):
     Raises:
         ValueError: if an argument is outside its allowed range.
 
+    Resuming from a checkpoint restores the swarm whatever the tuning arguments: the state is saved
+    under the callback's identity (its class and ``slack_key``). An argument that differs from the
+    checkpoint's takes effect from then on, with one warning that names each change; a changed
+    ``omega`` or ``omega_damp`` sets the current inertia to ``omega * omega_damp ** epochs_done``, the
+    weight the new schedule would have reached.
+
     In distributed training particles are global: batch ``k`` on rank ``r`` is particle
     ``k * world_size + r``. Each rank moves and scores its own particles during the epoch; at the
     epoch end the ranks exchange them, so every rank holds the same swarm from then on.
@@ -82,6 +97,7 @@ class PSOSlackCallback(Callback):
         lower: float = -20.0,
         upper: float = 20.0,
         velocity_fraction: float = 0.1,
+        velocity_mirror: bool = True,
         fitness_keys: Sequence[str] = ("loss",),
         slack_key: str = "pso_slack",
         seed: int | None = None,
@@ -93,7 +109,7 @@ class PSOSlackCallback(Callback):
         super().__init__()
         self.config = SwarmConfig(
             omega=omega, omega_damp=omega_damp, c1=c1, c2=c2, lower=lower, upper=upper,
-            velocity_fraction=velocity_fraction,
+            velocity_fraction=velocity_fraction, velocity_mirror=velocity_mirror,
         )
         if isinstance(fitness_keys, str):
             fitness_keys = (fitness_keys,)
@@ -132,15 +148,31 @@ class PSOSlackCallback(Callback):
     @property
     @override
     def state_key(self) -> str:
-        return self._generate_state_key(
-            omega=self.config.omega, omega_damp=self.config.omega_damp, c1=self.config.c1, c2=self.config.c2,
-            lower=self.config.lower, upper=self.config.upper, velocity_fraction=self.config.velocity_fraction,
-            fitness_keys=self.fitness_keys, slack_key=self.slack_key,
-        )
+        # The callback's identity, not its tuning: a resume with another omega must still find the swarm.
+        return self._generate_state_key(slack_key=self.slack_key)
+
+    def _arguments(self) -> dict[str, Any]:
+        """The tuning arguments as saved in the state (numbers as floats, keys as a list)."""
+        return {**self.config.to_dict(), "fitness_keys": list(self.fitness_keys)}
+
+    @override
+    def on_load_checkpoint(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, checkpoint: dict[str, Any]
+    ) -> None:
+        # Checkpoints of version 1 keyed the state by every hyper-parameter; adopt such a state when it
+        # is the only PSOSlackCallback state with our slack key (Lightning loads states right after).
+        states = checkpoint.get("callbacks", {})
+        if self.state_key in states:
+            return
+        legacy = [k for k in states if isinstance(k, str) and k.startswith(f"{type(self).__qualname__}{{")
+                  and f"'slack_key': {self.slack_key!r}" in k]
+        if len(legacy) == 1:
+            states[self.state_key] = states[legacy[0]]
 
     # ------------------------------------------------------------------ set-up
     @override
     def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self._check_slack_contract(pl_module)
         num_particles = self._num_particles(trainer)
         if num_particles == 0:
             return
@@ -153,6 +185,27 @@ class PSOSlackCallback(Callback):
             self._create(trainer, num_particles, dim, pl_module.device)
         # else: created at the first batch, from its size
 
+    def _check_slack_contract(self, pl_module: pl.LightningModule) -> None:
+        """Raises when the model declares that it reads the slack under another key (PE-PSO would be off)."""
+        declared = getattr(pl_module, "slack_key", _UNDECLARED)
+        if declared is _UNDECLARED:
+            hparams = getattr(pl_module, "hparams", {})
+            if not isinstance(hparams, Mapping) or "slack_key" not in hparams:
+                return  # the model declares nothing: nothing to check
+            declared = hparams["slack_key"]
+        name = type(pl_module).__name__
+        if declared is None:
+            rank_zero_warn(
+                f"PSOSlackCallback: {name} declares that it reads no slack (slack_key None, e.g. URSONet with "
+                f"slack_mode='none'); the swarm runs but its slack batch[{self.slack_key!r}] has no effect on training."
+            )
+        elif declared != self.slack_key:
+            raise ValueError(
+                f"PSOSlackCallback writes the slack to batch[{self.slack_key!r}] but {name} reads "
+                f"batch[{declared!r}]; PE-PSO would be silently off. Pass PSOSlackCallback(slack_key={declared!r}) "
+                f"or give the model slack_key={self.slack_key!r}."
+            )
+
     @override
     def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
         if self.swarm is not None:
@@ -162,7 +215,8 @@ class PSOSlackCallback(Callback):
                 self._finish_epoch(trainer, None)
             # A reloaded loader (reload_dataloaders_every_n_epochs) may have another batch size too.
             self._ensure_size(trainer, self.dimension or _loader_batch_size(trainer.train_dataloader) or self.swarm.dim)
-            self._nonfinite_at_epoch_start = self.swarm.nonfinite_count.clone()
+            if self._epoch_in_progress != trainer.current_epoch:  # a mid-epoch resume keeps its restored count
+                self._nonfinite_at_epoch_start = self.swarm.nonfinite_count.clone()
 
     def _num_particles(self, trainer: pl.Trainer) -> int:
         batches = trainer.num_training_batches
@@ -234,12 +288,10 @@ class PSOSlackCallback(Callback):
         # same random numbers and keep one generator state; each rank keeps only its own row.
         moved = self.swarm.ask(slice(batch_idx * world, (batch_idx + 1) * world))
         slack = moved[trainer.global_rank, : size or self.swarm.dim]
-        like = _first_float_tensor(batch)
-        if like is not None:
-            slack = slack.to(device=like.device, dtype=like.dtype, copy=True)
-        else:
-            slack = slack.to(device=pl_module.device, copy=True)
-        batch[self.slack_key] = slack
+        # float32 whatever the batch's dtype (see the class docstring); on the batch's device.
+        like = _first_tensor(batch)
+        batch[self.slack_key] = slack.to(device=like.device if like is not None else pl_module.device,
+                                         dtype=torch.float32, copy=True)
         self._current_batch = batch_idx
         self._epoch_in_progress = trainer.current_epoch
 
@@ -343,11 +395,11 @@ class PSOSlackCallback(Callback):
         history["global_best_fitness"].append(self.swarm.global_best_fitness.detach().cpu().clone())
         history["omega"].append(torch.tensor(self.swarm.omega, dtype=torch.float64))
         history["epoch"].append(torch.tensor(epoch))
-        if self.history_file is None:
-            return
+        if self.history_file is None or not trainer.loggers or trainer.fast_dev_run:
+            return  # the history goes where the run's logs go, and nowhere in a run without logs
         log_dir = trainer.log_dir  # a collective in DDP: every rank asks, rank 0 writes
-        if trainer.is_global_zero:
-            path = Path(log_dir or trainer.default_root_dir) / self.history_file
+        if trainer.is_global_zero and log_dir is not None:
+            path = Path(log_dir) / self.history_file
             atomic_torch_save(self.history(), path, fsync=False)  # a kill mid-write keeps the last one
 
     def history(self) -> dict[str, Tensor]:
@@ -401,6 +453,7 @@ class PSOSlackCallback(Callback):
         return {
             "version": _STATE_VERSION,
             "swarm": self.swarm.state_dict(),
+            "arguments": self._arguments(),
             "seed": self._resolved_seed,
             "epoch_fitness": self._epoch_fitness.detach().cpu().clone(),
             "nonfinite_at_epoch_start": int(self._nonfinite_at_epoch_start.item())
@@ -420,13 +473,28 @@ class PSOSlackCallback(Callback):
         # Materialised at on_train_start, on the module's device (loading runs before that hook).
         self._restored = dict(state_dict)
 
+    def _apply_changed_arguments(self, state: dict[str, Any]) -> None:
+        """The callback's arguments take effect over the checkpoint's, with one warning naming each change."""
+        assert self.swarm is not None
+        saved = dict(state.get("arguments") or {**self.swarm.config.to_dict()})  # version 1: the swarm's config
+        current = self._arguments()
+        changed = {k: (saved[k], current[k]) for k in _TUNING if k in saved and saved[k] != current[k]}
+        self.swarm.config = self.config
+        if not changed:
+            return
+        note = ""
+        if "omega" in changed or "omega_damp" in changed:
+            old = self.swarm.omega
+            self.swarm.omega = self.config.omega * self.config.omega_damp ** self.swarm.iteration
+            note = (f"; the inertia weight after {self.swarm.iteration} epoch(s) is now omega * omega_damp ** "
+                    f"{self.swarm.iteration} = {self.swarm.omega:g} (was {old:g})")
+        listed = ", ".join(f"{k}: {old!r} -> {new!r}" for k, (old, new) in changed.items())
+        rank_zero_warn(f"PSOSlackCallback: resuming with arguments that differ from the checkpoint's ({listed}); "
+                       f"the new values take effect from now on{note}.")
+
     def _load_restored(self, state: dict[str, Any], device: torch.device) -> None:
         self.swarm = Swarm.from_state_dict(state["swarm"], device=device)
-        restored_config = self.swarm.config
-        if restored_config != self.config:
-            rank_zero_warn(f"PSOSlackCallback: the checkpoint's swarm config {restored_config} differs from the "
-                           f"callback's {self.config}; continuing with the callback's.")
-            self.swarm.config = self.config
+        self._apply_changed_arguments(state)
         self._resolved_seed = state.get("seed")
         self._epoch_fitness = state["epoch_fitness"].to(device)
         self._nonfinite_at_epoch_start = torch.tensor(int(state.get("nonfinite_at_epoch_start", 0)), device=device)
@@ -434,9 +502,9 @@ class PSOSlackCallback(Callback):
         self._epoch_in_progress = state.get("epoch_in_progress")
 
 
-def _first_float_tensor(batch: Mapping[str, Any]) -> Tensor | None:
+def _first_tensor(batch: Mapping[str, Any]) -> Tensor | None:
     for value in batch.values():
-        if isinstance(value, Tensor) and value.is_floating_point():
+        if isinstance(value, Tensor):
             return value
     return None
 

@@ -92,8 +92,11 @@ def test_tuple_batch_gets_a_type_error_saying_how_to_adopt(tmp_path):
 
 
 def test_inertia_damping_logging_and_history_file(model, tmp_path):
+    from lightning.pytorch.loggers import CSVLogger
+
     pso = PSOSlackCallback(omega=0.4, omega_damp=0.5, seed=0)
-    trainer = make_trainer([pso], tmp_path, max_epochs=4)
+    logger = CSVLogger(tmp_path, name="run")
+    trainer = make_trainer([pso], tmp_path, max_epochs=4, logger=logger)
     trainer.fit(model, loader(n=20))
     assert pso.swarm.omega == pytest.approx(0.4 * 0.5**4)
     metrics = trainer.callback_metrics
@@ -104,7 +107,8 @@ def test_inertia_damping_logging_and_history_file(model, tmp_path):
     for i in range(4):
         assert metrics[f"pso/slack_mean/{i}"].item() == pytest.approx(last[:, i].mean().item(), rel=1e-5)
         assert metrics[f"pso/slack_std/{i}"].item() == pytest.approx(last[:, i].std().item(), rel=1e-5)
-    saved = torch.load(tmp_path / "pso_history.pt", weights_only=True)
+    assert not (tmp_path / "pso_history.pt").exists()  # beside the logs, not in the root folder
+    saved = torch.load(tmp_path / "run" / "version_0" / "pso_history.pt", weights_only=True)
     assert saved["positions"].shape == (4, 5, 4)
     assert saved["epoch"].tolist() == [0, 1, 2, 3]
     assert torch.allclose(saved["omega"], torch.tensor([0.4 * 0.5**e for e in range(4)], dtype=torch.float64))
@@ -215,10 +219,11 @@ def test_checkpoint_loads_with_weights_only_and_resume_is_exact(tmp_path):
     assert pso.history()["positions"].shape[0] == 4
 
 
-def test_state_key_depends_on_constructor_arguments():
-    assert PSOSlackCallback(omega=0.3).state_key == PSOSlackCallback(omega=0.3, seed=5).state_key
-    assert PSOSlackCallback(omega=0.3).state_key != PSOSlackCallback(omega=0.2).state_key
-    assert "PSOSlackCallback" in PSOSlackCallback().state_key
+def test_state_key_names_the_callback_not_its_tuning():
+    assert PSOSlackCallback(omega=0.3).state_key == PSOSlackCallback(omega=0.2, lower=-20, seed=5,
+                                                                     fitness_keys=("a", "b")).state_key
+    assert PSOSlackCallback().state_key != PSOSlackCallback(slack_key="other").state_key
+    assert PSOSlackCallback().state_key == "PSOSlackCallback{'slack_key': 'pso_slack'}"
 
 
 def test_change_of_batch_count_between_fits_is_a_warned_resize(model, tmp_path):
@@ -250,6 +255,7 @@ def test_change_of_batch_count_between_fits_is_a_warned_resize(model, tmp_path):
         ({"slack_key": ""}, "`slack_key` must be a non-empty string"),
         ({"seed": 1.5}, "`seed` must be an int or None"),
         ({"dimension": 0}, "`dimension` must be a positive int or None"),
+        ({"velocity_mirror": 1}, "`velocity_mirror` must be a bool, got 1"),
     ],
 )
 def test_arguments_validated_in_init(kwargs, message):

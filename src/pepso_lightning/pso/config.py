@@ -7,6 +7,9 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 
+_NUMBERS = ("omega", "omega_damp", "c1", "c2", "lower", "upper", "velocity_fraction")
+
+
 @dataclass(frozen=True)
 class SwarmConfig:
     """The swarm's hyper-parameters (the paper's Eqs. 7-8).
@@ -23,6 +26,8 @@ class SwarmConfig:
         lower: lower bound LB of every position element.
         upper: upper bound UB, ``> lower``.
         velocity_fraction: velocity clamp as a fraction of ``upper - lower`` (Eq. 8), in ``(0, 1]``.
+        velocity_mirror: reverse the velocity of every component that left the bounds before the
+            position is clipped (the PSO template's "velocity mirror effect"); ``False`` only clips.
 
     >>> SwarmConfig(omega=0.3, omega_damp=0.5).max_velocity
     4.0
@@ -39,9 +44,10 @@ class SwarmConfig:
     lower: float = -20.0
     upper: float = 20.0
     velocity_fraction: float = 0.1
+    velocity_mirror: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("omega", "omega_damp", "c1", "c2", "lower", "upper", "velocity_fraction"):
+        for name in _NUMBERS:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise ValueError(f"`{name}` must be a finite number, got {value!r}")
@@ -57,6 +63,8 @@ class SwarmConfig:
             raise ValueError(f"`lower` must be < `upper`, got lower={self.lower}, upper={self.upper}")
         if not 0 < self.velocity_fraction <= 1:
             raise ValueError(f"`velocity_fraction` must be in (0, 1], got {self.velocity_fraction}")
+        if not isinstance(self.velocity_mirror, bool):
+            raise ValueError(f"`velocity_mirror` must be a bool, got {self.velocity_mirror!r}")
 
     @property
     def max_velocity(self) -> float:
@@ -64,4 +72,5 @@ class SwarmConfig:
         return self.velocity_fraction * (self.upper - self.lower)
 
     def to_dict(self) -> dict[str, Any]:
-        return {k: float(v) for k, v in asdict(self).items()}
+        """Numbers as floats (so that ``-20`` and ``-20.0`` compare equal), flags as bools."""
+        return {k: v if isinstance(v, bool) else float(v) for k, v in asdict(self).items()}

@@ -57,16 +57,29 @@ def move(
     lower: float,
     upper: float,
     has_global_best: Tensor,
+    velocity_mirror: bool = True,
 ) -> tuple[Tensor, Tensor]:
     """Moves particles one step; particles never evaluated (``evaluated[i]`` False) stay where they are.
 
-    Returns the new positions, clipped to ``[lower, upper]``, and the new velocities.
+    After ``x' = x + v'`` every component that left ``[lower, upper]`` has its velocity reversed when
+    ``velocity_mirror`` is set (the "velocity mirror effect" of the Yarpiz PSO template, so that a
+    particle bounces off a wall instead of pushing against it), then the position is clipped to the
+    bounds. Returns the new positions and the new velocities.
+
+    >>> x, v = torch.tensor([[0.0, 0.0]]), torch.tensor([[3.0, -3.0]])
+    >>> move(x, v, x, x, torch.zeros(1, 2), torch.zeros(1, 2), torch.tensor([True]), omega=1.0, c1=0.0,
+    ...      c2=0.0, max_velocity=5.0, lower=-1.0, upper=4.0, has_global_best=torch.tensor(False))
+    (tensor([[ 3., -1.]]), tensor([[3., 3.]]))
     """
     new_velocity = velocity_update(
         position, velocity, personal_best, global_best, r1, r2,
         omega=omega, c1=c1, c2=c2, max_velocity=max_velocity, has_global_best=has_global_best,
     )
-    new_position = (position + new_velocity).clamp_(lower, upper)
+    new_position = position + new_velocity
+    if velocity_mirror:
+        outside = (new_position < lower) | (new_position > upper)
+        new_velocity = torch.where(outside, -new_velocity, new_velocity)
+    new_position = new_position.clamp_(lower, upper)
     keep = ~evaluated.unsqueeze(-1)
     return torch.where(keep, position, new_position), torch.where(keep, velocity, new_velocity)
 
@@ -104,9 +117,9 @@ def global_best_update(
     ...                    torch.tensor(2.0), torch.tensor([2.0]))
     (tensor(1.), tensor([1.]))
     """
-    best_index = torch.argmin(candidate_fitness)
-    improved = candidate_fitness[best_index] < best_fitness
-    return (
-        torch.where(improved, candidate_fitness[best_index], best_fitness),
-        torch.where(improved, candidate_position[best_index], best_position),
-    )
+    # `min` over a dimension and `index_select` keep the winner on the device: indexing with a 0-d
+    # tensor would read it on the host (`.item()`), a device synchronisation on every step.
+    candidate_best, best_index = torch.min(candidate_fitness, dim=0)
+    improved = candidate_best < best_fitness
+    winner = candidate_position.index_select(0, best_index.reshape(1)).squeeze(0)
+    return torch.where(improved, candidate_best, best_fitness), torch.where(improved, winner, best_position)

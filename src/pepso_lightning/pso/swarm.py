@@ -13,7 +13,7 @@ from pepso_lightning.pso.config import SwarmConfig
 
 Indices = Union[None, int, slice, Tensor]
 
-_STATE_VERSION = 1
+_STATE_VERSION = 2  # 2: SwarmConfig.velocity_mirror (version-1 swarms only clipped)
 _TENSOR_FIELDS = ("position", "velocity", "best_position", "best_fitness", "global_best_position",
                   "global_best_fitness", "evaluated", "nonfinite_count")
 
@@ -134,6 +134,7 @@ class Swarm:
             r[0], r[1], self.evaluated[index],
             omega=self.omega, c1=cfg.c1, c2=cfg.c2, max_velocity=cfg.max_velocity,
             lower=cfg.lower, upper=cfg.upper, has_global_best=torch.isfinite(self.global_best_fitness),
+            velocity_mirror=cfg.velocity_mirror,
         )
         self.position[index] = position
         self.velocity[index] = velocity
@@ -218,7 +219,10 @@ class Swarm:
             raise ValueError(f"swarm state version {state['version']} is newer than this code ({_STATE_VERSION})")
         dtype = getattr(torch, state.get("dtype", "float32"))
         n, d = state["position"].shape
-        swarm = cls(n, d, SwarmConfig(**state["config"]), device=device, dtype=dtype)
+        config = dict(state["config"])
+        if state.get("version", 1) < 2:
+            config.setdefault("velocity_mirror", False)  # what the code that wrote it did
+        swarm = cls(n, d, SwarmConfig(**config), device=device, dtype=dtype)
         for name in _TENSOR_FIELDS:
             value = state[name].to(swarm.device)
             setattr(swarm, name, value.to(dtype) if value.dtype.is_floating_point else value)
