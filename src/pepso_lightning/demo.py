@@ -2,8 +2,9 @@
 
 Renders (or reuses) a small synthetic Soyuz set, trains the conventional method and PE-PSO with the
 same seed and budget, tests both, and prints a table beside a constant-guess baseline (mean training
-position, mean training attitude). Writes the table, per-epoch error plots and the slack
-trajectories into a results folder, named at the end.
+position, mean training attitude). Writes the table, per-epoch error plots, the slack
+trajectories, each method's final checkpoint and test predictions, and a gallery of test images
+(best, median and worst by ESA score) into a results folder, named at the end.
 """
 
 from __future__ import annotations
@@ -17,6 +18,9 @@ from pathlib import Path
 from typing import Any
 
 from pepso_lightning.data.synth_cli import parse_depth_range, parse_size
+
+
+CHECKPOINT_NAME = "final.ckpt"
 
 
 @dataclass(frozen=True)
@@ -144,6 +148,69 @@ def plot_slack(history_path: Path, path: Path, particles: Sequence[float] = (0.2
     plt.close(fig)
 
 
+GALLERY_PICKS = ("best", "median", "worst")
+
+
+def gallery_picks(predictions: Sequence[Any]) -> list[tuple[str, Any]]:
+    """The best, median and worst predictions by ESA score (lower is better).
+
+    >>> from types import SimpleNamespace as P
+    >>> [(k, p.esa_score) for k, p in gallery_picks([P(esa_score=s) for s in (0.3, 0.1, 0.9, 0.5, 0.2)])]
+    [('best', 0.1), ('median', 0.3), ('worst', 0.9)]
+    """
+    ranked = sorted(predictions, key=lambda p: p.esa_score)
+    return list(zip(GALLERY_PICKS, (ranked[0], ranked[(len(ranked) - 1) // 2], ranked[-1])))
+
+
+def write_gallery(picks: dict[str, list[tuple[str, Any]]], camera_matrix: Any, image_size: tuple[int, int],
+                  out_dir: Path, width: int = 384) -> Path:
+    """One overlay PNG per pick in ``out_dir/gallery/`` and all of them on one page, ``gallery.png``
+    (a row per method: best, median, worst)."""
+    import cv2
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from pepso_lightning.data.mesh import soyuz_mesh
+    from pepso_lightning.predictions import render_prediction, write_png
+
+    folder = out_dir / "gallery"
+    folder.mkdir(parents=True, exist_ok=True)
+    triangles = soyuz_mesh().triangles
+    fig, axes = plt.subplots(len(picks), len(GALLERY_PICKS), figsize=(4.0 * len(GALLERY_PICKS), 3.3 * len(picks)),
+                             squeeze=False)
+    for row, (method, chosen) in enumerate(picks.items()):
+        for col, (label, p) in enumerate(chosen):
+            image = render_prediction(p, camera_matrix, image_size, triangles, None, axis_length=2.0, width=width)
+            write_png(folder / f"{method}_{label}_{Path(p.image_name).stem}.png", image)
+            ax = axes[row][col]
+            ax.imshow(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
+            ax.set_title(f"{method}, {label}: ESA {p.esa_score:.3f}", fontsize=10)
+            ax.axis("off")
+    fig.tight_layout()
+    path = out_dir / "gallery.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def predict_test_split(checkpoint: Path, datamodule: Any, out_dir: Path, progress: bool) -> list[Any]:
+    """Loads ``checkpoint`` and writes its test-split predictions (``out_dir/predictions.csv``,
+    ``errors.csv``); returns them."""
+    import lightning.pytorch as pl
+
+    from pepso_lightning.pose import URSONet
+    from pepso_lightning.predictions import PosePredictionWriter
+
+    model = URSONet.load_from_checkpoint(checkpoint, weights=None, map_location="cpu")
+    writer = PosePredictionWriter(output_dir=out_dir, verbose=False)
+    trainer = pl.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
+                         enable_progress_bar=progress, enable_model_summary=False, callbacks=[writer])
+    trainer.predict(model, datamodule=datamodule, return_predictions=False)
+    return writer.predictions
+
+
 def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> dict[str, Any]:
     """Runs the whole demo; returns the table's numbers. Writes into ``out_dir``."""
     from pepso_lightning import PSOSlackCallback
@@ -185,12 +252,19 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
             f"PE-PSO (w = {cfg.omega:g}, w_damp = {cfg.omega_damp:g})"
         print(f"[{step}/4] training {label}: {cfg.backbone}, {cfg.max_epochs} epochs, seed {cfg.seed}", flush=True)
         result = fit_and_test(model, datamodule(), out_dir=out_dir / name, seed=cfg.seed, callbacks=callbacks,
-                              trainer_kwargs=trainer_kwargs, name=name)
+                              trainer_kwargs=trainer_kwargs, name=name, checkpoint_name=CHECKPOINT_NAME)
         runs.append(result)
         print(f"      test: position {result.test['test/position_error_m']:.3f} m, orientation "
               f"{result.test['test/orientation_error_deg']:.2f} deg, fit {result.fit_time_s:.0f} s", flush=True)
 
-    print("[4/4] table and figures", flush=True)
+    print("[4/4] table, figures, test predictions and gallery", flush=True)
+    picks = {}
+    for r in runs:
+        predictions = predict_test_split(Path(r.out_dir) / CHECKPOINT_NAME, baseline_dm, Path(r.out_dir) / "predictions",
+                                         cfg.progress)
+        picks[r.name] = gallery_picks(predictions)
+    test_set = baseline_dm.dataset("test")
+    write_gallery(picks, test_set.camera_matrix, test_set.image_size, out_dir)
     rows = [("constant guess", baseline, None)] + [(r.name, r.test, r.fit_time_s) for r in runs]
     table = format_table(rows)
     plot_epochs(runs, out_dir / "errors_per_epoch.png")
@@ -201,15 +275,29 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
         "dataset": str(data_dir),
         "constant_guess": baseline,
-        "runs": {r.name: {"test": r.test, "fit_time_s": r.fit_time_s} for r in runs},
+        "runs": {r.name: {"test": r.test, "fit_time_s": r.fit_time_s,
+                          "checkpoint": str(Path(r.out_dir) / CHECKPOINT_NAME),
+                          "gallery": {label: {"image": p.image_name, "esa_score": p.esa_score,
+                                              "position_error_m": p.position_error_m,
+                                              "orientation_error_deg": p.orientation_error_deg}
+                                      for label, p in picks[r.name]}} for r in runs},
         "wall_time_s": time.perf_counter() - start,
     }
     write_json_atomic(out_dir / "results.json", summary)
+    gallery_rows = "\n".join(
+        f"| {name} | " + " | ".join(f"{g['image']} ({g['esa_score']:.3f})" for g in run["gallery"].values()) + " |"
+        for name, run in summary["runs"].items())
     write_text_atomic(out_dir / "results.md",
-                      f"# pepso demo\n\n{table}\n\nDataset: `{data_dir}`. Total wall time {summary['wall_time_s']:.0f} s.\n")
+                      f"# pepso demo\n\n{table}\n\nDataset: `{data_dir}`. Total wall time {summary['wall_time_s']:.0f} s.\n\n"
+                      "Each method's final checkpoint is `<method>/final.ckpt`, its test predictions "
+                      "`<method>/predictions/predictions.csv` (URSO columns) and `errors.csv`.\n\n"
+                      "`gallery.png` (one PNG each in `gallery/`): test images by ESA score (image, score), "
+                      "the true pose in cyan, the predicted one in orange.\n\n"
+                      "| method | best | median | worst |\n| --- | --- | --- | --- |\n" + gallery_rows + "\n")
     print()
     print(table)
-    print(f"\nwall time {summary['wall_time_s']:.0f} s; results, plots and logs in {out_dir.resolve()}")
+    print(f"\nwall time {summary['wall_time_s']:.0f} s; results, plots, checkpoints (<method>/final.ckpt), "
+          f"test predictions and gallery.png in {out_dir.resolve()}")
     return summary
 
 

@@ -78,12 +78,15 @@ def fit_and_test(
     trainer_kwargs: Mapping[str, Any] | None = None,
     name: str = "run",
     test: bool = True,
+    checkpoint_name: str | None = None,
 ) -> RunResult:
     """Seeds everything, builds the model (after seeding, so equal seeds give equal weights), fits,
     tests the final weights and writes ``result.json`` into ``out_dir``.
 
     ``trainer_kwargs`` go to :class:`lightning.pytorch.Trainer`, except ``callbacks``, ``logger``
     and ``default_root_dir``, which the run sets (a CSV logger writes ``out_dir/logs/metrics.csv``, where the PSO history goes too).
+    ``checkpoint_name`` keeps the final weights as ``out_dir/<checkpoint_name>`` (a Lightning
+    checkpoint, written atomically before the test; ``URSONet.load_from_checkpoint(path, weights=None)``).
     """
     trainer_kwargs = dict(trainer_kwargs or {})
     clash = [k for k in RESERVED_TRAINER_ARGS if trainer_kwargs.get(k) is not None]
@@ -110,6 +113,8 @@ def fit_and_test(
     start = time.perf_counter()
     trainer.fit(model, datamodule=datamodule)
     fit_time = time.perf_counter() - start
+    if checkpoint_name is not None:
+        trainer.save_checkpoint(out / checkpoint_name)
     test_metrics: dict[str, float] = {}
     if test:
         (results,) = trainer.test(model, datamodule=datamodule, verbose=False)

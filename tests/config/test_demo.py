@@ -25,6 +25,21 @@ def test_demo_runs_end_to_end_at_toy_size(tmp_path, capsys):
     assert (out / "errors_per_epoch.png").stat().st_size > 0
     assert (out / "slack_trajectories.png").stat().st_size > 0
     assert "| pe-pso |" in (out / "results.md").read_text()
+    # Each method keeps its final checkpoint, which loads and predicts; its test predictions are on disk.
+    import csv
+
+    from pepso_lightning.pose import URSONet
+
+    for name in ("conventional", "pe-pso"):
+        model = URSONet.load_from_checkpoint(out / name / "final.ckpt", weights=None, map_location="cpu")
+        assert model.hparams.image_size == (64, 48)
+        rows = list(csv.DictReader((out / name / "predictions" / "errors.csv").open()))
+        scores = sorted(float(r["esa_score"]) for r in rows)
+        picks = results["runs"][name]["gallery"]
+        assert [picks[k]["esa_score"] for k in ("best", "median", "worst")] == pytest.approx(
+            [scores[0], scores[(len(scores) - 1) // 2], scores[-1]], rel=1e-5)
+        assert len(list((out / "gallery").glob(f"{name}_*.png"))) == 3
+    assert (out / "gallery.png").stat().st_size > 0
 
 
 @pytest.mark.parametrize("args, message", [
