@@ -191,9 +191,10 @@ class SpacecraftDataModule(pl.LightningDataModule):
         self.setup()
         if split not in self._datasets:
             assert self.index is not None
-            samples = self.splits.get(split) or self.index.unlabelled.get(split)
+            samples = self.splits.get(split) or self.index.splits.get(split) or self.index.unlabelled.get(split)
             if not samples:
-                raise DatasetFormatError(f"{self.index.root}: no {split!r} split (available: {sorted(self.splits)}; "
+                available = sorted(set(self.splits) | set(self.index.splits))
+                raise DatasetFormatError(f"{self.index.root}: no {split!r} split (available: {available}; "
                                          f"unlabelled lists: {sorted(self.index.unlabelled)})")
             self._datasets[split] = SpacecraftPoseDataset(
                 samples, self.index.camera_matrix, self.index.image_size, self.image_size,
