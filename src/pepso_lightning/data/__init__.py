@@ -11,12 +11,26 @@ from typing import TYPE_CHECKING
 from .augment import URSONetAugment, rotate_camera
 from .conventions import (
     canonical_quaternion,
+    distort_normalized,
     project_points,
     quaternion_to_matrix,
     scale_camera_matrix,
+    speed_camera_matrix,
     urso_camera_matrix,
 )
-from .formats import DatasetFormatError, DatasetIndex, PoseSample, open_dataset, read_speed, read_urso
+from .formats import (
+    DatasetFormatError,
+    DatasetIndex,
+    PoseSample,
+    open_dataset,
+    read_speed,
+    read_speedplus,
+    read_urso,
+    speed_label_entries,
+    urso_pose_rows,
+    write_speed_labels,
+    write_urso_poses,
+)
 from .mesh import TriangleMesh, soyuz_mesh
 from .render import NOMINAL_ATTITUDE, ensure_dataset, render_dataset, render_image
 
@@ -32,9 +46,10 @@ _LAZY = {
 __all__ = [
     "DatasetFormatError", "DatasetIndex", "NOMINAL_ATTITUDE", "PoseSample", "SeededEpochSampler",
     "SpacecraftDataModule", "SpacecraftPoseDataset", "TriangleMesh", "URSONetAugment", "UrsoDataModule",
-    "canonical_quaternion", "ensure_dataset", "open_dataset", "project_points", "quaternion_to_matrix",
-    "read_speed", "read_urso", "render_dataset", "render_image", "rotate_camera", "scale_camera_matrix",
-    "soyuz_mesh", "urso_camera_matrix",
+    "canonical_quaternion", "distort_normalized", "ensure_dataset", "open_dataset", "project_points",
+    "quaternion_to_matrix", "read_speed", "read_speedplus", "read_urso", "render_dataset", "render_image",
+    "rotate_camera", "scale_camera_matrix", "soyuz_mesh", "speed_camera_matrix", "speed_label_entries",
+    "urso_camera_matrix", "urso_pose_rows", "write_speed_labels", "write_urso_poses",
 ]
 
 
