@@ -25,7 +25,7 @@ _COMMANDS: dict[str, tuple[str, str, str]] = {
 # LightningCLI sub-commands receive their own name as the first argument.
 _PASS_NAME = {"fit", "validate", "test", "predict"}
 # Commands whose messages carry the name they were called by.
-_TAKES_PROG = {"config"}
+_TAKES_PROG = {"config", "export"}
 
 
 def _usage(prog: str = "pepso") -> str:

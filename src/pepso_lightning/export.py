@@ -1,0 +1,218 @@
+"""``pepso export CKPT --out model.onnx``: the pose network of a checkpoint as an ONNX model.
+
+The ONNX model takes ``image``, float32 ``[batch, 3, H, W]`` RGB in [0, 1] (the network applies the
+ImageNet normalisation itself), with a dynamic batch axis, and returns:
+
+* ``position`` ``[batch, 3]``: metres, camera frame (x right, y down, z forward);
+* ``orientation``: the orientation head's raw output, bin logits ``[batch, N**3]`` (soft
+  classification) or a unit quaternion ``[batch, 4]`` (regression);
+* ``orientation_scatter`` ``[batch, 4, 4]``: ``sum_i w_i q_i q_i^T`` over the orientation bins, whose
+  eigenvector of the largest eigenvalue is the predicted quaternion ``(x, y, z, w)`` (scalar last;
+  choose the sign with ``w >= 0``), body -> camera: the decoding of URSONet's soft classification
+  (``URSONet.decode_orientation``) without the eigen-decomposition, which ONNX has no operator for
+  (:func:`decode_scatter` does it in numpy; any 4x4 symmetric eigen-solver will do).
+
+The slack input of PE-PSO is fixed to its neutral value (0, what ``URSONet`` uses at validation,
+test and predict time with ``eval_slack="neutral"``).
+
+Opset 18: the opset torch's exporter (``torch.onnx.export(..., dynamo=True)``) writes natively in
+torch 2.6-2.14 (lower ones go through the ONNX version converter afterwards); every operator of
+this graph (Conv, BatchNormalization folded, Gemm, Softmax, Gather, Einsum) exists unchanged since
+opset 13 or earlier, and onnxruntime runs opset 18 since 1.14. ``--opset`` picks another.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pepso_lightning.errors import InputError
+
+__all__ = ["DEFAULT_OPSET", "compare_with_torch", "decode_scatter", "export_onnx", "load_pose_model", "main"]
+
+DEFAULT_OPSET = 18
+INPUT_NAME = "image"
+OUTPUT_NAMES = ("position", "orientation", "orientation_scatter")
+_EXTRA = "pip install 'pepso-lightning[deploy]' (onnx, onnxscript and onnxruntime)"
+
+
+def load_pose_model(checkpoint: str | os.PathLike[str]) -> Any:
+    """The :class:`~pepso_lightning.pose.URSONet` of a Lightning checkpoint, on the CPU, in eval mode."""
+    import torch
+
+    from pepso_lightning.pose import URSONet
+
+    path = Path(checkpoint)
+    if not path.is_file():
+        raise InputError(f"{path}: file not found; expected a checkpoint written by pepso fit or pepso demo "
+                         "(e.g. <results>/pe-pso/final.ckpt)")
+    try:
+        raw = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as error:  # noqa: BLE001 - any unpickling failure means the same thing here
+        raise InputError(f"{path}: not a readable checkpoint ({type(error).__name__}: {error})") from None
+    if not isinstance(raw, dict) or "state_dict" not in raw or "hyper_parameters" not in raw:
+        keys = sorted(raw) if isinstance(raw, dict) else type(raw).__name__
+        raise InputError(f"{path}: not a Lightning checkpoint of URSONet; expected keys 'state_dict' and "
+                         f"'hyper_parameters', found {keys}")
+    try:
+        model = URSONet.load_from_checkpoint(path, weights=None, map_location="cpu")
+    except (TypeError, ValueError, RuntimeError, KeyError) as error:
+        raise InputError(f"{path}: not a checkpoint of URSONet ({type(error).__name__}: {error})") from None
+    return model.eval()
+
+
+def _torch_module(model: Any) -> Any:
+    import torch
+
+    class ExportedPoseNet(torch.nn.Module):
+        """``image -> (position, orientation, orientation_scatter)`` with the slack at its neutral value."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.net = model.net
+            coder = model.coder
+            if coder is not None:
+                self.register_buffer("kept_index", coder.kept_index.clone())
+                self.register_buffer("decode_weights", coder.decode_weights.clone())
+                self.register_buffer("kept_bins", coder.kept_bins().clone())
+            self.soft = coder is not None
+
+        def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+            position, orientation = self.net(image, None)  # None = zeros, the neutral slack
+            if self.soft:
+                probabilities = torch.softmax(orientation.index_select(1, self.kept_index).float(), dim=1)
+                weights = probabilities * self.decode_weights
+                scatter = torch.einsum("bm,mi,mj->bij", weights, self.kept_bins, self.kept_bins)
+            else:
+                scatter = torch.einsum("bi,bj->bij", orientation, orientation)
+            return position, orientation, scatter
+
+    return ExportedPoseNet().eval()
+
+
+def decode_scatter(scatter: np.ndarray) -> np.ndarray:
+    """Quaternions ``[B, 4]`` (x, y, z, w; w >= 0) of ``orientation_scatter`` ``[B, 4, 4]``.
+
+    >>> q = np.array([0.0, 0.6, 0.0, -0.8])
+    >>> decode_scatter(np.outer(q, q)[None]).round(6).tolist()
+    [[-0.0, -0.6, -0.0, 0.8]]
+    """
+    _, vectors = np.linalg.eigh(np.asarray(scatter, dtype=np.float64))
+    q = vectors[..., -1]
+    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
+    return np.where(q[..., 3:4] < 0, -q, q)
+
+
+def export_onnx(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str], opset: int = DEFAULT_OPSET,
+                verify: bool = True, batch: int = 2, seed: int = 0) -> dict[str, Any]:
+    """Exports the pose network of ``checkpoint`` to ``out`` (written beside it and renamed).
+
+    With ``verify`` (needs onnxruntime) the exported model is run on ``batch`` random images and
+    compared with torch; the returned dict holds the largest absolute differences of the outputs
+    (``max_abs_diff``) and of the decoded quaternions (``max_angle_deg``)."""
+    try:
+        import onnx
+        import torch
+    except ImportError as error:
+        raise InputError(f"ONNX export needs the onnx package ({error}); {_EXTRA}") from None
+    if isinstance(opset, bool) or not isinstance(opset, int) or not 13 <= opset <= 23:
+        raise InputError(f"--opset {opset!r}: expected an integer from 13 to 23 (default {DEFAULT_OPSET})")
+    model = load_pose_model(checkpoint)
+    module = _torch_module(model)
+    width, height = model.hparams.image_size
+    example = torch.rand(batch, 3, height, width, generator=torch.Generator().manual_seed(seed))
+    target = Path(out)
+    if target.is_dir():
+        raise InputError(f"--out {target}: is a folder; expected the path of the .onnx file to write")
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        with torch.no_grad():
+            program = torch.onnx.export(module, (example,), dynamo=True, opset_version=opset,
+                                        input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES),
+                                        dynamic_shapes={"image": {0: torch.export.Dim("batch")}},
+                                        verbose=False, report=False)
+        assert program is not None
+        proto = program.model_proto
+        hp = model.hparams
+        metadata = {
+            "producer": "pepso-lightning",
+            "checkpoint": str(Path(checkpoint).name),
+            "image": f"float32 [batch, 3, {height}, {width}] RGB in [0, 1]",
+            "position": "metres, camera frame x right, y down, z forward",
+            "orientation_scatter": "top eigenvector = quaternion (x, y, z, w), body -> camera, w >= 0",
+            "orientation": str(hp.orientation), "num_bins": str(hp.num_bins), "beta": str(hp.beta),
+            "bin_decoding": str(hp.bin_decoding), "backbone": str(hp.backbone), "slack": "neutral (0)",
+        }
+        for key, value in metadata.items():
+            entry = proto.metadata_props.add()
+            entry.key, entry.value = key, value
+        onnx.checker.check_model(proto)
+        onnx.save(proto, tmp)
+        os.replace(tmp, target)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    report: dict[str, Any] = {"path": str(target), "opset": opset, "image_size": [width, height]}
+    if verify:
+        report.update(compare_with_torch(model, target, example))
+    return report
+
+
+def compare_with_torch(model: Any, onnx_path: str | os.PathLike[str], images: Any) -> dict[str, float]:
+    """Runs ``onnx_path`` in onnxruntime and ``model`` in torch on ``images``; the largest differences."""
+    try:
+        import onnxruntime as ort
+    except ImportError as error:
+        raise InputError(f"checking the export needs onnxruntime ({error}); {_EXTRA}, or pass --no-verify") from None
+    import torch
+
+    session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    outputs = dict(zip(OUTPUT_NAMES, session.run(list(OUTPUT_NAMES), {INPUT_NAME: images.numpy()})))
+    with torch.no_grad():
+        position, orientation = model(images)
+        pose = model.predict_pose(images)
+    q_onnx = decode_scatter(outputs["orientation_scatter"])
+    q_torch = pose["quaternion"].double().numpy()
+    dots = np.clip(np.abs((q_onnx * q_torch).sum(axis=1)), 0.0, 1.0)
+    return {
+        "max_abs_diff": float(max(np.abs(outputs["position"] - position.numpy()).max(),
+                                  np.abs(outputs["orientation"] - orientation.numpy()).max())),
+        "max_angle_deg": float(np.degrees(2 * np.arccos(dots)).max()),
+        "max_position_diff_m": float(np.abs(outputs["position"] - pose["position"].numpy()).max()),
+    }
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "pepso export") -> int:
+    parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0].replace("``", ""))
+    parser.add_argument("checkpoint", type=Path, help="a Lightning checkpoint of URSONet (pepso fit, pepso demo)")
+    parser.add_argument("--out", type=Path, required=True, help="the .onnx file to write")
+    parser.add_argument("--opset", type=int, default=DEFAULT_OPSET, help=f"ONNX opset (default {DEFAULT_OPSET})")
+    parser.add_argument("--no-verify", action="store_true",
+                        help="skip running the export in onnxruntime against torch")
+    args = parser.parse_args(None if argv is None else list(argv))
+    report = export_onnx(args.checkpoint, args.out, opset=args.opset, verify=not args.no_verify)
+    line = f"exported {args.checkpoint} -> {Path(report['path']).resolve()} (opset {report['opset']}, input " \
+           f"[batch, 3, {report['image_size'][1]}, {report['image_size'][0]}])"
+    if "max_abs_diff" in report:
+        line += (f"; onnxruntime vs torch: outputs differ by at most {report['max_abs_diff']:.2e}, decoded "
+                 f"quaternions by {report['max_angle_deg']:.2e} deg")
+    print(line)
+    if "max_abs_diff" in report and not (math.isfinite(report["max_abs_diff"]) and report["max_abs_diff"] <= 1e-4):
+        print(f"{prog}: the exported model differs from torch by {report['max_abs_diff']:.3g} (> 1e-4)",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
