@@ -19,7 +19,7 @@ def test_loads_a_saved_torchvision_state_dict(tmp_path):
     torch.save(reference, path)
     model = URSONet(backbone="resnet18", weights=str(path), image_size=(64, 48), orientation="regression", head_width=8)
     _assert_backbone_equals(model.net.backbone, reference)
-    assert model.loaded_weights == str(path)
+    assert model.loaded_weights == f"{path} (120 of 120 backbone tensors loaded)"
 
 
 def test_loads_the_backbone_from_a_lightning_checkpoint_with_prefixed_keys(tmp_path):
@@ -87,7 +87,7 @@ def test_torchvision_weight_names_download_the_right_url(monkeypatch, spec):
     monkeypatch.setattr(torchvision.models._api, "load_state_dict_from_url", fake_download)
     model = URSONet(backbone="resnet18", weights=spec, image_size=(64, 48), orientation="regression", head_width=8)
     assert calls == [torchvision.models.ResNet18_Weights.IMAGENET1K_V1.url]
-    assert model.loaded_weights == "ResNet18_Weights.IMAGENET1K_V1"
+    assert model.loaded_weights == "ResNet18_Weights.IMAGENET1K_V1 (120 of 120 backbone tensors loaded)"
     _assert_backbone_equals(model.net.backbone, served)
 
 
@@ -108,3 +108,54 @@ def test_path_weights_are_stored_as_str_in_the_hyperparameters(tmp_path):
     model = URSONet(backbone="resnet18_half", weights=path, image_size=(64, 48), num_bins=4, head_width=8)
     # A pathlib.Path in the hyperparameters would make weights_only checkpoint loading refuse the file.
     assert model.hparams.weights == str(path) and isinstance(model.hparams.weights, str)
+
+
+def _coco_detector_state(seed: int):
+    """A state dict in the layout of torchvision's COCO detection files: the ResNet-50 under
+    ``backbone.body.*`` with FrozenBatchNorm2d (no ``num_batches_tracked``), plus FPN and heads."""
+    torch.manual_seed(seed)
+    detector = torchvision.models.detection.maskrcnn_resnet50_fpn(weights=None, weights_backbone=None)
+    return {k: v for k, v in detector.state_dict().items() if not k.endswith("num_batches_tracked")}
+
+
+def _assert_coco_backbone(backbone, state):
+    body = {k[len("backbone.body."):]: v for k, v in state.items() if k.startswith("backbone.body.")}
+    for key, value in backbone.state_dict().items():
+        if key.endswith("num_batches_tracked"):
+            continue
+        assert torch.equal(value, body[key]), key
+
+
+def test_coco_detection_checkpoint_file_loads_backbone_body(tmp_path):
+    state = _coco_detector_state(3)
+    path = tmp_path / "maskrcnn_coco.pth"
+    torch.save(state, path)
+    model = URSONet(backbone="resnet50", weights=str(path), image_size=(64, 64), orientation="regression", head_width=8)
+    _assert_coco_backbone(model.net.backbone, state)
+    # ResNet-50 without fc: 53 convolutions + 53 BatchNorms x 4 tensors = 265; 53 counters kept.
+    assert model.loaded_weights == f"{path} (265 of 318 backbone tensors loaded, 53 BatchNorm counters kept)"
+
+
+@pytest.mark.parametrize("spec", ["MaskRCNN_ResNet50_FPN_Weights.COCO_V1", "FasterRCNN_ResNet50_FPN_Weights.COCO_V1"])
+def test_coco_weight_names_take_the_detectors_backbone(monkeypatch, spec):
+    state = _coco_detector_state(4)
+    calls = []
+
+    def fake_download(url, *args, **kwargs):  # torchvision's own download path, without the network
+        calls.append(url)
+        return state
+
+    monkeypatch.setattr(torchvision.models._api, "load_state_dict_from_url", fake_download)
+    model = URSONet(backbone="resnet50", weights=spec, image_size=(64, 64), orientation="regression", head_width=8)
+    assert calls == [torchvision.models.get_weight(spec).url]
+    assert model.loaded_weights == f"{spec} (265 of 318 backbone tensors loaded, 53 BatchNorm counters kept)"
+    _assert_coco_backbone(model.net.backbone, state)
+
+
+def test_coco_weight_name_errors():
+    with pytest.raises(ValueError, match=r"COCO-trained ResNet-50.*need backbone='resnet50', not 'resnet18'"):
+        resolve_torchvision_weights("MaskRCNN_ResNet50_FPN_Weights.COCO_V1", "resnet18")
+    with pytest.raises(ValueError, match=r"MaskRCNN_ResNet50_FPN_Weights.COCO_V1"):
+        resolve_torchvision_weights("COCO_V1", "resnet50")
+    assert resolve_torchvision_weights("MaskRCNN_ResNet50_FPN_Weights.COCO_V1", "resnet50").url.endswith(
+        "maskrcnn_resnet50_fpn_coco-bf2d0c1e.pth")

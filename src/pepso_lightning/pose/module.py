@@ -28,6 +28,7 @@ from collections.abc import Mapping
 from typing import Any, Literal
 
 import lightning.pytorch as pl
+from lightning.pytorch.utilities import rank_zero_info
 import torch
 from torch import Tensor
 
@@ -172,6 +173,8 @@ class URSONet(pl.LightningModule):
             slack_scale=slack_scale,
         )
         self.loaded_weights = load_backbone_weights(self.net.backbone, weights, backbone)
+        if weights is not None:
+            rank_zero_info(f"URSONet backbone weights: {self.loaded_weights}")
         if bn_momentum is not None:
             for module in self.net.batch_norm_modules():
                 module.momentum = bn_momentum

@@ -7,14 +7,22 @@
   just the member (``"IMAGENET1K_V1"``, ``"DEFAULT"``), resolved for the backbone's architecture
   with :func:`torchvision.models.get_weight`; the file comes from torchvision's download cache
   (``TORCH_HOME``), downloaded if it is not there;
+- a torchvision COCO detection weight name with a ResNet-50 backbone, e.g.
+  ``"MaskRCNN_ResNet50_FPN_Weights.COCO_V1"`` (URSONet starts from Mask R-CNN's COCO weights) or
+  ``"FasterRCNN_ResNet50_FPN_Weights.COCO_V1"``, for ``backbone="resnet50"``: the detector's
+  ``backbone.body.*`` tensors (a COCO-trained ResNet-50) are loaded, fetched by torchvision as above;
 - a path to a ``.pt``/``.pth``/``.ckpt`` file holding a Lightning checkpoint (its
   ``state_dict``, keys possibly prefixed, e.g. ``net.backbone.``), a plain torchvision model
-  state dict (``conv1.weight``, ``fc.weight``, ...) or a state dict of our backbone.
+  state dict (``conv1.weight``, ``fc.weight``, ...), a detection checkpoint (``backbone.body.*``)
+  or a state dict of our backbone.
 
 Only the backbone is loaded. The key prefix is found by matching the backbone's own key
 names as suffixes of the file's keys; every backbone key must be found with the right shape,
 otherwise a ``KeyError``/``ValueError`` names the file, the key, and the expected and found
-shapes. Extra keys (a classifier, our heads) are ignored.
+shapes. Extra keys (a classifier, our heads, a detector's FPN and heads) are ignored. BatchNorm's
+``num_batches_tracked`` counters are optional (torchvision's detectors store their backbone with
+``FrozenBatchNorm2d``, which has none); the backbone keeps its own. The returned description says
+how many tensors were loaded.
 """
 
 from __future__ import annotations
@@ -32,6 +40,12 @@ from torch import Tensor, nn
 __all__ = ["resolve_torchvision_weights", "load_backbone_weights", "extract_backbone_state_dict"]
 
 _ARCH_WEIGHTS = {"resnet18_half": None}
+#: torchvision detection weights whose ``backbone.body`` is a ResNet-50 (COCO-trained).
+COCO_RESNET50_WEIGHTS = ("MaskRCNN_ResNet50_FPN_Weights", "MaskRCNN_ResNet50_FPN_V2_Weights",
+                         "FasterRCNN_ResNet50_FPN_Weights", "FasterRCNN_ResNet50_FPN_V2_Weights",
+                         "RetinaNet_ResNet50_FPN_Weights", "RetinaNet_ResNet50_FPN_V2_Weights",
+                         "FCOS_ResNet50_FPN_Weights", "KeypointRCNN_ResNet50_FPN_Weights")
+_OPTIONAL_SUFFIX = "num_batches_tracked"
 _FILE_SUFFIXES = (".pt", ".pth", ".ckpt", ".bin", ".tar")
 
 
@@ -55,18 +69,26 @@ def resolve_torchvision_weights(spec: str, backbone: str) -> torchvision.models.
             member = torchvision.models.get_weight(spec)
         except (ValueError, KeyError, AttributeError) as error:
             raise ValueError(f"weights={spec!r} is neither an existing file nor a torchvision weight name") from error
+        if type(member).__name__ in COCO_RESNET50_WEIGHTS:
+            if backbone != "resnet50":
+                raise ValueError(f"weights={spec!r} hold a COCO-trained ResNet-50 (the detector's backbone.body); "
+                                 f"they need backbone='resnet50', not {backbone!r}")
+            return member
         if not isinstance(member, enum_class):
             raise ValueError(
                 f"weights={spec!r} are {type(member).__name__} weights, but backbone {backbone!r} takes "
                 f"{enum_class.__name__} (one of {[m.name for m in enum_class]})"
+                + (f" or, for resnet50, a COCO detector's {', '.join(COCO_RESNET50_WEIGHTS[:2])}..." if backbone == "resnet50" else "")
             )
         return member
     try:
         return enum_class[spec] if spec != "DEFAULT" else enum_class.DEFAULT
     except KeyError as error:
+        coco = (" (COCO weights: name the detector's enum, e.g. 'MaskRCNN_ResNet50_FPN_Weights.COCO_V1', "
+                "with backbone='resnet50')") if spec.upper().startswith("COCO") else ""
         raise ValueError(
             f"weights={spec!r} is neither an existing file nor a weight of {enum_class.__name__} "
-            f"(one of {[m.name for m in enum_class]} or 'DEFAULT')"
+            f"(one of {[m.name for m in enum_class]} or 'DEFAULT'){coco}"
         ) from error
 
 
@@ -114,12 +136,15 @@ def extract_backbone_state_dict(
         )
     prefix, _ = votes.most_common(1)[0]
     result: dict[str, Tensor] = {}
-    missing = [k for k in expected_keys if prefix + k not in source]
+    missing = [k for k in expected_keys if prefix + k not in source and not k.endswith(_OPTIONAL_SUFFIX)]
     if missing:
         raise KeyError(
             f"{origin} lacks {len(missing)} backbone key(s) under prefix {prefix!r}, e.g. {missing[:3]}"
         )
     for key in expected_keys:
+        if prefix + key not in source:  # an optional BatchNorm counter: the backbone keeps its own
+            result[key] = expected[key]
+            continue
         found = source[prefix + key]
         if found.shape != expected[key].shape:
             raise ValueError(
@@ -130,17 +155,30 @@ def extract_backbone_state_dict(
     return result
 
 
+def _loaded(source: Mapping[str, Tensor], state: Mapping[str, Tensor], backbone: nn.Module) -> str:
+    """How many of the backbone's tensors came from ``source`` (identity of the tensor objects)."""
+    from_source = {id(v) for v in source.values()}
+    taken = sum(1 for v in state.values() if id(v) in from_source)
+    kept = len(state) - taken
+    return f"{taken} of {len(state)} backbone tensors loaded" + (f", {kept} BatchNorm counters kept" if kept else "")
+
+
 def load_backbone_weights(backbone: nn.Module, weights: str | os.PathLike[str] | None, backbone_name: str) -> str:
-    """Load ``weights`` (see the module docstring) into ``backbone``; returns what was loaded."""
+    """Load ``weights`` (see the module docstring) into ``backbone``; returns what was loaded and how
+    many tensors, e.g. ``"MaskRCNN_ResNet50_FPN_Weights.COCO_V1 (265 of 318 backbone tensors loaded,
+    53 BatchNorm counters kept)"``."""
     if weights is None:
         return "random initialisation"
     if isinstance(weights, os.PathLike) or _looks_like_path(str(weights)):
         path = Path(weights)
-        state = extract_backbone_state_dict(_load_file(path), backbone, origin=f"weights file {str(path)!r}")
+        source = _load_file(path)
+        state = extract_backbone_state_dict(source, backbone, origin=f"weights file {str(path)!r}")
+        note = _loaded(source, state, backbone)
         backbone.load_state_dict(state)
-        return str(path)
+        return f"{path} ({note})"
     member = resolve_torchvision_weights(str(weights), backbone_name)
     source = member.get_state_dict(progress=False, check_hash=True)
     state = extract_backbone_state_dict(source, backbone, origin=f"torchvision weights {member} ({member.url})")
+    note = _loaded(source, state, backbone)
     backbone.load_state_dict(state)
-    return f"{type(member).__name__}.{member.name}"
+    return f"{type(member).__name__}.{member.name} ({note})"
