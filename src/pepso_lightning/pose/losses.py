@@ -13,6 +13,7 @@ from pepso_lightning.pose.orientation import normalize_quaternion
 
 __all__ = [
     "relative_position_loss",
+    "batch_relative_position_loss",
     "soft_classification_loss",
     "quaternion_regression_loss",
     "slack_loss_weights",
@@ -27,6 +28,27 @@ def relative_position_loss(position_pred: Tensor, position_true: Tensor, eps: fl
     [0.10000000149011612]
     """
     return (position_pred - position_true).norm(dim=-1) / position_true.norm(dim=-1).clamp_min(eps)
+
+
+def batch_relative_position_loss(position_pred: Tensor, position_true: Tensor, weights: Tensor | None = None,
+                                 eps: float = 1e-6) -> Tensor:
+    """UrsoNet's own location loss (``net.py`` ``rel_loss_graph``, ``tf.norm((Y - Y_hat) / tf.norm(Y))``):
+    ONE norm over the whole batch, ``||Y - Y_hat||_F / ||Y||_F``, a scalar. With per-sample
+    ``weights`` (slack mode ``loss_weight``) each sample's squared terms are weighted:
+    ``sqrt(sum w_i ||e_i||^2) / sqrt(sum w_i ||t_i||^2)``, the plain form when all weights are 1.
+
+    Near and far samples differ from the per-sample mean: errors of 1 m at 10 m and 0 m at 20 m give
+    ``1 / sqrt(100 + 400) = 0.0447`` here and ``(0.1 + 0) / 2 = 0.05`` per sample.
+
+    >>> round(batch_relative_position_loss(torch.tensor([[0.0, 0, 9], [0, 0, 20]]),
+    ...                                    torch.tensor([[0.0, 0, 10], [0, 0, 20]])).item(), 6)
+    0.044721
+    """
+    error2 = (position_pred - position_true).pow(2).sum(dim=-1)
+    true2 = position_true.pow(2).sum(dim=-1)
+    if weights is not None:
+        error2, true2 = error2 * weights, true2 * weights
+    return error2.sum().sqrt() / true2.sum().sqrt().clamp_min(eps)
 
 
 def soft_classification_loss(log_probabilities: Tensor, soft_targets: Tensor) -> Tensor:

@@ -34,6 +34,7 @@ from torch import Tensor
 
 from pepso_lightning.pose.losses import (
     quaternion_regression_loss,
+    batch_relative_position_loss,
     relative_position_loss,
     slack_loss_weights,
     soft_classification_loss,
@@ -72,6 +73,11 @@ class URSONet(pl.LightningModule):
         image_size: ``(width, height)`` of the images served.
         bottleneck_width: channels of the 3x3 stride-2 bottleneck conv (URSONet: 32-128).
         bottleneck_batch_norm: BatchNorm after the bottleneck conv.
+        bottleneck_activation: ``"relu"`` (ours) or ``"none"`` (UrsoNet's linear bottleneck conv).
+        orientation_activation: ``"none"`` (ours) or ``"relu"`` (UrsoNet's ReLU on the bin logits
+            before the softmax; soft classification only).
+        location_loss: ``"per_sample"`` (ours: the mean of ``||t - t_hat|| / ||t||``) or ``"batch"``
+            (UrsoNet's ``rel_loss_graph``: one norm over the batch, ``||Y - Y_hat|| / ||Y||``).
         head_width: hidden width of each head.
         orientation: ``"soft_classification"`` (N**3 Euler bins) or ``"regression"`` (quaternion).
         num_bins: Euler bins per axis N.
@@ -106,6 +112,9 @@ class URSONet(pl.LightningModule):
         image_size: tuple[int, int] = (640, 480),
         bottleneck_width: int = 32,
         bottleneck_batch_norm: bool = False,
+        bottleneck_activation: Literal["relu", "none"] = "relu",
+        orientation_activation: Literal["none", "relu"] = "none",
+        location_loss: Literal["per_sample", "batch"] = "per_sample",
         head_width: int = 1024,
         orientation: Literal["soft_classification", "regression"] = "soft_classification",
         num_bins: int = 24,
@@ -137,6 +146,9 @@ class URSONet(pl.LightningModule):
         _check_choice("eval_slack", eval_slack, _EVAL_SLACK)
         _check_choice("lr_scheduler", lr_scheduler, _SCHEDULERS)
         _check_choice("bin_decoding", bin_decoding, ("volume_weighted", "plain"))
+        _check_choice("bottleneck_activation", bottleneck_activation, ("relu", "none"))
+        _check_choice("orientation_activation", orientation_activation, ("none", "relu"))
+        _check_choice("location_loss", location_loss, ("per_sample", "batch"))
         image_size = tuple(int(v) for v in image_size)  # type: ignore[assignment]
         if len(image_size) != 2 or min(image_size) < 1:
             raise ValueError(f"image_size must be (width, height) with positive ints, got {image_size!r}")
@@ -171,6 +183,8 @@ class URSONet(pl.LightningModule):
             orientation_outputs=outputs,
             slack_input=slack_mode == "input",
             slack_scale=slack_scale,
+            bottleneck_activation=bottleneck_activation,
+            orientation_activation=orientation_activation,
         )
         self.loaded_weights = load_backbone_weights(self.net.backbone, weights, backbone)
         if weights is not None:
@@ -265,7 +279,10 @@ class URSONet(pl.LightningModule):
         weights = None
         if self.hparams.slack_mode == "loss_weight" and slack is not None:
             weights = slack_loss_weights(slack, self.hparams.slack_temperature)
-        loss_position = weighted_mean(per_sample_position, weights)
+        if self.hparams.location_loss == "batch":
+            loss_position = batch_relative_position_loss(position, position_true, weights)
+        else:
+            loss_position = weighted_mean(per_sample_position, weights)
         loss_orientation = weighted_mean(per_sample_orientation, weights)
         loss = self.hparams.position_weight * loss_position + self.hparams.orientation_weight * loss_orientation
         with torch.no_grad():

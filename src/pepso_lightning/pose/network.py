@@ -118,8 +118,14 @@ class PoseNet(nn.Module):
         orientation_outputs: int = 24**3,
         slack_input: bool = False,
         slack_scale: float = 0.05,
+        bottleneck_activation: str = "relu",
+        orientation_activation: str = "none",
     ) -> None:
         super().__init__()
+        if bottleneck_activation not in ("relu", "none"):
+            raise ValueError(f"bottleneck_activation must be 'relu' or 'none', got {bottleneck_activation!r}")
+        if orientation_activation not in ("relu", "none"):
+            raise ValueError(f"orientation_activation must be 'relu' or 'none', got {orientation_activation!r}")
         if len(image_size) != 2 or min(image_size) < 1:
             raise ValueError(f"image_size must be (width, height) of positive ints, got {image_size!r}")
         for arg, value in (("bottleneck_width", bottleneck_width), ("head_width", head_width)):
@@ -140,16 +146,22 @@ class PoseNet(nn.Module):
         ]
         if bottleneck_batch_norm:
             bottleneck.append(nn.BatchNorm2d(bottleneck_width))
-        bottleneck.append(nn.ReLU(inplace=True))
+        if bottleneck_activation == "relu":  # UrsoNet's bottleneck_layer is linear ("none")
+            bottleneck.append(nn.ReLU(inplace=True))
         self.bottleneck = nn.Sequential(*bottleneck)
         self.feature_size = self._flattened_size()
         head_in = self.feature_size + (1 if self.slack_input else 0)
         self.position_head = nn.Sequential(
             nn.Linear(head_in, head_width), nn.ReLU(inplace=True), nn.Linear(head_width, 3)
         )
-        self.orientation_head = nn.Sequential(
+        orientation_layers: list[nn.Module] = [
             nn.Linear(head_in, head_width), nn.ReLU(inplace=True), nn.Linear(head_width, self.orientation_outputs)
-        )
+        ]
+        if orientation_activation == "relu" and self.orientation_outputs != 4:
+            # UrsoNet's ori_final is Dense(N^3, activation='relu') before the softmax (bins only; its
+            # quaternion regression output is linear).
+            orientation_layers.append(nn.ReLU())
+        self.orientation_head = nn.Sequential(*orientation_layers)
 
     @torch.no_grad()
     def _flattened_size(self) -> int:
