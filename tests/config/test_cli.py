@@ -107,6 +107,7 @@ def test_folder_in_neither_format_is_named(tmp_path, capsys):
 def test_lightning_script_paper_config_fast_dev_run(tmp_path):
     env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
     cmd = ["lightning", "fit", "-c", str(ROOT / "conf" / "soyuz.yaml"), "--trainer.fast_dev_run=true",
-           "--data.synthetic_n=24", "--trainer.accelerator=cpu"]
+           "--data.synthetic_n=24", "--trainer.accelerator=cpu",
+           "--model.weights=null"]  # the config's COCO weights would be downloaded: no network in tests
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]

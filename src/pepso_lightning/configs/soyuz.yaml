@@ -22,11 +22,18 @@ trainer:
         save_last: true
         monitor: val/esa_score
         mode: min
+# Model and augmentation follow UrsoNet's code (pedropro/UrsoNet; docs/POSE.md lists every difference).
 model:
   backbone: resnet50
-  weights: null            # e.g. IMAGENET1K_V2, or a path to a checkpoint / state dict
+  # COCO-pretrained, as URSONet (`--weights coco`, Mask R-CNN): the detector's backbone.body, fetched
+  # by torchvision into TORCH_HOME on first use. Offline: null, or a path to a saved copy.
+  weights: MaskRCNN_ResNet50_FPN_Weights.COCO_V1
   image_size: [640, 480]   # half of URSO's 1280x960, as URSONet
   num_bins: 24
+  freeze_bn: true          # TRAIN_BN = False
+  bottleneck_activation: none      # bottleneck_layer: a linear Conv2D
+  orientation_activation: relu     # ori_final: Dense(N^3, activation='relu')
+  location_loss: batch     # rel_loss_graph: one norm over the batch
   lr: 0.001
   momentum: 0.9
   weight_decay: 0.0001
@@ -37,3 +44,4 @@ data:
   synthetic_max_angle_deg: null   # attitudes over all of SO(3), as URSO
   batch_size: 4
   augment: true
+  augment_p: 1.0           # load_image_gt with --rot_aug --rot_image_aug: every sample, half rotation, half roll
