@@ -31,6 +31,7 @@ import lightning.pytorch as pl
 from lightning.pytorch.utilities import rank_zero_info
 import torch
 from torch import Tensor
+from torchmetrics import Metric
 
 from pepso_lightning.pose.losses import (
     quaternion_regression_loss,
@@ -63,13 +64,47 @@ def _check_positive(name: str, value: float, allow_zero: bool = False) -> None:
         raise ValueError(f"{name} must be {'>= 0' if allow_zero else '> 0'}, got {value!r}")
 
 
+_LOSS_NAMES = ("loss", "loss_position", "loss_orientation")
+
+
+class EpochMeans(Metric):
+    """Batch-size-weighted means of a few values per step (e.g. the losses), summed over ranks.
+
+    One ``update`` per step for all values, so that training logs nothing until the epoch ends.
+
+    >>> means = EpochMeans(("a", "b"))
+    >>> means.update(torch.tensor([1.0, 10.0]), 2); means.update(torch.tensor([4.0, 40.0]), 1)
+    >>> means.compute()
+    tensor([ 2., 20.], dtype=torch.float64)
+    """
+
+    full_state_update = False
+
+    def __init__(self, names: tuple[str, ...]) -> None:
+        super().__init__()
+        self.names = names
+        self.add_state("total", default=torch.zeros(len(names), dtype=torch.float64), dist_reduce_fx="sum")
+        self.add_state("count", default=torch.zeros((), dtype=torch.float64), dist_reduce_fx="sum")
+
+    def update(self, values: Tensor, weight: int) -> None:
+        if values.shape != (len(self.names),):
+            raise ValueError(f"EpochMeans expects {len(self.names)} values {self.names}, got shape {tuple(values.shape)}")
+        self.total += values.double() * weight
+        self.count += weight
+
+    def compute(self) -> Tensor:
+        return self.total / self.count
+
+
 class URSONet(pl.LightningModule):
     """URSONet-style spacecraft pose estimation (Proenca & Gao 2020) with PE-PSO slack support.
 
     Args:
         backbone: ``resnet18|34|50|101``, ``mobilenet_v3_small`` or ``resnet18_half``.
         weights: ``None``, a torchvision weight name (``"IMAGENET1K_V1"``,
-            ``"ResNet50_Weights.IMAGENET1K_V2"``) or a checkpoint/state-dict path; backbone only.
+            ``"ResNet50_Weights.IMAGENET1K_V2"``), a COCO detection weight name for resnet50
+            (``"MaskRCNN_ResNet50_FPN_Weights.COCO_V1"``: its ``backbone.body``) or a
+            checkpoint/state-dict path; backbone only.
         image_size: ``(width, height)`` of the images served.
         bottleneck_width: channels of the 3x3 stride-2 bottleneck conv (URSONet: 32-128).
         bottleneck_batch_norm: BatchNorm after the bottleneck conv.
@@ -198,6 +233,7 @@ class URSONet(pl.LightningModule):
                     parameter.requires_grad_(False)
                 module.eval()
         self.train_metrics = pose_metric_collection("train/", speed_plus_thresholds)
+        self.train_losses = EpochMeans(_LOSS_NAMES)
         self.val_metrics = pose_metric_collection("val/", speed_plus_thresholds)
         self.test_metrics = pose_metric_collection("test/", speed_plus_thresholds)
 
@@ -293,24 +329,43 @@ class URSONet(pl.LightningModule):
     def _shared_step(self, batch: Mapping[str, Any], stage: str) -> dict[str, Tensor]:
         losses, position, quaternion = self.compute_losses(batch, self.batch_slack(batch, stage))
         batch_size = int(batch["image"].shape[0])
+        if stage == "train":
+            # Training accumulates on the device and logs once per epoch (on_train_epoch_end):
+            # Lightning's per-call logging costs about a millisecond a step on a CPU.
+            self.train_losses.update(torch.stack([losses[name].detach().float() for name in _LOSS_NAMES]),
+                                     batch_size)
+            if self.hparams.log_train_metrics:
+                self.train_metrics.update(position_pred=position, position_true=batch["position"],
+                                          quaternion_pred=quaternion, quaternion_true=batch["quaternion"])
+            return losses
         self.log_dict(
             {f"{stage}/{name}": value.detach() for name, value in losses.items()},
             on_step=False,
             on_epoch=True,
             batch_size=batch_size,
-            prog_bar=stage != "train",
+            prog_bar=True,
             sync_dist=True,  # epoch means over all ranks; reduced once per epoch, not per step
         )
-        metrics = {"train": self.train_metrics, "val": self.val_metrics, "test": self.test_metrics}[stage]
-        if stage != "train" or self.hparams.log_train_metrics:
-            metrics.update(
-                position_pred=position,
-                position_true=batch["position"],
-                quaternion_pred=quaternion,
-                quaternion_true=batch["quaternion"],
-            )
-            self.log_dict(metrics, on_step=False, on_epoch=True, batch_size=batch_size)
+        metrics = self.val_metrics if stage == "val" else self.test_metrics
+        metrics.update(
+            position_pred=position,
+            position_true=batch["position"],
+            quaternion_pred=quaternion,
+            quaternion_true=batch["quaternion"],
+        )
+        self.log_dict(metrics, on_step=False, on_epoch=True, batch_size=batch_size)
         return losses
+
+    def on_train_epoch_end(self) -> None:
+        # The epoch means of the training losses and metrics, over all samples of all ranks
+        # (torchmetrics sums and counts); the same values per-step on_epoch logging gave.
+        if self.train_losses.update_called:
+            means = self.train_losses.compute()
+            self.log_dict({f"train/{name}": means[i] for i, name in enumerate(_LOSS_NAMES)}, on_epoch=True)
+            self.train_losses.reset()
+        if any(metric.update_called for metric in self.train_metrics.values()):
+            self.log_dict(self.train_metrics.compute(), on_epoch=True)
+            self.train_metrics.reset()
 
     def training_step(self, batch: Mapping[str, Any], batch_idx: int) -> dict[str, Tensor]:
         # loss keeps its graph; loss_position / loss_orientation are returned detached so the
