@@ -220,3 +220,6 @@ def test_hard_variant_draws_its_own_poses_and_suns():
         assert cv.rotation_angle_deg(easy.quaternion, hard.quaternion) > 1e-3
     with pytest.raises(ValueError, match="variant="):
         render_mod.image_seed(0, 0, "medium")
+    # Easy keeps renderer version 1's stream (the demo's and study's easy sets are unchanged).
+    assert render_mod.image_seed(5, 3, "easy").generate_state(4).tolist() == \
+        np.random.SeedSequence(5, spawn_key=(3,)).generate_state(4).tolist()

@@ -6,9 +6,9 @@ the rest shaded (Lambert under a sun plus ambient) and painted far to near with
 (``easy``), or an Earth limb with cloud texture, an atmosphere glow, optical blur and sensor noise
 (``hard``).
 
-Every random choice of image ``i`` comes from ``numpy.random.SeedSequence(seed, spawn_key=(v, i))``
-(``v`` = 0 for easy, 1 for hard), so a dataset depends only on (seed, variant, options), never on the
-number of worker processes, and the two variants of one seed are independent draws.
+Every random choice of image ``i`` comes from ``numpy.random.SeedSequence(seed, spawn_key=(i,))`` for
+easy and ``spawn_key=(i, 1)`` for hard, so a dataset depends only on (seed, variant, options), never
+on the number of worker processes, and the two variants of one seed are independent draws.
 The output folder is rendered as a sibling ``DIR.tmp-XXXX`` and renamed into place at the end, so an
 interrupted run never leaves a folder that looks complete.
 """
@@ -68,10 +68,13 @@ _SUN_STRENGTH = 0.95
 def image_seed(seed: int, index: int, variant: str = "easy") -> np.random.SeedSequence:
     """The seed sequence of image ``index`` of ``variant`` (independent streams per image). The variant
     is part of the key, so the easy and hard sets of one seed share no pose, sun or background: a
-    model pretrained on hard has not seen the easy set's test poses."""
+    model pretrained on hard has not seen the easy set's test poses. Easy keeps version 1's key
+    ``(index,)`` (its images and poses are unchanged; only gt.csv's convention changed); hard draws
+    from ``(index, 1)``."""
     if variant not in VARIANTS:
         raise ValueError(f"variant={variant!r}: expected one of {VARIANTS}")
-    return np.random.SeedSequence(seed, spawn_key=(VARIANTS.index(variant), index))
+    key = (index,) if variant == "easy" else (index, VARIANTS.index(variant))
+    return np.random.SeedSequence(seed, spawn_key=key)
 
 
 # --- random pose, sun --------------------------------------------------------------------------
