@@ -45,6 +45,19 @@ class EpochRecorder(Callback):
         self.epochs.append(record)
 
 
+class SaveWeights(Callback):
+    """Writes the final weights to ``path`` at the end of fit (``trainer.save_checkpoint(path,
+    weights_only=True)``, through the run's atomic checkpoint writer), before ``result.json`` marks
+    the run finished. ``URSONet(weights=path)`` starts another run from them."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+
+    def on_fit_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        trainer.save_checkpoint(self.path, weights_only=True)
+
+
 @dataclass
 class RunResult:
     """What a run measured. ``test`` holds the test-split metrics (``test/position_error_m`` ...)."""

@@ -16,6 +16,7 @@ Every run writes its own folder (Hydra's output dir) with ``config.yaml``, ``log
 from __future__ import annotations
 
 import inspect
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -27,12 +28,16 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import MISSING, DictConfig, OmegaConf
 
+from pepso_lightning.errors import InputError
+
 if TYPE_CHECKING:
     from lightning.pytorch.callbacks import Callback
 
     from pepso_lightning.experiment import RunResult
 
 CONFIG_MODULE = "pepso_lightning.conf"
+FAST_DEV_RUN_NOTE = ("trainer.fast_dev_run: one batch of each stage as a check; Lightning logs nothing and "
+                     "the run measures nothing (value null, result.json's test empty)")
 
 # group -> (import path of the target, instantiate it?, constructor arguments left out)
 _SCHEMAS: dict[str, tuple[str, bool, tuple[str, ...]]] = {
@@ -88,11 +93,11 @@ def pso_enabled(cfg: DictConfig) -> bool:
 def fit_config(cfg: DictConfig, out_dir: str | Path, extra_callbacks: Sequence[Callback] = ()) -> RunResult:
     """Trains and tests one composed config into ``out_dir`` (which gets ``config.yaml``, the logs and
     ``result.json``); ``extra_callbacks`` join the PSO callback. Shared by :func:`run` and the study."""
-    from pepso_lightning.experiment import fit_and_test
+    from pepso_lightning.experiment import SaveWeights, fit_and_test
 
     seed = cfg.get("seed")
     if isinstance(seed, bool) or not isinstance(seed, int):
-        raise ValueError(f"seed={seed!r}: expected an integer (e.g. seed=0)")
+        raise InputError(f"seed={seed!r}: expected an integer (e.g. seed=0)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
@@ -100,8 +105,12 @@ def fit_config(cfg: DictConfig, out_dir: str | Path, extra_callbacks: Sequence[C
     pso = [instantiate(cfg.pso)] if pso_enabled(cfg) else []
     trainer_kwargs = OmegaConf.to_container(cfg.trainer, resolve=True)
     assert isinstance(trainer_kwargs, dict)
+    save_weights = cfg.get("save_weights")
+    callbacks = [*pso, *extra_callbacks]
+    if save_weights:
+        callbacks.append(SaveWeights(save_weights))
     return fit_and_test(lambda: instantiate(cfg.model), datamodule, out_dir=out, seed=seed,
-                        callbacks=[*pso, *extra_callbacks], trainer_kwargs=trainer_kwargs,
+                        callbacks=callbacks, trainer_kwargs=trainer_kwargs,
                         name="pe-pso" if pso else "conventional", test=bool(cfg.run_test))
 
 
@@ -113,25 +122,87 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
         out_dir = HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else "outputs/run"
     result = fit_config(cfg, out_dir)
     if cfg.trainer.get("fast_dev_run"):
+        # One batch is a check, not a measurement: Lightning logs nothing (no logs/) and the test
+        # metrics are not kept; monitor.json says so.
+        write_json_atomic(Path(out_dir) / "monitor.json", {"monitor": str(cfg.monitor), "value": None,
+                                                           "note": FAST_DEV_RUN_NOTE})
         return float("nan")
     value = result.metric(str(cfg.monitor))
     write_json_atomic(Path(out_dir) / "monitor.json", {"monitor": str(cfg.monitor), "value": value})
     return value
 
 
+class _JobInputError(BaseException):
+    """Carries a run's input error out of Hydra (which reports and re-wraps every ``Exception``)."""
+
+
 @hydra.main(version_base="1.3", config_path="conf", config_name="config")
 def _hydra_main(cfg: DictConfig) -> float:
-    return run(cfg)
+    try:
+        return run(cfg)
+    except Exception as error:
+        bad = input_error(error)
+        if bad is None:
+            raise
+        raise _JobInputError(str(bad)) from None
+
+
+def input_error(error: BaseException) -> InputError | None:
+    """The one-line message of a config or override the user got wrong (None: not such an error)."""
+    from hydra.errors import ConfigCompositionException, InstantiationException, MissingConfigException, \
+        OverrideParseException
+    from omegaconf.errors import OmegaConfBaseException
+
+    from pepso_lightning.data.formats import DatasetFormatError
+
+    if isinstance(error, (DatasetFormatError, InputError)):
+        return InputError(str(error))
+    if isinstance(error, InstantiationException):
+        cause = error.__cause__ or error.__context__
+        key = next((line.split(":", 1)[1].strip() for line in str(error).splitlines()
+                    if line.startswith("full_key:")), "")
+        if isinstance(cause, (ValueError, TypeError)):
+            return InputError(f"{key}: {cause}" if key else str(cause))
+        return None
+    if isinstance(error, (ConfigCompositionException, MissingConfigException, OverrideParseException,
+                          OmegaConfBaseException)):
+        text = " ".join(str(error).split())
+        cause = error.__cause__
+        if cause is not None and str(cause) and str(cause) not in text:
+            text += f" ({' '.join(str(cause).split())})"
+        return InputError(text)
+    return None
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``pepso sweep [hydra overrides]``."""
+    """``pepso sweep [hydra overrides]``. A config, override or data folder the user got wrong raises
+    :class:`~pepso_lightning.errors.InputError` (the console script prints it as one line, exit 2)."""
     register_schemas()
+    saved_argv, saved_env = sys.argv, os.environ.get("HYDRA_FULL_ERROR")
     if argv is not None:
         sys.argv = ["pepso sweep", *argv]
-    _hydra_main()
+    # Hydra prints an error and exits 1 itself unless HYDRA_FULL_ERROR is set; set, the exception
+    # comes here, where input errors become one line and anything else stays a traceback.
+    os.environ["HYDRA_FULL_ERROR"] = "1"
+    try:
+        _hydra_main()
+    except _JobInputError as error:
+        raise InputError(str(error)) from None
+    except Exception as error:
+        bad = input_error(error)
+        if bad is None:
+            raise
+        raise bad from None
+    finally:
+        sys.argv = saved_argv
+        if saved_env is None:
+            os.environ.pop("HYDRA_FULL_ERROR", None)
+        else:
+            os.environ["HYDRA_FULL_ERROR"] = saved_env
     return 0
 
 
-if __name__ == "__main__":
-    raise SystemExit(main())
+if __name__ == "__main__":  # python -m pepso_lightning.sweep = pepso sweep (same messages and exit codes)
+    from pepso_lightning.cli import main as pepso
+
+    raise SystemExit(pepso(["sweep", *sys.argv[1:]]))

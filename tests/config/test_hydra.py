@@ -125,3 +125,93 @@ def test_data_dir_reads_a_folder(tmp_path):
     sweep.run(cfg, out_dir=tmp_path / "run")
     assert OmegaConf.load(tmp_path / "run" / "config.yaml").data.data_dir == str(folder)
     assert not (tmp_path / "cache").exists()  # nothing synthetic was rendered
+
+
+def test_default_sweep_is_the_demos_recipe():
+    from dataclasses import asdict
+
+    from pepso_lightning.demo import DemoConfig
+
+    demo = asdict(DemoConfig())
+    cfg = compose("config")
+    for key in ("backbone", "bottleneck_batch_norm", "num_bins", "beta", "lr", "lr_scheduler"):
+        assert cfg.model[key] == demo[key], key
+    assert list(cfg.model.image_size) == list(demo["image_size"])
+    assert cfg.data.batch_size == demo["batch_size"] and cfg.data.synthetic_n == demo["n_images"]
+    assert list(cfg.data.synthetic_depth_range) == list(demo["depth_range"])
+    assert cfg.data.synthetic_max_angle_deg == demo["max_angle_deg"]
+    assert cfg.data.synthetic_variant == demo["variant"] and cfg.trainer.max_epochs == demo["max_epochs"]
+    assert cfg.pso.omega == demo["omega"] and cfg.pso.omega_damp == demo["omega_damp"]
+
+
+def test_fast_dev_run_says_it_measured_nothing(tmp_path):
+    cfg = compose("config", overrides=["trainer.fast_dev_run=true", *TINY])
+    assert sweep.run(cfg, out_dir=tmp_path / "run") != sweep.run(cfg, out_dir=tmp_path / "run")  # nan
+    monitor = json.loads((tmp_path / "run" / "monitor.json").read_text())
+    assert monitor["value"] is None and "fast_dev_run" in monitor["note"]
+    assert json.loads((tmp_path / "run" / "result.json").read_text())["test"] == {}
+
+
+def test_save_weights_writes_a_checkpoint_a_run_can_start_from(tmp_path):
+    weights = tmp_path / "w" / "final.ckpt"
+    cfg = compose("config", overrides=[*TINY, "trainer.limit_train_batches=1", "trainer.limit_val_batches=1",
+                                       "trainer.limit_test_batches=1", f"save_weights={weights}"])
+    sweep.run(cfg, out_dir=tmp_path / "a")
+    assert weights.is_file()
+    cfg = compose("config", overrides=[*TINY, "trainer.fast_dev_run=true", f"model.weights={weights}"])
+    sweep.run(cfg, out_dir=tmp_path / "b")
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (["model.no_such_key=1"], "model.no_such_key"),
+    (["pso.omega=abc"], "pso: `omega` must be a finite number, got 'abc'"),
+    (["seed=abc"], "seed='abc': expected an integer"),
+    (["data.data_dir=/no/such/folder", "trainer.fast_dev_run=true"], "/no/such/folder: not a directory"),
+    (["model=no_such_group"], "no_such_group"),
+])
+def test_bad_input_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys, overrides, message):
+    from pepso_lightning import cli
+
+    monkeypatch.chdir(tmp_path)
+    GlobalHydra.instance().clear()
+    assert cli.main(["sweep", *overrides, *TINY, f"hydra.run.dir={tmp_path / 'run'}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pepso sweep: error: ") and message in err, err
+    assert "\n" not in err
+
+
+@pytest.mark.slow
+def test_optuna_sweeper_two_trials_minimise_the_monitor(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="the optuna extra is not installed")
+    import yaml
+
+    env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
+    cmd = [sys.executable, "-m", "pepso_lightning.sweep", "experiment=optuna_omega", "hydra.sweeper.n_trials=2",
+           f"hydra.sweep.dir={tmp_path / 'multi'}", *TINY, "trainer.limit_train_batches=2",
+           "trainer.limit_val_batches=1", "trainer.limit_test_batches=1", "trainer.enable_progress_bar=false"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    trials = sorted((tmp_path / "multi").glob("*/monitor.json"))
+    assert len(trials) == 2
+    values = [json.loads(p.read_text())["value"] for p in trials]
+    for p in trials:
+        pso = OmegaConf.load(p.parent / "config.yaml").pso
+        assert 0.05 <= pso.omega <= 0.9 and 0.2 <= pso.omega_damp <= 1.0
+    best = yaml.safe_load((tmp_path / "multi" / "optimization_results.yaml").read_text())
+    assert best["best_value"] == pytest.approx(min(values))
+
+
+@pytest.mark.slow
+def test_submitit_local_launcher_runs_the_sweep(tmp_path):
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="the cluster extra is not installed")
+    env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
+    cmd = [sys.executable, "-m", "pepso_lightning.sweep", "-m", "pso.omega=0.5,0.3", "hydra/launcher=submitit_local",
+           "hydra.launcher.timeout_min=20", f"hydra.sweep.dir={tmp_path / 'multi'}", *TINY,
+           "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "trainer.limit_test_batches=1",
+           "trainer.enable_progress_bar=false"]
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    omegas = sorted(OmegaConf.load(p).pso.omega for p in (tmp_path / "multi").glob("*/config.yaml"))
+    assert omegas == [0.3, 0.5]
+    assert len(list((tmp_path / "multi").glob("*/monitor.json"))) == 2
+    assert list((tmp_path / "multi" / ".submitit").glob("*/*_result.pkl"))  # ran as submitit jobs

@@ -6,7 +6,9 @@ import json
 
 import pytest
 
+from pepso_lightning.errors import InputError
 from pepso_lightning.study import get_preset, main, plan_runs, run_study
+from pepso_lightning.study.cli import configured_preset
 from pepso_lightning.study.presets import StudyPreset
 from pepso_lightning.study.runner import compose_run_config
 
@@ -146,12 +148,23 @@ def test_two_worker_processes(tmp_path):
 
 def test_print_commands_lists_every_run_as_a_sweep_command(tmp_path, capsys):
     assert main(["--preset", "tiny", "--out", str(tmp_path), "--print-commands", "--seeds", "0", "1", "2"]) == 0
-    lines = capsys.readouterr().out.strip().splitlines()
+    printed = capsys.readouterr().out.strip().splitlines()
+    lines = [line for line in printed if not line.startswith("#")]
     runs = plan_runs(get_preset("tiny").replace(seeds=(0, 1, 2)), tmp_path)
     assert len(lines) == len(runs)
-    for line, spec in zip(lines, runs):
-        assert line.startswith("python -m pepso_lightning.sweep ")
-        assert line.endswith(f"hydra.run.dir={tmp_path.resolve() / 'runs' / spec.run_id}")
+    folders = [line.rsplit("hydra.run.dir=", 1)[1] for line in lines]
+    assert all(line.startswith("python -m pepso_lightning.sweep ") for line in lines)
+    assert sorted(folders) == sorted(str(tmp_path.resolve() / "runs" / s.run_id) for s in runs)
+    # Two phases: the runs that load hard_pretrained.ckpt come after a comment that says to wait, and
+    # the pretraining run (in phase 1) is the one that writes it.
+    marker = next(i for i, line in enumerate(printed) if line.startswith("# phase 2 of 2"))
+    before, after = printed[:marker], printed[marker + 1:]
+    assert all("/runs/hard/" in line for line in after if not line.startswith("#"))
+    assert not any("/runs/hard/" in line for line in before)
+    (pretrain,) = [line for line in before if "pretrain_hard" in line and not line.startswith("#")]
+    ckpt = tmp_path.resolve() / "runs" / "pretrain_hard" / "hard_pretrained.ckpt"
+    assert "save_weights=" in pretrain and str(ckpt) in pretrain
+    assert printed[-1].startswith("# then the report: pepso study ") and printed[-1].endswith("--report-only")
     assert not (tmp_path / "runs").exists()  # printing runs nothing
 
 
@@ -194,9 +207,68 @@ def test_publish_needs_a_report(tmp_path):
 
 def test_extra_overrides_reach_every_run(tmp_path, capsys):
     assert main(["--preset", "tiny", "--out", str(tmp_path), "--print-commands", "--", "model.lr=0.005"]) == 0
-    lines = capsys.readouterr().out.strip().splitlines()
+    lines = [line for line in capsys.readouterr().out.strip().splitlines() if not line.startswith("#")]
     assert lines and all(" model.lr=0.005 " in line for line in lines)
     hard = [line for line in lines if "runs/hard/" in line]
     assert hard and all("hard_pretrained.ckpt" in line for line in hard)
-    with pytest.raises(SystemExit):
+    with pytest.raises(InputError, match="override 'model.lr': expected KEY=VALUE"):
         main(["--preset", "tiny", "--out", str(tmp_path), "--", "model.lr"])
+
+
+def test_user_overrides_win_over_the_preset_budget(tmp_path, capsys):
+    assert main(["--preset", "tiny", "--out", str(tmp_path), "--print-commands", "--",
+                 "trainer.max_epochs=1", "trainer.limit_train_batches=3"]) == 0
+    runs = plan_runs(configured_preset("tiny", overrides=["trainer.max_epochs=1", "trainer.limit_train_batches=3"]),
+                     tmp_path)
+    for spec in (runs[0], runs[-1]):
+        cfg = compose_run_config(spec.overrides)
+        assert cfg.trainer.max_epochs == 1 and cfg.trainer.limit_train_batches == 3
+    # model.weights is the "user" initialisation: the hard-init runs still start from the pretraining.
+    hard = [s for s in plan_runs(configured_preset("tiny", overrides=["model.weights=/w.pt"]), tmp_path)
+            if s.needs_pretrain]
+    assert "hard_pretrained.ckpt" in str(compose_run_config(hard[0].overrides).model.weights)
+
+
+@pytest.mark.parametrize("override", ["seed=3", "case=c2", "pso.omega=0.4", "data.fold=1", "hydra.run.dir=x"])
+def test_overrides_of_what_the_study_varies_are_refused(tmp_path, override, capsys):
+    from pepso_lightning import cli
+
+    assert cli.main(["study", "--preset", "tiny", "--out", str(tmp_path), "--print-commands", "--", override]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"pepso study: error: override {override!r}: the study sets") and "\n" not in err
+
+
+def test_study_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
+    from pepso_lightning import cli
+
+    assert cli.main(["study", "--preset", "tiny", "--out", str(tmp_path), "--print-commands", "--",
+                     "model.no_such_key=1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pepso study: error: ") and "model.no_such_key" in err and "\n" not in err
+    (tmp_path / "file").write_text("")
+    assert cli.main(["study", "--preset", "tiny", "--out", str(tmp_path / "file")]) == 2
+    assert "--out" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_printed_commands_run_in_their_order_and_report(tmp_path):
+    """The printed commands, run one after the other in a shell as a launcher would, make every run
+    (the hard-init ones load the checkpoint that the pretraining run wrote) and the report."""
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "study"
+    env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
+    args = ["--preset", "tiny", "--out", str(out), "--seeds", "0", "--cases", "c1", "c3"]
+    printed = subprocess.run([sys.executable, "-m", "pepso_lightning.study", *args, "--print-commands"],
+                             capture_output=True, text=True, env=env, check=True).stdout
+    script = "set -e\n" + printed.replace("python -m", f"{sys.executable} -m")
+    proc = subprocess.run(["bash", "-c", script], capture_output=True, text=True, env=env, timeout=1500)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert (out / "runs" / "pretrain_hard" / "hard_pretrained.ckpt").is_file()
+    assert json.loads((out / "runs" / "hard" / "c3" / "seed0" / "result.json").read_text())["test"]
+    report = subprocess.run([sys.executable, "-m", "pepso_lightning.study", *args, "--report-only"],
+                            capture_output=True, text=True, env=env)
+    assert report.returncode == 0, report.stderr[-3000:]
+    assert json.loads((out / "summary.json").read_text())["summary"]["missing"] == []

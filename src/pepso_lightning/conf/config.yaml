@@ -14,3 +14,6 @@ seed: 0
 # The value returned to sweepers (e.g. an Optuna or Nevergrad sweeper minimises it).
 monitor: test/esa_score
 run_test: true
+# A path: the final weights are written there at the end of fit (a weights-only Lightning checkpoint,
+# what model.weights=PATH starts another run from), before result.json marks the run finished.
+save_weights: null

@@ -1,6 +1,8 @@
-"""`python -m pepso_lightning.study` = `pepso study`."""
+"""`python -m pepso_lightning.study` = `pepso study` (same messages and exit codes)."""
 
-from pepso_lightning.study.cli import main
+import sys
+
+from pepso_lightning.cli import main
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(main(["study", *sys.argv[1:]]))

@@ -20,15 +20,48 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from pepso_lightning.errors import InputError
 from pepso_lightning.study.presets import CASE_LABELS, PRESETS, StudyPreset, get_preset
 
 __all__ = ["main", "run_study"]
 
 
+#: Override keys the study sets itself, per run: a user value would silently make the runs equal.
+STUDY_KEYS = {"seed": "--seeds", "case": "--cases", "pso": "--cases", "data.seed": "--seeds",
+              "data.fold": "the K-fold plan", "data.num_folds": "the K-fold plan", "data.split": "the K-fold plan",
+              "data.split_fractions": "the K-fold plan", "data.synthetic_variant": "the easy/hard plan",
+              "data.synthetic_n": "the preset", "run_test": "the K-fold plan", "monitor": "the K-fold plan",
+              "save_weights": "the hard pretraining"}
+
+
+def override_key(override: str) -> str:
+    """``trainer.max_epochs`` of ``trainer.max_epochs=1`` (also ``+key=``, ``++key=``, ``~key``)."""
+    return override.split("=", 1)[0].lstrip("+~").strip()
+
+
+def split_overrides(overrides: Sequence[str]) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(those for every run's base, those applied last); refuses keys the study varies itself."""
+    base, last = [], []
+    for override in overrides:
+        if "=" not in override:
+            raise InputError(f"override {override!r}: expected KEY=VALUE (e.g. trainer.max_epochs=1)")
+        key = override_key(override)
+        owner = next((v for k, v in STUDY_KEYS.items() if key == k or key.startswith(k + ".")), None)
+        if owner is not None or key.startswith("hydra."):
+            raise InputError(f"override {override!r}: the study sets {key} itself for each run "
+                             f"({owner or 'hydra: one folder per run'}); change it there, or run `pepso sweep`")
+        (base if key == "model.weights" else last).append(override)
+    return tuple(base), tuple(last)
+
+
 def configured_preset(name: str, *, seeds: Sequence[int] | None = None, jobs: int | None = None,
                       cases: Sequence[str] | None = None, overrides: Sequence[str] = ()) -> StudyPreset:
-    """The preset ``name`` with the command line's seeds, jobs, cases and extra overrides applied."""
-    preset = get_preset(name)
+    """The preset ``name`` with the command line's seeds, jobs, cases and extra overrides applied
+    (the overrides after the preset's own, so that they win; keys the study varies are refused)."""
+    try:
+        preset = get_preset(name)
+    except ValueError as error:
+        raise InputError(str(error)) from None
     changes: dict[str, object] = {}
     if seeds is not None:
         changes["seeds"] = tuple(int(s) for s in seeds)
@@ -36,9 +69,15 @@ def configured_preset(name: str, *, seeds: Sequence[int] | None = None, jobs: in
         changes["jobs"] = int(jobs)
     if cases is not None:
         changes["cases"] = tuple(cases)
-    if overrides:
-        changes["base_overrides"] = (*preset.base_overrides, *overrides)
-    return preset.replace(**changes) if changes else preset
+    base, last = split_overrides(overrides)
+    if base:
+        changes["base_overrides"] = (*preset.base_overrides, *base)
+    if last:
+        changes["user_overrides"] = (*preset.user_overrides, *last)
+    try:
+        return preset.replace(**changes) if changes else preset
+    except ValueError as error:
+        raise InputError(str(error)) from None
 
 
 def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None = None, jobs: int | None = None,
@@ -116,27 +155,33 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--seeds must be distinct, got {args.seeds}")
     if args.cases is not None and "c1" not in args.cases:
         parser.error(f"--cases must include c1 (the conventional method, the control), got {args.cases}")
-    if args.print_commands:
-        from pepso_lightning.study.runner import plan_runs, sweep_commands
-
-        preset = configured_preset(args.preset, seeds=args.seeds, cases=args.cases, overrides=args.overrides)
-        for line in sweep_commands(plan_runs(preset, args.out, cache_dir=args.cache_dir), args.out):
-            print(line)
-        return 0
-    # The command that makes these runs (without the report-only and publishing flags).
+    if args.out.exists() and not args.out.is_dir():
+        raise InputError(f"--out {args.out}: is a file; expected a study folder (made if missing)")
+    # The command that makes these runs (without the report-only, publishing and printing flags).
     given = list(argv if argv is not None else sys.argv[1:])
-    kept = [a for i, a in enumerate(given) if a not in ("--report-only", "--publish")
+    kept = [a for i, a in enumerate(given) if a not in ("--report-only", "--publish", "--print-commands")
             and not (i > 0 and given[i - 1] == "--publish") and not a.startswith("--publish=")]
     command = "pepso study " + " ".join(shlex.quote(a) for a in kept)
+    from pepso_lightning.sweep import input_error
+
     try:
-        bad = [o for o in args.overrides if "=" not in o]
-        if bad:
-            parser.error(f"overrides must be KEY=VALUE, got {bad}")
-        run_study(args.preset, args.out, seeds=args.seeds, jobs=args.jobs, cases=args.cases, overrides=args.overrides,
-                  cache_dir=args.cache_dir, report_only=args.report_only, command=command.strip(),
-                  publish=args.publish)
-    except ValueError as error:
-        parser.error(str(error))
+        if args.print_commands:
+            from pepso_lightning.study.runner import compose_run_config, plan_runs, sweep_commands
+
+            preset = configured_preset(args.preset, seeds=args.seeds, cases=args.cases, overrides=args.overrides)
+            runs = plan_runs(preset, args.out, cache_dir=args.cache_dir)
+            compose_run_config(runs[-1].overrides)  # an override Hydra refuses is named now, not by each job
+            for line in sweep_commands(runs, args.out, report_command=command.strip() + " --report-only"):
+                print(line)
+            return 0
+        run_study(args.preset, args.out, seeds=args.seeds, jobs=args.jobs, cases=args.cases,
+                  overrides=args.overrides, cache_dir=args.cache_dir, report_only=args.report_only,
+                  command=command.strip(), publish=args.publish)
+    except Exception as error:
+        bad = input_error(error)  # a config, override or data folder the user got wrong: one line, exit 2
+        if bad is None:
+            raise
+        raise bad from None
     return 0
 
 

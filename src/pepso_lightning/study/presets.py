@@ -55,6 +55,9 @@ class StudyPreset:
     kfold_epochs: int = 8
     kfold_seed: int = 0
     base_overrides: tuple[str, ...] = ()
+    # The user's overrides (`pepso study ... -- KEY=VALUE`), applied last so that they win over the
+    # preset's budget; model.weights goes to base_overrides instead (the hard-init runs keep theirs).
+    user_overrides: tuple[str, ...] = ()
     jobs: int = 2
     torch_threads: int = 1
     # Eq. 5: the fitness is the mean of total, position and orientation losses.

@@ -76,19 +76,20 @@ def plan_runs(preset: StudyPreset, study_dir: str | os.PathLike[str], cache_dir:
         base.append(f"data.synthetic_root={_quote(str(Path(cache_dir).resolve()))}")
     easy = [f"data.synthetic_n={preset.n_images}", "data.synthetic_variant=easy"]
     runs: list[RunSpec] = []
+    user = list(preset.user_overrides)  # last: the user's values win over the preset's budget
+    pretrained = study / "runs" / PRETRAIN_ID / PRETRAINED_NAME
     if "hard" in preset.inits:
         runs.append(RunSpec(PRETRAIN_ID, "pretrain", "c1", preset.seeds[0], "user", None, tuple(
             base + [f"data.synthetic_n={preset.n_images}", "data.synthetic_variant=hard", "case=c1",
-                    f"seed={preset.seeds[0]}", "data.seed=${seed}"]
-            + _budget(preset.pretrain_epochs, preset.limit_train_batches, checkpoint=False))))
-    pretrained = study / "runs" / PRETRAIN_ID / PRETRAINED_NAME
+                    f"seed={preset.seeds[0]}", "data.seed=${seed}", f"save_weights={_quote(str(pretrained))}"]
+            + _budget(preset.pretrain_epochs, preset.limit_train_batches, checkpoint=False) + user)))
     for init in preset.inits:
         for case in preset.cases:
             for seed in preset.seeds:
                 weights = [f"model.weights={_quote(str(pretrained))}"] if init == "hard" else []
                 runs.append(RunSpec(f"{init}/{case}/seed{seed}", "grid", case, seed, init, None, tuple(
                     base + easy + _case_overrides(case, preset) + weights + [f"seed={seed}", "data.seed=${seed}"]
-                    + _budget(preset.epochs, preset.limit_train_batches, checkpoint=False))))
+                    + _budget(preset.epochs, preset.limit_train_batches, checkpoint=False) + user)))
     for case in preset.kfold_cases if preset.kfold_folds else ():
         for fold in range(preset.kfold_folds):
             runs.append(RunSpec(f"kfold/{case}/fold{fold}", "kfold", case, preset.kfold_seed, "user", fold, tuple(
@@ -97,20 +98,40 @@ def plan_runs(preset: StudyPreset, study_dir: str | os.PathLike[str], cache_dir:
                         f"data.num_folds={preset.kfold_folds}", f"data.fold={fold}", "data.seed=0",
                         f"seed={preset.kfold_seed}", "run_test=false", "monitor=val/esa_score"]
                 + _case_overrides(case, preset)
-                + _budget(preset.kfold_epochs, preset.limit_train_batches, checkpoint=False))))
+                + _budget(preset.kfold_epochs, preset.limit_train_batches, checkpoint=False) + user)))
     return runs
 
 
-def sweep_commands(runs: Sequence[RunSpec], study_dir: str | os.PathLike[str]) -> list[str]:
+def sweep_commands(runs: Sequence[RunSpec], study_dir: str | os.PathLike[str], report_command: str = "") -> list[str]:
     """Each run as a ``python -m pepso_lightning.sweep`` command writing into the run's folder, for
-    launching elsewhere (a cluster's job array); ``pepso study --report-only`` then aggregates.
-    Runs made this way lack ``batch_losses.json`` (Figure 3 leaves them out); the hard-init runs
-    need the pretraining run's ``hard_pretrained.ckpt``, which only the study's own runner writes."""
+    launching elsewhere (a cluster's job array), in two phases: the runs of phase 2 start from the
+    checkpoint that phase 1's pretraining run writes (``save_weights=...``), so a launcher must finish
+    phase 1 first. Lines starting with ``#`` say so (a shell skips them); ``report_command`` (e.g.
+    ``pepso study ... --report-only``) is printed last, commented, as the step that aggregates.
+    Runs made this way lack ``batch_losses.json`` (Figure 3 leaves them out)."""
     import shlex
 
     study = Path(study_dir).resolve()
-    return [" ".join(["python -m pepso_lightning.sweep", *(shlex.quote(o) for o in spec.overrides),
-                      shlex.quote(f"hydra.run.dir={study / 'runs' / spec.run_id}")]) for spec in runs]
+
+    def line(spec: RunSpec) -> str:
+        return " ".join(["python -m pepso_lightning.sweep", *(shlex.quote(o) for o in spec.overrides),
+                         shlex.quote(f"hydra.run.dir={study / 'runs' / spec.run_id}")])
+
+    first = [s for s in runs if not s.needs_pretrain]
+    second = [s for s in runs if s.needs_pretrain]
+    if not second:
+        out = [f"# {len(first)} runs, independent of each other (any order, in parallel)"]
+        out += [line(s) for s in first]
+    else:
+        out = [f"# phase 1 of 2: {len(first)} runs, independent of each other (any order, in parallel); "
+               f"{PRETRAIN_ID} writes {study / 'runs' / PRETRAIN_ID / PRETRAINED_NAME}"]
+        out += [line(s) for s in first]
+        out.append(f"# phase 2 of 2: {len(second)} runs that start from {PRETRAINED_NAME}: launch them only after "
+                   f"{PRETRAIN_ID} has finished (e.g. a SLURM array with --dependency=afterok on it)")
+        out += [line(s) for s in second]
+    if report_command:
+        out.append(f"# then the report: {report_command}")
+    return out
 
 
 def compose_run_config(overrides: Sequence[str]) -> Any:
@@ -155,11 +176,11 @@ class BatchLossRecorder(pl.Callback):
         write_json_atomic(self.path, {"records": self.records})
 
 
-def execute_run(overrides: Sequence[str], out_dir: str | os.PathLike[str], torch_threads: int | None = 1,
-                pretrained_to: str | os.PathLike[str] | None = None) -> dict[str, Any]:
+def execute_run(overrides: Sequence[str], out_dir: str | os.PathLike[str], torch_threads: int | None = 1
+                ) -> dict[str, Any]:
     """Composes and runs one config into ``out_dir`` (:func:`pepso_lightning.sweep.fit_config`, as
-    ``pepso sweep`` does, plus the per-batch loss record); ``pretrained_to`` copies the last
-    checkpoint there. Returns the result's dict."""
+    ``pepso sweep`` does, plus the per-batch loss record; the pretraining run's ``save_weights``
+    override writes its checkpoint). Returns the result's dict."""
     from pepso_lightning.sweep import fit_config
 
     if torch_threads:
@@ -169,23 +190,13 @@ def execute_run(overrides: Sequence[str], out_dir: str | os.PathLike[str], torch
     out.mkdir(parents=True, exist_ok=True)
     (out / "overrides.json").write_text(json.dumps(list(overrides), indent=1) + "\n")
     callbacks: list[pl.Callback] = [BatchLossRecorder(out / "batch_losses.json")]
-    if pretrained_to is not None:
-        # result.json marks a finished run, so the checkpoint must be in place before it is written.
-        class _CopyLast(pl.Callback):
-            def on_fit_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-                tmp = Path(str(pretrained_to) + ".tmp")
-                trainer.save_checkpoint(tmp, weights_only=True)
-                os.replace(tmp, pretrained_to)
-
-        callbacks.append(_CopyLast())
     return asdict(fit_config(cfg, out, callbacks))
 
 
 def _execute_spec(spec: RunSpec, study_dir: str, torch_threads: int) -> tuple[str, float]:
     out = Path(study_dir) / "runs" / spec.run_id
     start = time.perf_counter()
-    pretrained = out / PRETRAINED_NAME if spec.kind == "pretrain" else None
-    execute_run(spec.overrides, out, torch_threads=torch_threads, pretrained_to=pretrained)
+    execute_run(spec.overrides, out, torch_threads=torch_threads)
     return spec.run_id, time.perf_counter() - start
 
 

@@ -1,5 +1,5 @@
-# A URSONet that learns in minutes on a 2-core CPU (the demo's model, pepso_lightning.demo.DemoConfig;
-# the data group's synthetic_depth_range and batch_size for the demo's data are set by `pepso study --preset cpu`).
+# A URSONet that learns in minutes on a 2-core CPU: the demo's model (pepso_lightning.demo.DemoConfig;
+# tests/config/test_hydra.py checks that `pepso sweep`'s defaults are the demo's recipe).
 defaults:
   - /schema/model@_here_
   - _self_
