@@ -48,9 +48,17 @@ def test_changed_omega_keeps_the_swarm_and_restarts_the_schedule(tmp_path):
 
 def test_changed_omega_damp_too(tmp_path):
     path, _ = checkpoint_after_two_epochs(tmp_path, omega=0.3, omega_damp=0.5)
-    pso, _, ours, _ = resume(path, tmp_path, max_epochs=3, omega=0.3, omega_damp=0.9)
+    pso, _, ours, _ = resume(path, tmp_path, max_epochs=4, omega=0.3, omega_damp=0.9)
     assert "omega_damp: 0.5 -> 0.9" in ours[0] and "omega: " not in ours[0].replace("omega_damp: ", "")
-    assert pso.history()["omega"][2].item() == pytest.approx(0.3 * 0.9**2)
+    assert pso.history()["omega"][2:].tolist() == pytest.approx([0.3 * 0.9**2, 0.3 * 0.9**3])
+
+
+def test_changed_bounds_hold_from_the_resume_on(tmp_path):
+    path, _ = checkpoint_after_two_epochs(tmp_path)
+    pso, model, ours, _ = resume(path, tmp_path, max_epochs=3, lower=-2.0, upper=2.0)
+    assert "lower: -20.0 -> -2.0" in ours[0] and "upper: 20.0 -> 2.0" in ours[0]
+    moved = torch.stack([slack for epoch, _, slack in model.seen_slack if epoch == 2])
+    assert moved.abs().max() <= 2.0  # every particle moved in epoch 2 and was clipped to the new bounds
 
 
 def test_int_bounds_from_yaml_are_the_same_arguments(tmp_path):

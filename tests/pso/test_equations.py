@@ -158,6 +158,18 @@ def test_swarm_eq7_end_to_end_against_its_own_random_draws():
                                                        abs=1e-5)
 
 
+@pytest.mark.parametrize("mirror", [True, False])
+def test_swarm_applies_its_configured_mirror(mirror):
+    # Pure inertia from x = 19 with v = 3 (clamp 4): x' = 22 leaves [-20, 20], is clipped to 20, and
+    # the velocity becomes -3 with the mirror, stays 3 without.
+    cfg = SwarmConfig(omega=1.0, omega_damp=1.0, c1=0.0, c2=0.0, velocity_mirror=mirror)
+    swarm = Swarm(1, 1, cfg, seed=0)
+    swarm.tell(T([1.0]))
+    swarm.position[0], swarm.velocity[0] = 19.0, 3.0
+    assert swarm.ask(0).item() == 20.0
+    assert swarm.velocity[0].item() == (-3.0 if mirror else 3.0)
+
+
 def test_template_defaults():
     cfg = SwarmConfig()
     assert cfg.velocity_mirror is True
