@@ -24,6 +24,7 @@ from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 
 from pepso_lightning.data import SpacecraftDataModule
+from pepso_lightning.errors import InputError
 from pepso_lightning.pose import URSONet
 from pepso_lightning.predictions import PosePredictionWriter
 
@@ -66,22 +67,27 @@ class PepsoCLI(LightningCLI):
             trainer.callbacks = [c for c in trainer.callbacks if not isinstance(c, ModelCheckpoint)]
         return trainer
 
-    def _check_data(self) -> None:
-        # A wrong data folder is reported before the trainer makes its log folder.
+    def _check_input(self) -> None:
+        # A wrong data folder or checkpoint path is reported before the trainer makes its log folder.
+        ckpt = self.config.get(str(self.subcommand), {}).get("ckpt_path")
+        if ckpt and str(ckpt) not in ("last", "best", "hpc", "registry") and "://" not in str(ckpt) \
+                and not str(ckpt).startswith("registry:") and not Path(ckpt).is_file():
+            raise InputError(f"--ckpt_path {ckpt}: file not found; expected a checkpoint file "
+                             "(e.g. lightning_logs/version_0/checkpoints/last.ckpt)")
         if isinstance(self.datamodule, SpacecraftDataModule) and self.datamodule.data_dir is not None:
             self.datamodule.setup()
 
     def before_fit(self) -> None:
-        self._check_data()
+        self._check_input()
 
     def before_validate(self) -> None:
-        self._check_data()
+        self._check_input()
 
     def before_test(self) -> None:
-        self._check_data()
+        self._check_input()
 
     def before_predict(self) -> None:
-        self._check_data()
+        self._check_input()
 
 
 def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:

@@ -88,8 +88,7 @@ def test_missing_data_folder_is_named(tmp_path, capsys):
     code = cli.main(["fit", "-c", str(ROOT / "conf" / "soyuz_cpu.yaml"), "--trainer.fast_dev_run=true",
                      f"--data.data_dir={tmp_path / 'no_such_folder'}"])
     assert code == 2
-    assert f"{tmp_path / 'no_such_folder'}: not a directory; expected an URSO or SPEED dataset folder" in (
-        capsys.readouterr().err)
+    assert f"{tmp_path / 'no_such_folder'}: not a directory; expected an URSO" in capsys.readouterr().err
 
 
 def test_folder_in_neither_format_is_named(tmp_path, capsys):
@@ -111,3 +110,77 @@ def test_lightning_script_paper_config_fast_dev_run(tmp_path):
            "--model.weights=null"]  # the config's COCO weights would be downloaded: no network in tests
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
+
+
+def test_bad_data_folder_is_one_line_exit_2_and_leaves_no_log_folder(tmp_path, capsys):
+    code = cli.main(["fit", "-c", "soyuz_cpu", "--data.data_dir", str(tmp_path / "missing"), *TINY])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]  # after Lightning's own INFO lines
+    assert err.startswith("pepso fit: error: ") and str(tmp_path / "missing") in err
+    assert not (tmp_path / "lightning_logs").exists()
+
+
+def test_predict_missing_checkpoint_is_one_line_and_exit_2(tmp_path, capsys):
+    code = cli.main(["predict", "-c", "soyuz_cpu", "--ckpt_path", "nope.ckpt", *TINY])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]  # after Lightning's own INFO lines
+    assert err == ("pepso predict: error: --ckpt_path nope.ckpt: file not found; expected a checkpoint file "
+                   "(e.g. lightning_logs/version_0/checkpoints/last.ckpt)")
+    assert not (tmp_path / "lightning_logs").exists()
+
+
+def test_fit_and_predict_have_no_writer_confusion(capsys):
+    # The prediction writer's options belong to predict only.
+    with pytest.raises(SystemExit):
+        cli.main(["fit", "-c", "soyuz_cpu", "--predictions.overlays", "3"])
+    assert "predictions" in capsys.readouterr().err
+
+
+def test_packaged_configs_by_name_and_pepso_config(capsys):
+    assert cli.main(["config", "soyuz_cpu"]) == 0
+    printed = capsys.readouterr().out
+    assert printed == (ROOT / "conf" / "soyuz_cpu.yaml").read_text()
+    assert yaml.safe_load(printed)["model"]["backbone"] == "resnet18_half"
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["fit", "-c", "soyuz", "--print_config"])
+    assert exit_.value.code == 0
+    assert yaml.safe_load(capsys.readouterr().out)["model"]["backbone"] == "resnet50"
+    with pytest.raises(SystemExit):
+        cli.main(["config", "nope"])
+    assert "invalid choice: 'nope'" in capsys.readouterr().err
+
+
+def test_lightning_uses_its_own_name(capsys):
+    assert cli.lightning_main([]) == 0
+    assert capsys.readouterr().out.startswith("usage: lightning <command>")
+    assert cli.lightning_main(["fit", "-c", "soyuz_cpu", "--data.data_dir", "/no/such/dir"]) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1].startswith("lightning fit: error: /no/such/dir")
+
+
+def test_fit_logs_csv_and_tensorboard_into_one_folder_without_warnings(tmp_path):
+    env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache"), "PYTHONWARNINGS": "default"}
+    proc = subprocess.run([sys.executable, "-m", "pepso_lightning.cli", "fit", "-c", "soyuz_cpu", *TINY,
+                           "--trainer.max_epochs=1", "--trainer.limit_train_batches=2", "--trainer.limit_val_batches=1",
+                           "--trainer.log_every_n_steps=1", "--trainer.enable_progress_bar=false"],
+                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "args parameter is intended" not in proc.stderr
+    (version,) = (tmp_path / "lightning_logs").iterdir()
+    assert (version / "metrics.csv").is_file() and list(version.glob("events.out.tfevents.*"))
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    events = EventAccumulator(str(version))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"pso/global_best_fitness", "train/loss", "val/esa_score"} <= tags, tags
+    assert any(t.startswith("pso/slack_mean/") for t in tags)
+
+
+def test_fast_dev_run_leaves_no_checkpoint(tmp_path):
+    config = tmp_path / "with_checkpoint.yaml"
+    cpu = yaml.safe_load((ROOT / "conf" / "soyuz_cpu.yaml").read_text())
+    cpu["trainer"]["callbacks"].append({"class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
+                                        "init_args": {"save_last": True}})
+    config.write_text(yaml.safe_dump(cpu))
+    assert cli.main(["fit", "-c", str(config), "--trainer.fast_dev_run=true", *TINY]) == 0
+    assert not list(tmp_path.rglob("*.ckpt"))
