@@ -68,6 +68,14 @@ def main(argv: Sequence[str] | None = None, prog: str = "pepso") -> int:
     except _bad_input_types() as error:  # bad input, not a bug: the message says which file and what
         print(f"{prog} {name}: error: {error}", file=sys.stderr)
         return 2
+    except Exception as error:
+        from pepso_lightning.errors import download_failure
+
+        failure = download_failure(error)  # e.g. --model.weights IMAGENET1K_V2 without network
+        if failure is None:
+            raise
+        print(f"{prog} {name}: error: {failure}", file=sys.stderr)
+        return 2
 
 
 def config_main(argv: Sequence[str], prog: str = "pepso config") -> int:

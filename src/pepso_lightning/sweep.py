@@ -154,9 +154,13 @@ def input_error(error: BaseException) -> InputError | None:
     from omegaconf.errors import OmegaConfBaseException
 
     from pepso_lightning.data.formats import DatasetFormatError
+    from pepso_lightning.errors import download_failure
 
     if isinstance(error, (DatasetFormatError, InputError)):
         return InputError(str(error))
+    failure = download_failure(error)
+    if failure is not None:
+        return failure
     if isinstance(error, InstantiationException):
         cause = error.__cause__ or error.__context__
         key = next((line.split(":", 1)[1].strip() for line in str(error).splitlines()

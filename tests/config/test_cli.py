@@ -184,3 +184,19 @@ def test_fast_dev_run_leaves_no_checkpoint(tmp_path):
     config.write_text(yaml.safe_dump(cpu))
     assert cli.main(["fit", "-c", str(config), "--trainer.fast_dev_run=true", *TINY]) == 0
     assert not list(tmp_path.rglob("*.ckpt"))
+
+
+def test_weights_download_without_network_is_one_line(monkeypatch, capsys):
+    import urllib.error
+
+    import torchvision.models._api as api
+
+    def offline(self, *args, **kwargs):
+        raise urllib.error.URLError("[Errno -3] Temporary failure in name resolution")
+
+    monkeypatch.setattr(api.WeightsEnum, "get_state_dict", offline)
+    code = cli.main(["fit", "-c", "soyuz", "--model.weights", "IMAGENET1K_V2", "--trainer.fast_dev_run=true"])
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()[-1]
+    assert err.startswith("pepso fit: error: could not download the model weights ([Errno -3]")
+    assert "model.weights=/path/to/weights.pth" in err

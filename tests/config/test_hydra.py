@@ -215,3 +215,22 @@ def test_submitit_local_launcher_runs_the_sweep(tmp_path):
     assert omegas == [0.3, 0.5]
     assert len(list((tmp_path / "multi").glob("*/monitor.json"))) == 2
     assert list((tmp_path / "multi" / ".submitit").glob("*/*_result.pkl"))  # ran as submitit jobs
+
+
+def test_weights_download_without_network_is_one_line(tmp_path, monkeypatch, capsys):
+    import urllib.error
+
+    import torchvision.models._api as api
+
+    from pepso_lightning import cli
+
+    def offline(self, *args, **kwargs):
+        raise urllib.error.URLError("no network")
+
+    monkeypatch.setattr(api.WeightsEnum, "get_state_dict", offline)
+    GlobalHydra.instance().clear()
+    code = cli.main(["sweep", "model=resnet50", "model.weights=IMAGENET1K_V2", "trainer.fast_dev_run=true", *TINY,
+                     f"hydra.run.dir={tmp_path / 'run'}"])
+    assert code == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pepso sweep: error: could not download the model weights (no network)") and "\n" not in err
