@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import statistics
+import tempfile
 import time
 
 import numpy as np
@@ -38,14 +40,22 @@ def run_ours(name: str, dim: int, particles: int, iterations: int, seed: int, w:
 
 def run_pyswarms(name: str, dim: int, particles: int, iterations: int, seed: int, w: float, c1: float,
                  c2: float) -> tuple[float, float]:
-    import pyswarms
-
     bound = BOUNDS[name]
     objective = OBJECTIVES[name]
     np.random.seed(seed)  # pyswarms draws from numpy's global generator
-    optimizer = pyswarms.single.GlobalBestPSO(
-        n_particles=particles, dimensions=dim, options={"c1": c1, "c2": c2, "w": w},
-        bounds=(np.full(dim, -bound), np.full(dim, bound)), velocity_clamp=(-2 * bound, 2 * bound))
+    # pyswarms' reporters open report.log in the current folder on import and whenever an optimiser
+    # is built: do both in a temporary folder, so that the benchmark leaves nothing behind.
+    here = os.getcwd()
+    with tempfile.TemporaryDirectory() as scratch:
+        os.chdir(scratch)
+        try:
+            import pyswarms
+
+            optimizer = pyswarms.single.GlobalBestPSO(
+                n_particles=particles, dimensions=dim, options={"c1": c1, "c2": c2, "w": w},
+                bounds=(np.full(dim, -bound), np.full(dim, bound)), velocity_clamp=(-2 * bound, 2 * bound))
+        finally:
+            os.chdir(here)
 
     def cost(x: np.ndarray) -> np.ndarray:
         return objective(torch.from_numpy(x)).numpy()

@@ -36,3 +36,5 @@ def test_benchmark_runs(script, tmp_path):
                           env=env, cwd=tmp_path, timeout=600)
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     assert expected in proc.stdout + proc.stderr
+    if script == "pso_core_vs_pyswarms.py":  # pyswarms' report.log stays out of the current folder
+        assert not (tmp_path / "report.log").exists()
