@@ -1,15 +1,18 @@
 """Training-step time with and without PSOSlackCallback, same model, one process, interleaved.
 
 Prints the median step time of each, their ratio, and the time spent inside the callback's two
-per-batch hooks (measured directly, so it is not lost in the step's noise).
+per-batch hooks (measured directly, so it is not lost in the step's noise) as a fraction of a
+step. Goal: <= 0.3% of a step of the demo's model.
 
-    python benchmarks/callback_overhead.py                      # ResNet-18 at 128x96, batch 4, CPU
+    python benchmarks/callback_overhead.py                      # the demo's URSONet (resnet18_half), 128x96, batch 8
+    python benchmarks/callback_overhead.py --arch resnet18 --batch-size 4   # a torchvision classifier instead
     python benchmarks/callback_overhead.py --device cuda --sync-debug   # also checks for host syncs
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import time
 
@@ -21,6 +24,14 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
 from pepso_lightning import PSOSlackCallback
+from pepso_lightning.data.synth_cli import parse_size
+
+
+def load() -> str:
+    try:
+        return "load average %.2f %.2f %.2f" % os.getloadavg()
+    except OSError:
+        return "load average n/a"
 
 
 class Images(Dataset):
@@ -28,12 +39,16 @@ class Images(Dataset):
         g = torch.Generator().manual_seed(0)
         self.x = torch.rand(n, 3, height, width, generator=g)
         self.y = torch.randn(n, 3, generator=g)
+        self.position = torch.cat([torch.randn(n, 2, generator=g), 5 + 10 * torch.rand(n, 1, generator=g)], 1)
+        q = torch.randn(n, 4, generator=g)
+        self.quaternion = q / q.norm(dim=1, keepdim=True)
 
     def __len__(self) -> int:
         return len(self.x)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        return {"image": self.x[i], "target": self.y[i]}
+        return {"image": self.x[i], "target": self.y[i], "position": self.position[i],
+                "quaternion": self.quaternion[i]}
 
 
 class Net(pl.LightningModule):
@@ -92,12 +107,26 @@ class TimedPSO(PSOSlackCallback):
         self._timed(super().on_train_batch_end, *args)
 
 
-def run(with_pso: bool, args, model: Net, data: DataLoader) -> tuple[list[float], list[float]]:
+def demo_model(size: tuple[int, int]) -> pl.LightningModule:
+    """The demo's URSONet (its DemoConfig model settings, read now) at ``size``."""
+    import dataclasses
+    import inspect
+
+    from pepso_lightning.demo import DemoConfig
+    from pepso_lightning.pose import URSONet
+
+    demo = DemoConfig()
+    names = set(inspect.signature(URSONet.__init__).parameters) - {"self"}
+    kwargs = {f.name: getattr(demo, f.name) for f in dataclasses.fields(demo) if f.name in names}
+    return URSONet(**{**kwargs, "image_size": size})
+
+
+def run(with_pso: bool, args, model: pl.LightningModule, data: DataLoader) -> tuple[list[float], list[float]]:
     timer = StepTimer()
     callbacks: list[Callback] = [timer]
     pso = None
     if with_pso:
-        pso = TimedPSO(history_file=None)
+        pso = TimedPSO(history_file=None, fitness_keys=args.fitness_keys)
         pso.hook_times = []
         callbacks.append(pso)
     trainer = pl.Trainer(
@@ -110,19 +139,27 @@ def run(with_pso: bool, args, model: Net, data: DataLoader) -> tuple[list[float]
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--arch", default="resnet18", help="torchvision model name (default resnet18)")
+    parser.add_argument("--arch", default="demo",
+                        help="'demo' (the demo's URSONet, default) or a torchvision model name, e.g. resnet18")
     parser.add_argument("--size", default="128x96", help="input WIDTHxHEIGHT (default 128x96)")
-    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--batch-size", type=int, default=8)
+    parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--steps", type=int, default=25, help="steps per run")
     parser.add_argument("--rounds", type=int, default=6, help="interleaved (without, with) pairs")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--sync-debug", action="store_true",
                         help="CUDA only: error on any host-device synchronisation inside the callback's hooks")
     args = parser.parse_args()
-    width, height = (int(v) for v in args.size.lower().split("x"))
+    torch.set_num_threads(args.threads)
+    width, height = parse_size(args.size)
     pl.seed_everything(0, verbose=False)
     data = DataLoader(Images(args.steps * args.batch_size, width, height), batch_size=args.batch_size)
-    model = Net(args.arch)
+    if args.arch == "demo":
+        model = demo_model((width, height))
+        args.fitness_keys = ("loss", "loss_position", "loss_orientation")  # the paper's Eq. 5
+    else:
+        model = Net(args.arch)
+        args.fitness_keys = ("loss",)
     if args.sync_debug:
         if args.device != "cuda":
             parser.error("--sync-debug needs --device cuda")
@@ -152,12 +189,12 @@ def main() -> None:
     m_without, m_with = statistics.median(without), statistics.median(with_)
     hook_per_step = 2 * statistics.median(hooks)  # two hooks per step
     print(f"device {args.device}, {torch.get_num_threads()} threads, {args.arch} at {width}x{height}, batch "
-          f"{args.batch_size}, {args.rounds} interleaved rounds x {args.steps} steps")
+          f"{args.batch_size}, {args.rounds} interleaved rounds x {args.steps} steps; {load()}")
     print(f"median step without callback: {m_without * 1e3:.2f} ms ({len(without)} steps)")
     print(f"median step with callback:    {m_with * 1e3:.2f} ms ({len(with_)} steps)")
     print(f"ratio with/without:           {m_with / m_without:.4f}")
     print(f"time inside the callback's per-batch hooks: {hook_per_step * 1e3:.3f} ms/step "
-          f"= {100 * hook_per_step / m_without:.3f}% of a step")
+          f"= {100 * hook_per_step / m_without:.3f}% of a step (goal <= 0.3%); {load()}")
     if args.sync_debug:
         print("sync debug mode 'error': no host-device synchronisation inside the callback's per-batch hooks")
 

@@ -340,7 +340,10 @@ class PSOSlackCallback(Callback):
         terms = []
         for key in self.fitness_keys:
             value = outputs[key]
-            value = value.detach() if isinstance(value, Tensor) else torch.as_tensor(value, dtype=torch.float32)
+            if not isinstance(value, Tensor):
+                value = torch.as_tensor(value, dtype=torch.float32)
+            elif value.requires_grad:  # detach only what needs it: each call is a dispatch on the hot path
+                value = value.detach()
             if value.dim() > 0:
                 value = value.float().mean()  # per-sample losses
             if key == "loss" and scale_loss:

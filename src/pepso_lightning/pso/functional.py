@@ -10,6 +10,15 @@ import torch
 from torch import Tensor
 
 
+def is_finite(values: Tensor) -> Tensor:
+    """``torch.isfinite`` in two kernels instead of four: ``x - x`` is 0 for a finite x, NaN otherwise.
+
+    >>> is_finite(torch.tensor([1.0, float("nan"), float("inf"), -float("inf"), 3e38]))
+    tensor([ True, False, False, False,  True])
+    """
+    return (values - values) == 0
+
+
 def velocity_update(
     position: Tensor,
     velocity: Tensor,
@@ -36,9 +45,12 @@ def velocity_update(
     ...                 c2=1.0, max_velocity=10.0, has_global_best=torch.tensor(True))
     tensor([[0.5000, 0.5000]])
     """
-    cognitive = c1 * r1 * (personal_best - position)
-    social = torch.where(has_global_best, c2 * r2 * (global_best - position), 0.0)
-    return (omega * velocity + cognitive + social).clamp_(-max_velocity, max_velocity)
+    # w v + c1 r1 (pbest - x) + c2 [r2 * has_gbest] (gbest - x): two fused multiply-adds, so that one
+    # particle's step is a handful of kernel launches (the global-best position is always finite,
+    # so multiplying its term by a 0/1 flag drops it exactly).
+    new_velocity = torch.addcmul(velocity * omega, r1, personal_best - position, value=c1)
+    new_velocity = torch.addcmul(new_velocity, r2 * has_global_best, global_best - position, value=c2)
+    return new_velocity.clamp_(-max_velocity, max_velocity)
 
 
 def move(
@@ -75,22 +87,22 @@ def move(
         position, velocity, personal_best, global_best, r1, r2,
         omega=omega, c1=c1, c2=c2, max_velocity=max_velocity, has_global_best=has_global_best,
     )
-    new_position = position + new_velocity
-    if velocity_mirror:
-        outside = (new_position < lower) | (new_position > upper)
-        new_velocity = torch.where(outside, -new_velocity, new_velocity)
-    new_position = new_position.clamp_(lower, upper)
-    keep = ~evaluated.unsqueeze(-1)
-    return torch.where(keep, position, new_position), torch.where(keep, velocity, new_velocity)
+    unclipped = position + new_velocity
+    new_position = unclipped.clamp(lower, upper)
+    if velocity_mirror:  # outside <=> x' < lower or x' > upper, i.e. the clip changed it
+        new_velocity = torch.where(new_position != unclipped, -new_velocity, new_velocity)
+    moves = evaluated.unsqueeze(-1)
+    return torch.where(moves, new_position, position), torch.where(moves, new_velocity, velocity)
 
 
 def personal_best_update(
-    fitness: Tensor, position: Tensor, best_fitness: Tensor, best_position: Tensor
+    fitness: Tensor, position: Tensor, best_fitness: Tensor, best_position: Tensor, finite: Tensor | None = None
 ) -> tuple[Tensor, Tensor, Tensor]:
     """Replaces a personal best on strict improvement by a finite fitness.
 
     NaN and +-inf never become a best (a NaN comparison is False, and ``-inf`` is excluded
-    explicitly because it would win every later comparison). Returns
+    explicitly because it would win every later comparison). ``finite``: ``is_finite(fitness)`` if the
+    caller has it already. Returns
     ``(best_fitness, best_position, improved)``.
 
     >>> f, p, improved = personal_best_update(torch.tensor([1.0, float("nan"), 3.0]), torch.eye(3),
@@ -98,7 +110,7 @@ def personal_best_update(
     >>> f, improved
     (tensor([1., 2., 2.]), tensor([ True, False, False]))
     """
-    improved = torch.isfinite(fitness) & (fitness < best_fitness)
+    improved = (is_finite(fitness) if finite is None else finite) & (fitness < best_fitness)
     return (
         torch.where(improved, fitness, best_fitness),
         torch.where(improved.unsqueeze(-1), position, best_position),

@@ -133,7 +133,8 @@ class Swarm:
             self.position[index], self.velocity[index], self.best_position[index], self.global_best_position,
             r[0], r[1], self.evaluated[index],
             omega=self.omega, c1=cfg.c1, c2=cfg.c2, max_velocity=cfg.max_velocity,
-            lower=cfg.lower, upper=cfg.upper, has_global_best=torch.isfinite(self.global_best_fitness),
+            # The global best is +inf until a finite fitness arrives, never NaN or -inf.
+            lower=cfg.lower, upper=cfg.upper, has_global_best=self.global_best_fitness < float("inf"),
             velocity_mirror=cfg.velocity_mirror,
         )
         self.position[index] = position
@@ -146,13 +147,14 @@ class Swarm:
         fitness = torch.as_tensor(fitness).to(device=self.device, dtype=self.dtype).reshape(-1)
         if fitness.numel() != m:
             raise ValueError(f"`fitness` has {fitness.numel()} values for {m} selected particles")
+        finite = F.is_finite(fitness)
         best_fitness, best_position, _ = F.personal_best_update(
-            fitness, self.position[index], self.best_fitness[index], self.best_position[index]
+            fitness, self.position[index], self.best_fitness[index], self.best_position[index], finite
         )
         self.best_fitness[index] = best_fitness
         self.best_position[index] = best_position
         self.evaluated[index] = True
-        self.nonfinite_count += (~torch.isfinite(fitness)).sum()
+        self.nonfinite_count += (~finite).sum()
         self.global_best_fitness, self.global_best_position = F.global_best_update(
             best_fitness, best_position, self.global_best_fitness, self.global_best_position
         )
