@@ -2,10 +2,10 @@
 
 * :func:`write_pose_file` writes poses in the format of the folder they were predicted on: an URSO
   pose CSV (``filename`` then URSO's ``x,y,z,q1,q2,q3,q4`` columns, which
-  :func:`~pepso_lightning.data.formats.read_urso_poses` reads back) or a SPEED label list
+  :func:`~pepso_lightning.data.formats.read_urso_poses` reads back) or a SPEED / SPEED+ label list
   (``[{"filename", "q_vbs2tango", "r_Vo2To_vbs_true"}]``, the layout of SPEED's ``train.json``).
-  The file conventions are those of :mod:`pepso_lightning.data.conventions`
-  (``internal_to_urso`` / ``internal_to_speed``); nothing here restates them.
+  The rows and entries come from the data package's own writers (``urso_pose_rows``,
+  ``write_speed_labels``), so the file conventions live there only.
 * :func:`draw_pose_overlay` draws a predicted pose (and the true one) on an image: the body axes,
   the projected outline of the spacecraft model (our renderer's Soyuz) or, for a dataset without
   a model, the projected edges of a body-frame box, and the errors in a corner.
@@ -31,15 +31,15 @@ import torch
 from lightning.pytorch.callbacks import BasePredictionWriter
 
 from pepso_lightning.data import conventions as cv
-from pepso_lightning.data.formats import POSE_COLUMNS, DatasetFormatError, PoseSample
+from pepso_lightning.data.formats import POSE_COLUMNS, DatasetFormatError, PoseSample, urso_pose_rows, \
+    write_speed_labels
 from pepso_lightning.experiment import write_text_atomic
 
 __all__ = ["PosePrediction", "PosePredictionWriter", "draw_pose_overlay", "pose_file_name", "write_pose_file",
            "write_errors_file"]
 
-FORMATS = ("urso", "speed")
+FORMATS = ("urso", "speed", "speedplus")
 MODELS = ("auto", "soyuz", "box")
-_DIGITS = "{:.9g}"  # float32-exact, as the renderer writes gt.csv
 
 
 @dataclass(frozen=True, eq=False)
@@ -59,7 +59,7 @@ class PosePrediction:
 
 
 def pose_file_name(fmt: str) -> str:
-    """``predictions.csv`` for URSO folders, ``predictions.json`` for SPEED ones."""
+    """``predictions.csv`` for URSO folders, ``predictions.json`` for SPEED and SPEED+ ones."""
     _check_format(fmt)
     return "predictions.csv" if fmt == "urso" else "predictions.json"
 
@@ -72,7 +72,8 @@ def _check_format(fmt: str) -> None:
 def write_pose_file(path: str | Path, names: Sequence[str], positions: np.ndarray, quaternions: np.ndarray,
                     fmt: str, urso_y_up: bool = True) -> Path:
     """Writes poses (internal convention, ``positions`` [N, 3], ``quaternions`` [N, 4]) of the images
-    ``names`` in format ``fmt`` ("urso" or "speed"); atomic (a kill leaves no partial file)."""
+    ``names`` in format ``fmt`` ("urso", "speed" or "speedplus", whose quaternion key is
+    ``q_vbs2tango_true``); atomic (a kill leaves no partial file)."""
     _check_format(fmt)
     positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     quaternions = np.asarray(quaternions, dtype=np.float64).reshape(-1, 4)
@@ -81,29 +82,26 @@ def write_pose_file(path: str | Path, names: Sequence[str], positions: np.ndarra
                          "expected one of each per image")
     path = Path(path)
     if fmt == "urso":
+        rows = urso_pose_rows(positions, quaternions, urso_y_up)
         buffer = io.StringIO()
         writer = csv.writer(buffer, lineterminator="\n")
         writer.writerow(("filename", *POSE_COLUMNS))
-        for name, t, q in zip(names, positions, quaternions):
-            tu, qu = cv.internal_to_urso(t, q, y_up=urso_y_up)
-            writer.writerow((name, *(_DIGITS.format(v) for v in (*tu, *qu))))
+        for name, row in zip(names, rows):
+            writer.writerow((name, *row.split(",")))
         write_text_atomic(path, buffer.getvalue())
     else:
-        entries = []
-        for name, t, q in zip(names, positions, quaternions):
-            r, q_wxyz = cv.internal_to_speed(t, q)
-            entries.append({"filename": name, "q_vbs2tango": [float(_DIGITS.format(v)) for v in q_wxyz],
-                            "r_Vo2To_vbs_true": [float(_DIGITS.format(v)) for v in r]})
-        write_text_atomic(path, json.dumps(entries, indent=1) + "\n")
+        write_speed_labels(path, list(names), positions, quaternions, speedplus=fmt == "speedplus")
     return path
 
 
 def write_errors_file(path: str | Path, predictions: Sequence[PosePrediction]) -> Path:
-    """``filename,position_error_m,orientation_error_deg,esa_score`` per image (atomic)."""
+    """``filename,position_error_m,orientation_error_deg,esa_score`` per labelled image (atomic)."""
     buffer = io.StringIO()
     writer = csv.writer(buffer, lineterminator="\n")
     writer.writerow(("filename", "position_error_m", "orientation_error_deg", "esa_score"))
     for p in predictions:
+        if not p.sample.labelled:
+            continue
         writer.writerow((p.image_name, f"{p.position_error_m:.6g}", f"{p.orientation_error_deg:.6g}",
                          f"{p.esa_score:.6g}"))
     path = Path(path)
@@ -127,13 +125,13 @@ def box_edges(half_extent: Sequence[float]) -> np.ndarray:
 
 
 def _outline(triangles: np.ndarray, position: np.ndarray, quaternion: np.ndarray, k: np.ndarray,
-             size: tuple[int, int]) -> list[np.ndarray]:
+             size: tuple[int, int], dist: np.ndarray | None) -> list[np.ndarray]:
     """Contours (pixel polylines) of the projected silhouette of a triangle mesh."""
     pts = triangles.reshape(-1, 3)
     depth = (pts @ cv.quaternion_to_matrix(quaternion).T + position)[:, 2]
     if (depth <= 0.05).any():  # behind the camera: no silhouette to speak of
         return []
-    uv = cv.project_points(pts, position, quaternion, k).reshape(-1, 3, 2)
+    uv = cv.project_points(pts, position, quaternion, k, dist).reshape(-1, 3, 2)
     margin = 4 * max(size)
     uv = np.clip(np.round(uv * 4), -margin * 4, margin * 4).astype(np.int32)  # 2 fractional bits
     mask = np.zeros((size[1], size[0]), np.uint8)
@@ -144,21 +142,21 @@ def _outline(triangles: np.ndarray, position: np.ndarray, quaternion: np.ndarray
 
 def _draw_pose(image: np.ndarray, k: np.ndarray, position: np.ndarray, quaternion: np.ndarray,
                colour: tuple[int, int, int], triangles: np.ndarray | None, edges: np.ndarray | None,
-               axis_length: float, thickness: int) -> bool:
+               axis_length: float, thickness: int, dist: np.ndarray | None = None) -> bool:
     """Draws one pose; False (nothing drawn) when its origin is not in front of the camera."""
     if not position[2] > 0:
         return False
     size = (image.shape[1], image.shape[0])
     if triangles is not None:
-        cv2.polylines(image, _outline(triangles, position, quaternion, k, size), True, colour, thickness,
+        cv2.polylines(image, _outline(triangles, position, quaternion, k, size, dist), True, colour, thickness,
                       cv2.LINE_AA)
     if edges is not None:
-        uv = cv.project_points(edges.reshape(-1, 3), position, quaternion, k).reshape(-1, 2, 2)
+        uv = cv.project_points(edges.reshape(-1, 3), position, quaternion, k, dist).reshape(-1, 2, 2)
         for a, b in uv:
             if np.isfinite([*a, *b]).all():
                 cv2.line(image, _pixel(a), _pixel(b), colour, thickness, cv2.LINE_AA)
     axes = np.vstack([np.zeros(3), np.eye(3) * axis_length])
-    uv = cv.project_points(axes, position, quaternion, k)
+    uv = cv.project_points(axes, position, quaternion, k, dist)
     for i in range(3):
         cv2.arrowedLine(image, _pixel(uv[0]), _pixel(uv[i + 1]), _AXIS_COLOURS[i], thickness + 1, cv2.LINE_AA,
                         tipLength=0.15)
@@ -175,13 +173,14 @@ def draw_pose_overlay(image_bgr: np.ndarray, camera_matrix: np.ndarray, position
                       quaternion: np.ndarray, true_position: np.ndarray | None = None,
                       true_quaternion: np.ndarray | None = None, triangles: np.ndarray | None = None,
                       edges: np.ndarray | None = None, axis_length: float = 2.0, width: int | None = 640,
-                      lines: Sequence[str] = ()) -> np.ndarray:
+                      lines: Sequence[str] = (), dist_coeffs: np.ndarray | None = None) -> np.ndarray:
     """A copy of ``image_bgr`` (its intrinsics ``camera_matrix``) with poses drawn on it.
 
     The predicted pose in orange, the true one (if given) in cyan: the outline of ``triangles``
     (a body-frame mesh [T, 3, 3]) and/or the segments ``edges`` [E, 2, 3], and the body axes
     (x red, y green, z blue, ``axis_length`` metres). The image is first resized to ``width``
-    pixels across (intrinsics scaled with it); ``lines`` are written in the top-left corner.
+    pixels across (intrinsics scaled with it); ``lines`` are written in the top-left corner;
+    ``dist_coeffs`` are the camera's OpenCV distortion coefficients (None: a pinhole camera).
     """
     image = np.ascontiguousarray(image_bgr)
     k = np.asarray(camera_matrix, dtype=np.float64)
@@ -196,9 +195,9 @@ def draw_pose_overlay(image_bgr: np.ndarray, camera_matrix: np.ndarray, position
     lines = list(lines)
     if true_position is not None and true_quaternion is not None:
         _draw_pose(image, k, np.asarray(true_position, np.float64), np.asarray(true_quaternion, np.float64),
-                   _TRUE_COLOUR, triangles, edges, axis_length, thickness)
+                   _TRUE_COLOUR, triangles, edges, axis_length, thickness, dist_coeffs)
     if not _draw_pose(image, k, np.asarray(position, np.float64), np.asarray(quaternion, np.float64), _PRED_COLOUR,
-                      triangles, edges, axis_length, thickness + 1):
+                      triangles, edges, axis_length, thickness + 1, dist_coeffs):
         lines.append(f"predicted position z = {float(position[2]):.2f} m: behind the camera, not drawn")
     scale = 0.4 * image.shape[1] / 320
     y = 0
@@ -211,6 +210,8 @@ def draw_pose_overlay(image_bgr: np.ndarray, camera_matrix: np.ndarray, position
 
 
 def error_lines(p: PosePrediction) -> list[str]:
+    if not p.sample.labelled:
+        return [f"{p.image_name}: no true pose (an unlabelled list)", "orange: predicted; axes x red, y green, z blue"]
     return [f"{p.image_name}: position error {p.position_error_m:.2f} m",
             f"orientation error {p.orientation_error_deg:.1f} deg, ESA {p.esa_score:.3f}",
             "cyan: truth, orange: predicted; axes x red, y green, z blue"]
@@ -218,15 +219,15 @@ def error_lines(p: PosePrediction) -> list[str]:
 
 def render_prediction(p: PosePrediction, camera_matrix: np.ndarray, image_size: tuple[int, int],
                       triangles: np.ndarray | None, edges: np.ndarray | None, axis_length: float,
-                      width: int | None = 640) -> np.ndarray:
+                      width: int | None = 640, dist_coeffs: np.ndarray | None = None) -> np.ndarray:
     """The overlay of one prediction on its image file (``camera_matrix`` is of ``image_size``,
-    rescaled to the file's size)."""
+    rescaled to the file's size; ``dist_coeffs`` the camera's lens distortion, if any)."""
     image = cv2.imread(str(p.sample.image_path), cv2.IMREAD_COLOR)
     if image is None:
         raise DatasetFormatError(f"{p.sample.image_path} ({p.sample.origin}): not a readable image")
     k = cv.scale_camera_matrix(camera_matrix, image_size, (image.shape[1], image.shape[0]))
     return draw_pose_overlay(image, k, p.position, p.quaternion, p.sample.position, p.sample.quaternion,
-                             triangles, edges, axis_length, width, error_lines(p))
+                             triangles, edges, axis_length, width, error_lines(p), dist_coeffs)
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
@@ -261,7 +262,8 @@ class PosePredictionWriter(BasePredictionWriter):
     It needs a datamodule with the served dataset's samples (``trainer.predict_dataloaders``'
     dataset has ``samples`` and ``camera_matrix``, as :class:`~pepso_lightning.data.SpacecraftPoseDataset`)
     and predictions ``{"position", "quaternion", "sample_id"}`` (``URSONet.predict_step``). The
-    format is the datamodule's ``index.format`` ("urso" or "speed"). On several processes each rank
+    format is the datamodule's ``index.format`` ("urso", "speed" or "speedplus"); ``errors.csv`` lists
+    the labelled images only (an unlabelled list, e.g. SPEED's ``test.json``, has no errors). On several processes each rank
     writes its own files, suffixed ``.rank<r>``.
     """
 
@@ -302,6 +304,8 @@ class PosePredictionWriter(BasePredictionWriter):
     def _format(self, trainer: Any) -> tuple[str, bool]:
         index = getattr(trainer.datamodule, "index", None)
         fmt = getattr(index, "format", "urso")
+        if fmt not in FORMATS:
+            raise ValueError(f"{type(self).__name__}: dataset format {fmt!r}; expected one of {FORMATS}")
         return fmt, bool(getattr(trainer.datamodule, "urso_y_up", True))
 
     def _shapes(self, trainer: Any) -> tuple[np.ndarray | None, np.ndarray | None]:
@@ -347,11 +351,17 @@ class PosePredictionWriter(BasePredictionWriter):
         t_pred = prediction["position"].detach().double().cpu()
         q_pred = prediction["quaternion"].detach().double().cpu()
         samples = [lookup[str(i)] for i in prediction["sample_id"]]
-        t_true = torch.tensor(np.stack([s.position for s in samples]))
-        q_true = torch.tensor(np.stack([s.quaternion for s in samples]))
-        pos_err = position_error(t_pred, t_true).tolist()
-        ori_err = orientation_error_deg(q_pred, q_true).tolist()
-        esa = esa_score(t_pred, t_true, q_pred, q_true).tolist()
+        nan = float("nan")
+        pos_err, ori_err, esa = [nan] * len(samples), [nan] * len(samples), [nan] * len(samples)
+        labelled = [i for i, s in enumerate(samples) if s.labelled]
+        if labelled:
+            t_true = torch.tensor(np.stack([samples[i].position for i in labelled]))
+            q_true = torch.tensor(np.stack([samples[i].quaternion for i in labelled]))
+            rows = torch.tensor(labelled)
+            for i, a, b, c in zip(labelled, position_error(t_pred[rows], t_true).tolist(),
+                                  orientation_error_deg(q_pred[rows], q_true).tolist(),
+                                  esa_score(t_pred[rows], t_true, q_pred[rows], q_true).tolist()):
+                pos_err[i], ori_err[i], esa[i] = a, b, c
         start = len(self.predictions)
         for i, s in enumerate(samples):
             self.predictions.append(PosePrediction(s, t_pred[i].numpy(), q_pred[i].numpy(), pos_err[i], ori_err[i],
@@ -362,9 +372,10 @@ class PosePredictionWriter(BasePredictionWriter):
             folder = self._out / "overlays"
             folder.mkdir(parents=True, exist_ok=True)
             triangles, edges = self._shapes(trainer)
+            dist = getattr(getattr(trainer.datamodule, "index", None), "dist_coeffs", None)
             for p in self.predictions[start:wanted]:
                 image = render_prediction(p, dataset.camera_matrix, dataset.image_size, triangles, edges,
-                                          self.axis_length_m, self.overlay_width)
+                                          self.axis_length_m, self.overlay_width, dist)
                 write_png(folder / f"{Path(p.image_name).stem}.png", image)
 
     def on_predict_epoch_end(self, trainer: Any, pl_module: Any) -> None:

@@ -170,3 +170,12 @@ def test_pepso_predict_writes_poses_errors_and_overlays(trained, tmp_path, capsy
 def test_writer_arguments_are_checked(kwargs, message):
     with pytest.raises(ValueError, match=message.replace("(", r"\(")):
         PosePredictionWriter(**kwargs)
+
+
+def test_speedplus_pose_file_names_the_quaternion_as_speedplus_does(tmp_path):
+    t, q = _poses(2, seed=2)
+    path = write_pose_file(tmp_path / "predictions.json", ["a.jpg", "b.jpg"], t, q, "speedplus")
+    entries = json.loads(path.read_text())
+    assert set(entries[0]) == {"filename", "q_vbs2tango_true", "r_Vo2To_vbs_true"}
+    r, q_wxyz = cv.internal_to_speed(t[1], q[1])
+    np.testing.assert_allclose(entries[1]["q_vbs2tango_true"], q_wxyz)
