@@ -9,6 +9,12 @@ into the memory cache ("cold"), epoch 2 serves them from it ("warm", the steady 
     python benchmarks/pipeline_efficiency.py                          # the demo's model on CPU
     python benchmarks/pipeline_efficiency.py --steps 5 --rounds 1     # smoke run
     python benchmarks/pipeline_efficiency.py --backbone resnet50 --size 640x480 --device cuda
+    python benchmarks/pipeline_efficiency.py --batch-size 8 --profile       # + what each part costs per step
+
+``--profile`` runs one more Lightning fit under Lightning's ``SimpleProfiler`` and prints, per
+training step, the median time of each part Lightning records (data fetch, batch transfer,
+forward+loss inside ``training_step``, the rest of ``training_step`` = logging and metric updates,
+backward, gradient clipping, optimiser step, zero_grad, the PSO callback's hooks) beside the bare step.
 """
 
 from __future__ import annotations
@@ -167,6 +173,64 @@ def lightning_images_per_s(model, datamodule, *, steps: int, epochs: int, device
     return [batch_size / seconds for seconds in timer.per_epoch]
 
 
+def profile_breakdown(model, datamodule, *, steps: int, device: str, bare_step_s: float) -> None:
+    """One 2-epoch Lightning fit under SimpleProfiler; prints each part's median milliseconds per step."""
+    from lightning.pytorch.loggers import CSVLogger
+    from lightning.pytorch.profilers import SimpleProfiler
+
+    from pepso_lightning import PSOSlackCallback
+
+    inner: list[float] = []
+    compute_losses = model.compute_losses
+
+    def timed_compute_losses(*args: Any, **kwargs: Any) -> Any:
+        start = time.perf_counter()
+        out = compute_losses(*args, **kwargs)
+        inner.append(time.perf_counter() - start)
+        return out
+
+    model.compute_losses = timed_compute_losses  # forward + losses, timed inside training_step
+    with tempfile.TemporaryDirectory() as tmp:
+        profiler = SimpleProfiler(dirpath=tmp, filename="profile")  # its own table goes to a file, not stdout
+        pso = PSOSlackCallback(omega=0.3, omega_damp=0.5, fitness_keys=("loss", "loss_position", "loss_orientation"))
+        trainer = pl.Trainer(accelerator=device, devices=1, max_epochs=2, limit_train_batches=steps,
+                             limit_val_batches=0, num_sanity_val_steps=0, logger=CSVLogger(tmp, name="", version="logs"),
+                             callbacks=[pso], enable_checkpointing=False, enable_progress_bar=False,
+                             enable_model_summary=False, profiler=profiler)
+        trainer.fit(model, datamodule=datamodule)
+    durations = {k: v[len(v) // 2:] for k, v in profiler.recorded_durations.items()}  # epoch 2: the memory cache
+
+    def per_step(*names: str) -> float:
+        return sum(statistics.median(durations[n]) for n in names if n in durations)
+
+    def named(suffix: str) -> list[str]:
+        return [n for n in durations if n.endswith(suffix)]
+
+    step = per_step("run_training_batch") + per_step(*named("train_dataloader_next"))
+    forward = statistics.median(inner[len(inner) // 2:])
+    training_step = per_step(*named("Strategy.training_step"))
+    parts = [
+        ("data fetch (next batch from the loader)", per_step(*named("train_dataloader_next"))),
+        ("batch to device", per_step(*named("Strategy.batch_to_device"))),
+        ("PSO callback: on_train_batch_start", per_step(*[n for n in named(".on_train_batch_start") if "PSOSlack" in n])),
+        ("training_step: forward + losses", forward),
+        ("training_step: the rest (slack, loss and metric accumulation)", training_step - forward),
+        ("backward", per_step(*named("Strategy.backward"))),
+        ("gradient clipping", per_step(*named(".configure_gradient_clipping"))),
+        ("optimizer_zero_grad", per_step(*named(".optimizer_zero_grad"))),
+        ("PSO callback: on_train_batch_end", per_step(*[n for n in named(".on_train_batch_end") if "PSOSlack" in n])),
+    ]
+    optimizer_step = per_step(*named(".optimizer_step"))
+    closure = training_step + per_step(*named("Strategy.backward")) + per_step(*named(".configure_gradient_clipping")) \
+        + per_step(*named(".optimizer_zero_grad"))
+    parts.append(("optimiser update and Lightning's loop (the remainder)", step - sum(v for _, v in parts)))
+    print(f"per-step breakdown (SimpleProfiler, epoch 2, medians): step {step * 1e3:.2f} ms, bare step "
+          f"{bare_step_s * 1e3:.2f} ms; {load()}")
+    for label, seconds in parts:
+        print(f"  {label:<62} {seconds * 1e3:8.3f} ms  {100 * seconds / step:6.2f}%")
+    print(f"  (optimizer_step with its closure {optimizer_step * 1e3:.2f} ms, of which the closure {closure * 1e3:.2f} ms)")
+
+
 def load() -> str:
     try:
         return "load average %.2f %.2f %.2f" % os.getloadavg()
@@ -179,7 +243,7 @@ def main() -> None:
     model_defaults = demo_model_kwargs()
     parser.add_argument("--backbone", default=model_defaults.get("backbone", "mobilenet_v3_small"))
     parser.add_argument("--size", type=parse_size, default=tuple(model_defaults.get("image_size", (128, 96))))
-    parser.add_argument("--batch-size", type=int, default=4)
+    parser.add_argument("--batch-size", type=int, default=8, help="default 8, the demo's")
     parser.add_argument("--steps", type=int, default=40, help="training batches per epoch (and bare steps)")
     parser.add_argument("--rounds", type=int, default=3, help="interleaved (bare, Lightning) pairs")
     parser.add_argument("--device", default="cpu")
@@ -188,6 +252,8 @@ def main() -> None:
     parser.add_argument("--cache-dir", default=None, help="synthetic set cache (default $PEPSO_CACHE)")
     parser.add_argument("--breakdown", action="store_true",
                         help="also Lightning without the PSO callback, and without PSO and training metrics")
+    parser.add_argument("--profile", action="store_true",
+                        help="also print what each part of a Lightning step costs (SimpleProfiler)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     from pepso_lightning.data import SpacecraftDataModule
@@ -225,6 +291,11 @@ def main() -> None:
           f"cold / bare {statistics.median([c / b for c, b in zip(cold, bare)]):.3f}; {load()}")
     for label, values in breakdown.items():
         print(f"  Lightning {label} / bare, median: {statistics.median(values):.3f}")
+    if args.profile:
+        dm = SpacecraftDataModule(root, image_size=args.size, batch_size=args.batch_size, seed=0,
+                                  num_workers=args.num_workers)
+        profile_breakdown(make_model(kwargs), dm, steps=args.steps, device=args.device,
+                          bare_step_s=args.batch_size / statistics.median(bare))
 
 
 if __name__ == "__main__":
