@@ -79,7 +79,7 @@ def main() -> None:
     torch.set_num_threads(1)  # small tensors: threads only add overhead; pyswarms' numpy is single-threaded too
     dims = [int(d) for d in args.dims.split(",")]
     print(f"{args.particles} particles, {args.iterations} iterations, w={args.w}, c1=c2={args.c}, "
-          f"median of {args.seeds} seeds; time per iteration (ask+evaluate+tell)")
+          f"median of {args.seeds} seeds; time per iteration (ask+evaluate+tell); {load()}")
     print(f"{'function':<11}{'dim':>4} {'ours ms':>9} {'pyswarms ms':>12} {'speed ratio':>12} "
           f"{'ours cost':>11} {'pyswarms cost':>14}")
     for name in OBJECTIVES:
@@ -92,7 +92,15 @@ def main() -> None:
             t_theirs = statistics.median(t for t, _ in theirs)
             print(f"{name:<11}{dim:>4} {t_ours * 1e3:9.3f} {t_theirs * 1e3:12.3f} {t_theirs / t_ours:11.2f}x "
                   f"{statistics.median(c for _, c in ours):11.3g} {statistics.median(c for _, c in theirs):14.3g}")
-    print("speed ratio = pyswarms time / ours (above 1: ours is faster)")
+    print("speed ratio = pyswarms time / ours (above 1: ours is faster); our swarm with its default velocity mirror, "
+          f"pyswarms with its default boundary handling; {load()}")
+
+
+def load() -> str:
+    try:
+        return "load average %.2f %.2f %.2f" % os.getloadavg()
+    except OSError:
+        return "load average n/a"
 
 
 if __name__ == "__main__":
