@@ -52,6 +52,15 @@ class PepsoCLI(LightningCLI):
             parser.add_lightning_class_args(PosePredictionWriter, "predictions")
         return parser
 
+    def instantiate_classes(self) -> None:
+        try:
+            super().instantiate_classes()
+        except (ValueError, TypeError) as error:
+            if isinstance(error, InputError) or type(error).__name__ == "DatasetFormatError":
+                raise
+            # A value a constructor refuses (its message names the argument): bad input, one line.
+            raise InputError(" ".join(str(error).split())) from error
+
     def instantiate_trainer(self, **kwargs: Any) -> Trainer:
         trainer = super().instantiate_trainer(**kwargs)
         loggers = trainer.loggers

@@ -200,3 +200,8 @@ def test_weights_download_without_network_is_one_line(monkeypatch, capsys):
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("pepso fit: error: could not download the model weights ([Errno -3]")
     assert "model.weights=/path/to/weights.pth" in err
+
+
+def test_a_value_the_constructor_refuses_is_one_line_and_exit_2(capsys):
+    assert cli.main(["fit", "-c", "soyuz_cpu", "--model.lr=-1", *TINY]) == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == "pepso fit: error: lr must be > 0, got -1.0"

@@ -1,0 +1,65 @@
+"""The wheel, installed into a fresh environment, runs the README's commands from an empty folder
+(no checkout: the configs must come from the package)."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).parents[2]
+TINY_FIT = ["--data.synthetic_n=24", "--data.synthetic_size=[64,48]", "--model.image_size=[64,48]"]
+TINY_SWEEP = ["data.synthetic_n=24", "data.synthetic_size=[64,48]", "model.image_size=[64,48]"]
+
+
+@pytest.mark.slow
+def test_wheel_runs_the_readme_commands_from_an_empty_folder(tmp_path):
+    dist = tmp_path / "dist"
+    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w", str(dist),
+                            str(ROOT)], capture_output=True, text=True, timeout=600)
+    assert build.returncode == 0, build.stderr[-3000:]
+    (wheel,) = dist.glob("pepso_lightning-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    for packaged in ("pepso_lightning/configs/soyuz.yaml", "pepso_lightning/configs/soyuz_cpu.yaml",
+                     "pepso_lightning/conf/config.yaml", "pepso_lightning/conf/experiment/optuna_omega.yaml"):
+        assert packaged in names, packaged
+    venv = tmp_path / "venv"
+    # The machine's torch, Lightning ... serve the new environment; only the wheel is installed into it.
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True, timeout=300)
+    python = venv / "bin" / "python"
+    install = subprocess.run([str(python), "-m", "pip", "install", "--no-deps", "--no-index", str(wheel)],
+                             capture_output=True, text=True, timeout=600)
+    assert install.returncode == 0, install.stderr[-3000:]
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    env = {**os.environ, "PATH": f"{venv / 'bin'}{os.pathsep}{os.environ['PATH']}",
+           "PEPSO_CACHE": str(tmp_path / "cache"), "PYTHONPATH": ""}
+
+    def run(*command: str) -> str:
+        proc = subprocess.run(list(command), cwd=empty, env=env, capture_output=True, text=True, timeout=900)
+        assert proc.returncode == 0, f"{command}\n{proc.stdout[-2000:]}\n{proc.stderr[-3000:]}"
+        return proc.stdout + proc.stderr
+
+    where = run(str(python), "-c", "import pepso_lightning; print(pepso_lightning.__file__)")
+    assert str(venv) in where  # the wheel, not the checkout
+    assert "usage: pepso <command>" in run("pepso", "--help")
+    assert "backbone: resnet18_half" in run("pepso", "config", "soyuz_cpu")
+    # No network here: the paper config's COCO weights would be downloaded, so start from random ones.
+    run("lightning", "fit", "-c", "soyuz", "--trainer.fast_dev_run=true", "--model.weights=null", *TINY_FIT)
+    run("pepso", "fit", "-c", "soyuz_cpu", "--trainer.max_epochs=1", "--trainer.limit_train_batches=2",
+        "--trainer.limit_val_batches=1", "--trainer.enable_progress_bar=false", *TINY_FIT)
+    (ckpt,) = (empty / "lightning_logs").glob("version_0/checkpoints/*.ckpt")
+    out = run("pepso", "predict", "-c", "soyuz_cpu", f"--ckpt_path={ckpt}", "--predictions.overlays=1",
+              "--trainer.enable_progress_bar=false", *TINY_FIT)
+    assert "predictions.csv" in out
+    run("pepso", "sweep", "trainer.fast_dev_run=true", *TINY_SWEEP)
+    run("pepso", "demo", "--n", "40", "--size", "64x48", "--epochs", "1", "--limit-train-batches", "2",
+        "--out", "demo", "--no-progress")
+    assert (empty / "demo" / "gallery.png").is_file()
+    run("pepso", "export", str(empty / "demo" / "pe-pso" / "final.ckpt"), "--out", "model.onnx")
+    assert (empty / "model.onnx").is_file()
+    run("pepso", "study", "--preset", "tiny", "--out", "study", "--print-commands")
