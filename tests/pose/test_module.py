@@ -171,7 +171,7 @@ def test_regression_orientation(batch_factory):
     assert model.coder is None and (quaternion[:, 3] >= 0).all()
 
 
-@pytest.mark.filterwarnings("ignore:Found .* module\(s\) in eval mode")
+@pytest.mark.filterwarnings(r"ignore:Found .* module\(s\) in eval mode")
 def test_freeze_bn_keeps_statistics_and_parameters(batch_factory):
     model = _model(freeze_bn=True)
     model.train()
