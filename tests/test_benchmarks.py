@@ -20,7 +20,7 @@ CASES = {
     "pose_throughput.py": (["--backbone", "resnet18_half", "--size", "64", "48", "--steps", "2", "--warmup", "1",
                             "--repeats", "1", "--num-bins", "4", "--round-trip-count", "50"], "img"),
     "dataloader_throughput.py": (["--n", "20", "--size", "64x48", "--workers", "0", "--train-steps", "2"], ""),
-    "pipeline_efficiency.py": (["--size", "64x48", "--steps", "4", "--rounds", "1"], "pipeline efficiency"),
+    "pipeline_efficiency.py": (["--size", "64x48", "--steps", "4", "--rounds", "1", "--profile"], "per-step breakdown"),
     "gpu_paper_setup.py": (["--device", "cpu", "--steps", "2", "--epochs", "1", "--size", "64x48",
                             "--backbone", "resnet18", "--threads", "1"], "img"),
 }
