@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import importlib
 import sys
+import warnings
 from collections.abc import Sequence
 
 # sub-command -> (module, function, one-line help). Each function takes argv and returns an exit code.
@@ -56,6 +57,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "pepso") -> int:
         print(_usage(prog), file=sys.stderr)
         return 2
     module, function, _ = _COMMANDS[name]
+    # Lightning 2.6 calls a torch 2.14 API that warns on every run; nothing a user can act on.
+    warnings.filterwarnings("ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated",
+                            category=FutureWarning)
     command = importlib.import_module(module)
     try:
         if name in _PASS_NAME:  # LightningCLI sub-commands receive their own name first
