@@ -179,7 +179,8 @@ def draw_pose_overlay(image_bgr: np.ndarray, camera_matrix: np.ndarray, position
     The predicted pose in orange, the true one (if given) in cyan: the outline of ``triangles``
     (a body-frame mesh [T, 3, 3]) and/or the segments ``edges`` [E, 2, 3], and the body axes
     (x red, y green, z blue, ``axis_length`` metres). The image is first resized to ``width``
-    pixels across (intrinsics scaled with it); ``lines`` are written in the top-left corner;
+    pixels across (intrinsics scaled with it); ``lines`` are written in a black strip added below
+    it (bottom-left corner of the result), so that no text covers the spacecraft;
     ``dist_coeffs`` are the camera's OpenCV distortion coefficients (None: a pinhole camera).
     """
     image = np.ascontiguousarray(image_bgr)
@@ -199,14 +200,21 @@ def draw_pose_overlay(image_bgr: np.ndarray, camera_matrix: np.ndarray, position
     if not _draw_pose(image, k, np.asarray(position, np.float64), np.asarray(quaternion, np.float64), _PRED_COLOUR,
                       triangles, edges, axis_length, thickness + 1, dist_coeffs):
         lines.append(f"predicted position z = {float(position[2]):.2f} m: behind the camera, not drawn")
+    return _with_caption(image, lines)
+
+
+def _with_caption(image: np.ndarray, lines: Sequence[str]) -> np.ndarray:
+    """``image`` above a black strip holding ``lines`` (so that no text covers the spacecraft)."""
+    if not lines:
+        return image
     scale = 0.4 * image.shape[1] / 320
-    y = 0
-    for text in lines:
-        (w, h), base = cv2.getTextSize(text, cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
-        cv2.rectangle(image, (0, y), (w + 8, y + h + base + 6), (0, 0, 0), -1)
-        cv2.putText(image, text, (4, y + h + 3), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
-        y += h + base + 6
-    return image
+    (_, h), base = cv2.getTextSize("Ag", cv2.FONT_HERSHEY_SIMPLEX, scale, 1)
+    step = h + base + 4
+    strip = np.zeros((step * len(lines) + 4, image.shape[1], 3), np.uint8)
+    for i, text in enumerate(lines):
+        cv2.putText(strip, text, (4, 2 + i * step + h + 2), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1,
+                    cv2.LINE_AA)
+    return np.vstack([image, strip])
 
 
 def error_lines(p: PosePrediction) -> list[str]:

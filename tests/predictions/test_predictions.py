@@ -107,7 +107,8 @@ def test_overlay_of_a_pose_behind_the_camera_says_so():
     k = cv.camera_matrix(32, 32, 31.5, 23.5)
     image = draw_pose_overlay(np.zeros((48, 64, 3), np.uint8), k, np.array([0, 0, -3.0]), np.array([0, 0, 0, 1.0]),
                               edges=np.zeros((1, 2, 3)), width=320, lines=["x"])
-    assert image.shape == (240, 320, 3)
+    assert image.shape[1] == 320 and image.shape[0] > 240
+    assert image[:240].max() == 0  # nothing drawn for a pose behind the camera; the message is below
 
 
 @pytest.fixture(scope="module")
@@ -158,7 +159,8 @@ def test_pepso_predict_writes_poses_errors_and_overlays(trained, tmp_path, capsy
                                (expected["position"].double() - true_t).norm(dim=1).numpy(), rtol=1e-4)
     overlays = sorted(p.name for p in (out / "overlays").glob("*.png"))
     assert overlays == sorted(Path(n).stem + ".png" for n in names[:2])
-    assert cv2.imread(str(out / "overlays" / overlays[0])).shape == (480, 640, 3)
+    height, width, _ = cv2.imread(str(out / "overlays" / overlays[0])).shape
+    assert width == 640 and height > 480  # the image at 640 wide, the caption strip below it
 
 
 @pytest.mark.parametrize("kwargs, message", [
