@@ -1,7 +1,7 @@
 """pepso-lightning: PE-PSO for PyTorch Lightning pose models.
 
 The PSO maths lives in :mod:`pepso_lightning.pso` (no Lightning import), the Lightning glue in
-:mod:`pepso_lightning.callback`, the spacecraft pose network in :mod:`pepso_lightning.pose` and
+:mod:`pepso_lightning.callback` (its random-slack control in :mod:`pepso_lightning.random_slack`), the spacecraft pose network in :mod:`pepso_lightning.pose` and
 the data in :mod:`pepso_lightning.data`.
 """
 
@@ -11,7 +11,7 @@ from typing import Any
 
 __version__ = "0.1.0.dev0"
 
-__all__ = ["PSOSlackCallback", "__version__"]
+__all__ = ["PSOSlackCallback", "RandomSlackCallback", "__version__"]
 
 
 def __getattr__(name: str) -> Any:
@@ -20,4 +20,8 @@ def __getattr__(name: str) -> Any:
         from pepso_lightning.callback import PSOSlackCallback
 
         return PSOSlackCallback
+    if name == "RandomSlackCallback":
+        from pepso_lightning.random_slack import RandomSlackCallback
+
+        return RandomSlackCallback
     raise AttributeError(f"module 'pepso_lightning' has no attribute {name!r}")

@@ -8,7 +8,7 @@ reads the step's losses back.
 from __future__ import annotations
 
 import os
-from collections.abc import Mapping, MutableMapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -21,10 +21,10 @@ from typing_extensions import override
 
 from pepso_lightning.checkpoint import atomic_torch_save
 from pepso_lightning.pso import Swarm, SwarmConfig
+from pepso_lightning.slack import batch_size, check_slack_contract, require_dict_batch, write_slack
 
 _STATE_VERSION = 2  # 2: the tuning arguments are saved with the swarm (`arguments`)
 NONFINITE_POLICIES = ("continue", "raise")
-_UNDECLARED = object()
 # The arguments whose change on resume takes effect from then on (and is warned about).
 _TUNING = ("omega", "omega_damp", "c1", "c2", "lower", "upper", "velocity_fraction", "velocity_mirror",
            "fitness_keys")
@@ -172,7 +172,7 @@ class PSOSlackCallback(Callback):
     # ------------------------------------------------------------------ set-up
     @override
     def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        self._check_slack_contract(pl_module)
+        check_slack_contract(pl_module, self.slack_key, type(self).__name__)
         num_particles = self._num_particles(trainer)
         if num_particles == 0:
             return
@@ -184,27 +184,6 @@ class PSOSlackCallback(Callback):
         elif dim is not None:
             self._create(trainer, num_particles, dim, pl_module.device)
         # else: created at the first batch, from its size
-
-    def _check_slack_contract(self, pl_module: pl.LightningModule) -> None:
-        """Raises when the model declares that it reads the slack under another key (PE-PSO would be off)."""
-        declared = getattr(pl_module, "slack_key", _UNDECLARED)
-        if declared is _UNDECLARED:
-            hparams = getattr(pl_module, "hparams", {})
-            if not isinstance(hparams, Mapping) or "slack_key" not in hparams:
-                return  # the model declares nothing: nothing to check
-            declared = hparams["slack_key"]
-        name = type(pl_module).__name__
-        if declared is None:
-            rank_zero_warn(
-                f"PSOSlackCallback: {name} declares that it reads no slack (slack_key None, e.g. URSONet with "
-                f"slack_mode='none'); the swarm runs but its slack batch[{self.slack_key!r}] has no effect on training."
-            )
-        elif declared != self.slack_key:
-            raise ValueError(
-                f"PSOSlackCallback writes the slack to batch[{self.slack_key!r}] but {name} reads "
-                f"batch[{declared!r}]; PE-PSO would be silently off. Pass PSOSlackCallback(slack_key={declared!r}) "
-                f"or give the model slack_key={self.slack_key!r}."
-            )
 
     @override
     def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
@@ -264,13 +243,8 @@ class PSOSlackCallback(Callback):
     def on_train_batch_start(
         self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int
     ) -> None:
-        if not isinstance(batch, MutableMapping):
-            raise TypeError(
-                f"PSOSlackCallback writes the slack into the batch, so training batches must be dicts (mutable "
-                f"mappings); got {type(batch).__name__}. Return dicts from your Dataset (or collate_fn), e.g. "
-                f"{{'image': x, 'target': y}}, and read batch[{self.slack_key!r}] in training_step."
-            )
-        size = _batch_size(batch)
+        batch = require_dict_batch(batch, self.slack_key, type(self).__name__)
+        size = batch_size(batch)
         if self.swarm is None:
             if self._num_particles(trainer) == 0:
                 return
@@ -287,11 +261,7 @@ class PSOSlackCallback(Callback):
         # Every rank moves the particles of all ranks for this batch index, so that all ranks draw the
         # same random numbers and keep one generator state; each rank keeps only its own row.
         moved = self.swarm.ask(slice(batch_idx * world, (batch_idx + 1) * world))
-        slack = moved[trainer.global_rank, : size or self.swarm.dim]
-        # float32 whatever the batch's dtype (see the class docstring); on the batch's device.
-        like = _first_tensor(batch)
-        batch[self.slack_key] = slack.to(device=like.device if like is not None else pl_module.device,
-                                         dtype=torch.float32, copy=True)
+        write_slack(batch, moved[trainer.global_rank, : size or self.swarm.dim], self.slack_key, pl_module.device)
         self._current_batch = batch_idx
         self._epoch_in_progress = trainer.current_epoch
 
@@ -503,20 +473,6 @@ class PSOSlackCallback(Callback):
         self._nonfinite_at_epoch_start = torch.tensor(int(state.get("nonfinite_at_epoch_start", 0)), device=device)
         self._history = {k: list(v) for k, v in state.get("history", self._history).items()}
         self._epoch_in_progress = state.get("epoch_in_progress")
-
-
-def _first_tensor(batch: Mapping[str, Any]) -> Tensor | None:
-    for value in batch.values():
-        if isinstance(value, Tensor):
-            return value
-    return None
-
-
-def _batch_size(batch: Mapping[str, Any]) -> int | None:
-    for value in batch.values():
-        if isinstance(value, Tensor) and value.dim() > 0:
-            return int(value.shape[0])
-    return None
 
 
 def _loader_batch_size(loader: Any) -> int | None:

@@ -1,0 +1,111 @@
+"""A control for PE-PSO: the same slack contract, with slack drawn at random instead of by a swarm.
+
+``RandomSlackCallback`` writes a slack vector into every training batch exactly as
+:class:`~pepso_lightning.callback.PSOSlackCallback` does (same key, float32, one value per
+sample), but each value is drawn uniformly in ``[lower, upper]`` at every step from the callback's
+own seeded generator. Beside the conventional method (no slack) and PE-PSO it tells "the slack
+chosen by the swarm" apart from "any slack, acting as noise".
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import lightning.pytorch as pl
+import torch
+from lightning.pytorch.callbacks import Callback
+from lightning.pytorch.utilities import rank_zero_warn
+from typing_extensions import override
+
+from pepso_lightning.slack import batch_size, check_slack_contract, require_dict_batch, write_slack
+
+_STATE_VERSION = 1
+
+
+class RandomSlackCallback(Callback):
+    """Uniform random slack in ``[lower, upper]`` for every training sample, every step.
+
+    Args:
+        lower: lower bound of every slack value (PE-PSO's LB = -20).
+        upper: upper bound, ``> lower`` (UB = 20).
+        slack_key: the batch key the slack is written to (checked against a model that declares one).
+        seed: seed of the callback's own generator; ``None`` takes ``torch.initial_seed()`` (set by
+            ``seed_everything``). The global random stream is never drawn from.
+
+    Under DDP every rank draws the values of all ranks for the step (so the generators stay equal)
+    and keeps its own row. The generator's state is checkpointed: a resumed run draws what the
+    uninterrupted run would have drawn. Nothing happens during validation, test and predict.
+
+    >>> RandomSlackCallback(lower=1.0, upper=1.0)
+    Traceback (most recent call last):
+    ...
+    ValueError: `lower` must be < `upper`, got lower=1.0, upper=1.0
+    """
+
+    def __init__(self, lower: float = -20.0, upper: float = 20.0, slack_key: str = "pso_slack",
+                 seed: int | None = None) -> None:
+        super().__init__()
+        for name, value in (("lower", lower), ("upper", upper)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not float("-inf") < value < float("inf"):
+                raise ValueError(f"`{name}` must be a finite number, got {value!r}")
+        if not lower < upper:
+            raise ValueError(f"`lower` must be < `upper`, got lower={lower}, upper={upper}")
+        if not isinstance(slack_key, str) or not slack_key:
+            raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
+            raise ValueError(f"`seed` must be an int or None, got {seed!r}")
+        self.lower, self.upper = float(lower), float(upper)
+        self.slack_key = slack_key
+        self.seed = seed
+        self.generator: torch.Generator | None = None
+        self._restored: dict[str, Any] | None = None
+
+    @property
+    @override
+    def state_key(self) -> str:
+        return self._generate_state_key(slack_key=self.slack_key)
+
+    @override
+    def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
+        check_slack_contract(pl_module, self.slack_key, type(self).__name__)
+        device = pl_module.device
+        self.generator = torch.Generator(device=device)
+        restored, self._restored = self._restored, None
+        if restored is not None and restored.get("generator_device") == device.type:
+            self.generator.set_state(restored["generator_state"])
+            return
+        seed = self.seed if self.seed is not None else torch.initial_seed() % (2**63)
+        if restored is not None:  # saved on another device type: reseed deterministically
+            seed = int(torch.as_tensor(restored["generator_state"]).to(torch.int64).sum())
+            rank_zero_warn(f"RandomSlackCallback: random state saved on {restored.get('generator_device')}, "
+                           f"loaded on {device.type}; reseeded deterministically (seed {seed})")
+        elif trainer.world_size > 1:
+            seed = trainer.strategy.broadcast(seed, src=0)
+        self.generator.manual_seed(int(seed))
+
+    @override
+    def on_train_batch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any,
+                             batch_idx: int) -> None:
+        batch = require_dict_batch(batch, self.slack_key, type(self).__name__)
+        assert self.generator is not None
+        size = batch_size(batch) or 1
+        u = torch.rand((trainer.world_size, size), generator=self.generator, device=self.generator.device)
+        write_slack(batch, self.lower + (self.upper - self.lower) * u[trainer.global_rank], self.slack_key,
+                    pl_module.device)
+
+    @override
+    def state_dict(self) -> dict[str, Any]:
+        if self.generator is None:
+            return dict(self._restored) if self._restored is not None else {}
+        return {"version": _STATE_VERSION, "generator_state": self.generator.get_state(),
+                "generator_device": self.generator.device.type, "lower": self.lower, "upper": self.upper}
+
+    @override
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        if not state_dict:
+            return
+        if int(state_dict.get("version", 1)) > _STATE_VERSION:
+            raise ValueError(f"RandomSlackCallback state version {state_dict['version']} is newer than this code")
+        if "generator_state" not in state_dict:
+            raise KeyError(f"RandomSlackCallback state has no 'generator_state'; keys: {sorted(state_dict)}")
+        self._restored = dict(state_dict)

@@ -1,0 +1,83 @@
+"""RandomSlackCallback: PE-PSO's batch contract with uniform random slack, seeded and checkpointed."""
+
+from __future__ import annotations
+
+import lightning.pytorch as pl
+import pytest
+import torch
+from lightning.pytorch.callbacks import ModelCheckpoint
+from toys import RecordingModel, TupleData, loader, make_trainer
+
+from pepso_lightning import RandomSlackCallback
+
+
+def slack_of(model):
+    return torch.stack([s for _, _, s in model.seen_slack if s.shape[0] == 4])
+
+
+def fit(root, callback, epochs=3, callbacks=(), ckpt_path=None, **kwargs):
+    pl.seed_everything(0, verbose=False)
+    model = RecordingModel()
+    make_trainer([callback, *callbacks], root, max_epochs=epochs, **kwargs).fit(model, loader(n=40), ckpt_path=ckpt_path)
+    return model
+
+
+def test_uniform_in_bounds_new_every_step_float32(tmp_path):
+    model = fit(tmp_path, RandomSlackCallback(lower=-20, upper=20, seed=0), epochs=10)
+    slack = slack_of(model)  # 10 epochs x 10 batches x 4 samples
+    assert slack.dtype == torch.float32 and slack.shape == (100, 4)
+    assert slack.min() >= -20 and slack.max() <= 20
+    # 400 uniform draws on [-20, 20]: mean within 3 (5 standard errors of 0.58), spread to the walls
+    assert abs(slack.mean().item()) < 3 and slack.min() < -18 and slack.max() > 18
+    assert len({tuple(row.tolist()) for row in slack}) == 100  # never the same vector twice
+    again = fit(tmp_path, RandomSlackCallback(lower=-20, upper=20, seed=0), epochs=10)
+    assert torch.equal(slack, slack_of(again))
+    other = fit(tmp_path, RandomSlackCallback(seed=1), epochs=10)
+    assert not torch.equal(slack, slack_of(other))
+
+
+def test_does_not_touch_the_global_random_stream(tmp_path):
+    class Plain(RecordingModel):
+        def training_step(self, batch, batch_idx):
+            batch.setdefault("pso_slack", torch.zeros(len(batch["x"])))
+            return super().training_step(batch, batch_idx)
+
+    def after(callbacks):
+        pl.seed_everything(0, verbose=False)
+        make_trainer(callbacks, tmp_path, max_epochs=1).fit(Plain(), loader(n=16, shuffle=True))
+        return torch.rand(3)
+
+    assert torch.equal(after([]), after([RandomSlackCallback()]))
+
+
+def test_resume_draws_what_the_uninterrupted_run_drew(tmp_path):
+    full = slack_of(fit(tmp_path / "full", RandomSlackCallback(seed=3), epochs=4))
+    ckpt = ModelCheckpoint(dirpath=tmp_path / "ckpt", save_last=True, save_top_k=0)
+    fit(tmp_path / "part", RandomSlackCallback(seed=3), epochs=2, callbacks=[ckpt], enable_checkpointing=True)
+    raw = torch.load(tmp_path / "ckpt" / "last.ckpt", weights_only=True)
+    assert RandomSlackCallback().state_key in raw["callbacks"]
+    resumed = slack_of(fit(tmp_path / "resumed", RandomSlackCallback(seed=3), epochs=4,
+                           ckpt_path=str(tmp_path / "ckpt" / "last.ckpt")))
+    assert torch.equal(resumed, full[20:])
+
+
+def test_contract_and_arguments(tmp_path):
+    class Other(RecordingModel):
+        slack_key = "other"
+
+    with pytest.raises(ValueError, match=r"RandomSlackCallback writes the slack to batch\['pso_slack'\] but Other"):
+        make_trainer([RandomSlackCallback()], tmp_path, max_epochs=1).fit(Other(), loader(n=8))
+    with pytest.raises(TypeError, match="training batches must be dicts"):
+        make_trainer([RandomSlackCallback()], tmp_path, max_epochs=1).fit(RecordingModel(), loader(dataset=TupleData()))
+    for kwargs, message in (({"lower": 2, "upper": 1}, "`lower` must be < `upper`"),
+                            ({"upper": float("inf")}, "`upper` must be a finite number"),
+                            ({"slack_key": ""}, "`slack_key` must be a non-empty string"),
+                            ({"seed": "x"}, "`seed` must be an int or None")):
+        with pytest.raises(ValueError, match=message):
+            RandomSlackCallback(**kwargs)
+
+
+def test_nothing_during_validation(tmp_path):
+    model = RecordingModel()
+    make_trainer([RandomSlackCallback()], tmp_path, max_epochs=1).fit(model, loader(n=8), loader(n=8))
+    assert model.val_batches and all("pso_slack" not in b for b in model.val_batches)
