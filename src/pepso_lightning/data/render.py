@@ -353,7 +353,9 @@ def render_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
 
     Writes ``<i>_rgb.png``, ``gt.csv``, ``{train,val,test}_images.csv`` and ``_poses_gt.csv``
     (seeded 80/10/10 split), ``camera.json`` and ``dataset.json`` (the options, for cache reuse).
-    ``workers`` = processes (default ``os.cpu_count()``); the output does not depend on it.
+    ``workers`` = processes (default ``os.cpu_count()``); the output does not depend on it. With more
+    than one, the processes start from a fork server, so a script that calls this at import time
+    needs the usual ``if __name__ == "__main__":`` guard.
     ``depth_range`` = (min, max) distance of the body centre along the optical axis in metres (the
     7.4 m spacecraft spans about ``fx * 7.4 / depth`` pixels).
     Refuses an existing non-empty ``out_dir`` unless ``overwrite``.
@@ -376,7 +378,11 @@ def render_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
             results = map(_render_one, range(n))
             pool = None
         else:
-            ctx = multiprocessing.get_context()
+            # Not fork: a child forked after the parent used OpenCV's thread pool hangs in the first
+            # cv2 call that touches the pool (the pool's threads were not forked). The fork server is a
+            # clean process, started once, that has already imported this module.
+            ctx = multiprocessing.get_context("forkserver")
+            ctx.set_forkserver_preload([__name__])
             pool = ctx.Pool(min(workers, n), initializer=_worker_init, initargs=(options, str(tmp)))
             results = pool.imap_unordered(_render_one, range(n), chunksize=max(1, min(32, n // (4 * workers))))
         try:
