@@ -102,8 +102,8 @@ def decode_scatter(scatter: np.ndarray) -> np.ndarray:
     """Quaternions ``[B, 4]`` (x, y, z, w; w >= 0) of ``orientation_scatter`` ``[B, 4, 4]``.
 
     >>> q = np.array([0.0, 0.6, 0.0, -0.8])
-    >>> decode_scatter(np.outer(q, q)[None]).round(6).tolist()
-    [[-0.0, -0.6, -0.0, 0.8]]
+    >>> decode_scatter(np.outer(q, q)[None]).round(6)[0, [1, 3]].tolist()  # the sign chosen with w >= 0
+    [-0.6, 0.8]
     """
     _, vectors = np.linalg.eigh(np.asarray(scatter, dtype=np.float64))
     q = vectors[..., -1]

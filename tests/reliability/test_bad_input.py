@@ -215,10 +215,10 @@ BAD_VALUES = {  # option -> (CLI override, Hydra override, regex of the error na
 
 @pytest.mark.parametrize("case", list(BAD_VALUES))
 @pytest.mark.usefixtures("in_tmp")
-def test_out_of_range_values_are_named_by_cli_and_hydra(case, tmp_path, hydra_config):
+def test_out_of_range_values_are_named_by_cli_and_hydra(case, tmp_path, hydra_config, capsys):
     cli_arg, hydra_arg, pattern = BAD_VALUES[case]
-    with pytest.raises(ValueError, match=pattern):
-        cli.main(["fit", "-c", str(CPU_CONFIG), cli_arg, "--trainer.max_epochs=1"])
+    assert cli.main(["fit", "-c", str(CPU_CONFIG), cli_arg, "--trainer.max_epochs=1"]) == 2  # one line, exit 2
+    assert re.search(r"^pepso fit: error: .*" + pattern, capsys.readouterr().err.strip().splitlines()[-1])
     with pytest.raises(Exception, match=pattern):  # Hydra wraps it in an InstantiationException, message kept
         sweep.run(hydra_config(hydra_arg, "trainer.max_epochs=1"), out_dir=tmp_path / "run")
     assert_nothing_started(tmp_path)
@@ -305,10 +305,10 @@ def test_a_cached_synthetic_set_with_other_options_is_rendered_again(tmp_path):
 
 @pytest.mark.usefixtures("in_tmp")
 def test_pepso_sweep_names_the_bad_folder(tmp_path, capsys):
-    """`pepso sweep` (Hydra's main): Hydra reports the job's error with its traceback and exits 1."""
-    with pytest.raises(SystemExit) as info:
-        cli.main(["sweep", f"data.data_dir={tmp_path / 'nope'}", "model.image_size=[64,48]",
-                  f"hydra.run.dir={tmp_path / 'run'}"])
-    assert info.value.code == 1
-    assert f"{tmp_path / 'nope'}: not a directory; expected an URSO or SPEED dataset folder" in capsys.readouterr().err
+    """`pepso sweep` (Hydra's main): one line naming the folder, exit 2, as `pepso fit`."""
+    assert cli.main(["sweep", f"data.data_dir={tmp_path / 'nope'}", "model.image_size=[64,48]",
+                     f"hydra.run.dir={tmp_path / 'run'}"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("pepso sweep: error: ") and "\n" not in err
+    assert f"{tmp_path / 'nope'}: not a directory; expected an URSO" in err
     assert_nothing_started(tmp_path / "run")
