@@ -297,3 +297,10 @@ def test_project_points_distortion_by_hand():
     uv = cv.project_points(np.array([[0.0, 0.0, 0.0]]), np.array([1.0, -0.5, 10.0]), np.array([0, 0, 0, 1.0]), k,
                            [0.2, 0, 0, 0, 0])
     assert np.allclose(uv, [[150.25, -10.125]], atol=1e-12)
+
+
+def test_speedplus_domain_folder_alone_uses_the_parent_camera(tmp_path):
+    root = write_speedplus_release(tmp_path / "speedplus", np.random.default_rng(8))
+    index = open_dataset(root / "synthetic")
+    assert sorted(index.splits) == ["train", "val"] and np.allclose(index.dist_coeffs, SPEEDPLUS_CAMERA["distCoeffs"])
+    assert index.splits["train"][0].image_path.parent == root / "synthetic" / "images"

@@ -340,7 +340,7 @@ def read_urso(root: str | Path, y_up: bool = True) -> DatasetIndex:
 
 # --- SPEED / SPEED+ ----------------------------------------------------------------------------
 
-def _speed_list(path: Path, name: str, stem: str, root: Path) -> tuple[bool, list[PoseSample], str | None]:
+def _speed_list(path: Path, stem: str) -> tuple[bool, list[PoseSample], str | None]:
     """One SPEED label list: (labelled, samples, the quaternion key used). Entries are
     ``{"filename", "q_vbs2tango" | "q_vbs2tango_true" (scalar first), "r_Vo2To_vbs_true"}``, or
     ``{"filename"}`` alone in an unlabelled list. Images in ``images/<stem>/``, ``images/`` or beside."""
@@ -402,14 +402,13 @@ def _speed_camera(root: Path, speedplus_keys: bool) -> tuple[np.ndarray, tuple[i
     return cv.speed_camera_matrix(), (cv.SPEED_WIDTH, cv.SPEED_HEIGHT), None
 
 
-def _speed_index(root: Path, lists: list[tuple[Path, str, str]], fmt: str, extra_root: Path | None = None,
-                 metadata: dict | None = None) -> DatasetIndex:
+def _speed_index(root: Path, lists: list[tuple[Path, str, str]], fmt: str) -> DatasetIndex:
     """Read ``lists`` [(json path, split name, images stem)] into one index."""
     splits: dict[str, list[PoseSample]] = {}
     unlabelled: dict[str, list[PoseSample]] = {}
     plus_keys = False
     for path, split, stem in lists:
-        labelled, samples, q_key = _speed_list(path, split, stem, root)
+        labelled, samples, q_key = _speed_list(path, stem)
         plus_keys |= q_key == "q_vbs2tango_true"
         if labelled:
             if split in splits:
@@ -420,9 +419,9 @@ def _speed_index(root: Path, lists: list[tuple[Path, str, str]], fmt: str, extra
             unlabelled[path.relative_to(root).as_posix()] = samples
     if not splits and not unlabelled:
         raise DatasetFormatError(f"{root}: no SPEED label list found")
-    k, size, dist = _speed_camera(extra_root or root, plus_keys or fmt == "speedplus")
+    k, size, dist = _speed_camera(root, plus_keys or fmt == "speedplus")
     samples = [s for split in SPLITS for s in splits.get(split, [])]
-    return DatasetIndex(root, fmt, k, size, samples, splits, metadata or _read_metadata(root), dist, unlabelled)
+    return DatasetIndex(root, fmt, k, size, samples, splits, _read_metadata(root), dist, unlabelled)
 
 
 def read_speed(root: str | Path) -> DatasetIndex:
@@ -466,8 +465,7 @@ def read_speedplus(root: str | Path, domain: str = "synthetic") -> DatasetIndex:
         raise DatasetFormatError(f"{root / 'synthetic' / 'train.json'}: file not found; SPEED+ trains on synthetic/train.json")
     if domain != "synthetic" and not any(p.parent.name == domain for p, _, _ in lists):
         raise DatasetFormatError(f"{root / domain / 'test.json'}: file not found; expected the {domain} domain's test.json")
-    index = _speed_index(root, lists, "speedplus")
-    return index
+    return _speed_index(root, lists, "speedplus")
 
 
 def speed_label_entries(filenames: Sequence[str], positions: Sequence | None = None,
