@@ -25,13 +25,24 @@ from lightning.fabric.utilities.types import _PATH
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from typing_extensions import override
 
-__all__ = ["AtomicCheckpointIO", "atomic_torch_save"]
+__all__ = ["AtomicCheckpointIO", "atomic_torch_save", "default_file_mode"]
 
 TEMP_SUFFIX = ".tmp"
 
 
 def _temp_prefix(path: Path) -> str:
     return f".{path.name}."
+
+
+def default_file_mode(fd: int) -> None:
+    """Gives the file of ``fd`` the mode a plain ``open(path, "w")`` would (0o666 less the umask):
+    ``tempfile.mkstemp`` makes it 0o600, which a rename would keep (results unreadable by others)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    try:
+        os.fchmod(fd, 0o666 & ~umask)
+    except (AttributeError, OSError):  # pragma: no cover - Windows has no fchmod
+        pass
 
 
 def atomic_torch_save(obj: Any, path: str | os.PathLike[str], fsync: bool = True) -> Path:
@@ -52,6 +63,7 @@ def atomic_torch_save(obj: Any, path: str | os.PathLike[str], fsync: bool = True
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=_temp_prefix(path), suffix=TEMP_SUFFIX)
+    default_file_mode(fd)
     try:
         with os.fdopen(fd, "wb") as f:
             torch.save(obj, f)

@@ -19,7 +19,7 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.loggers import CSVLogger
 from lightning.pytorch.plugins.io import CheckpointIO
 
-from pepso_lightning.checkpoint import AtomicCheckpointIO
+from pepso_lightning.checkpoint import AtomicCheckpointIO, default_file_mode
 
 # Trainer arguments that the run sets itself.
 RESERVED_TRAINER_ARGS = ("callbacks", "logger", "default_root_dir")
@@ -144,6 +144,7 @@ def write_text_atomic(path: Path, text: str) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    default_file_mode(fd)
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)

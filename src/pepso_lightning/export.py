@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from pepso_lightning.checkpoint import default_file_mode
 from pepso_lightning.errors import InputError
 
 __all__ = ["DEFAULT_OPSET", "compare_with_torch", "decode_scatter", "export_onnx", "load_pose_model", "main"]
@@ -134,6 +135,7 @@ def export_onnx(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str],
         raise InputError(f"--out {target}: is a folder; expected the path of the .onnx file to write")
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+    default_file_mode(fd)
     os.close(fd)
     try:
         with torch.no_grad():

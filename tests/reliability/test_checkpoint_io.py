@@ -122,3 +122,22 @@ def test_the_run_layer_writes_checkpoints_atomically(tmp_path):
     fit_and_test(RecordingModel, dm, out_dir=tmp_path / "own", callbacks=[probe, PSOSlackCallback(seed=0)], test=False,
                  trainer_kwargs=dict(max_epochs=1, accelerator="cpu", enable_progress_bar=False, plugins=[own]))
     assert probe.io is own
+
+
+def test_atomic_writes_get_the_mode_of_a_plain_write(tmp_path):
+    """mkstemp makes 0o600 files; the atomic writers give results the usual 0o666 & ~umask."""
+    import os
+
+    from pepso_lightning.checkpoint import atomic_torch_save
+    from pepso_lightning.experiment import write_text_atomic
+
+    umask = os.umask(0o022)
+    try:
+        plain = tmp_path / "plain.txt"
+        plain.write_text("x")
+        write_text_atomic(tmp_path / "a.txt", "x")
+        atomic_torch_save({"w": 1}, tmp_path / "a.ckpt", fsync=False)
+        for path in (tmp_path / "a.txt", tmp_path / "a.ckpt"):
+            assert (path.stat().st_mode & 0o777) == (plain.stat().st_mode & 0o777) == 0o644, path
+    finally:
+        os.umask(umask)
