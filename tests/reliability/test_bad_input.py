@@ -78,7 +78,16 @@ def _rename(name: str) -> Callable[[Path], Path]:
 
 
 def _mismatched_dataset_json(root: Path) -> Path:
-    meta = {"generator": "pepso_lightning.data.render", "renderer_version": 1, "n": 99, "size": [16, 12]}
+    from pepso_lightning.data.render import RENDERER_VERSION
+
+    meta = {"generator": "pepso_lightning.data.render", "renderer_version": RENDERER_VERSION, "n": 99,
+            "size": [16, 12]}
+    (root / "dataset.json").write_text(json.dumps(meta))
+    return root
+
+
+def _old_renderer_dataset_json(root: Path) -> Path:
+    meta = {"generator": "pepso_lightning.data.render", "renderer_version": 1, "n": 6, "size": [16, 12]}
     (root / "dataset.json").write_text(json.dumps(meta))
     return root
 
@@ -101,6 +110,8 @@ BAD_DATASETS: dict[str, tuple[Callable[[Path], Path], str]] = {
                          r"1_rgb\.png \(.*gt\.csv line 3\): not a readable image"),
     "renderer temp folder": (_rename("soyuz.tmp-k3x9q1ab"), r"soyuz\.tmp-k3x9q1ab: a renderer's temporary folder"),
     "dataset.json disagrees": (_mismatched_dataset_json, r"dataset\.json: says n=99 rendered images but .*gt\.csv has 6"),
+    "renderer version 1": (_old_renderer_dataset_json, r"dataset\.json: renderer_version=1; renders before version 2 "
+                                                       r"wrote gt\.csv in the old \(inverse\) rotation convention"),
     "missing folder": (lambda root: root.parent / "no_such_folder", r"no_such_folder: not a directory"),
 }
 
