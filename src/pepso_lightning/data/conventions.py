@@ -33,15 +33,17 @@ through ``K`` (``fy > 0``) to the pixel where UrsoNet's formula projects ``F p``
 inverse, so the writer uses it too (:func:`internal_to_urso`). ``y_up=False`` is for a folder whose
 camera is y-down (positive fy): then only the JPL transpose applies, ``q_ours = q*``.
 
-SPEED / SPEED+ (``q_vbs2tango`` scalar FIRST, ``r_Vo2To_vbs_true``): ESA's reference code projects
+SPEED / SPEED+ (``q_vbs2tango`` or SPEED+'s ``q_vbs2tango_true``, scalar FIRST, ``r_Vo2To_vbs_true``):
+ESA's SPEED utilities and tpark94/speedplusbaseline (``src/utils/utils.py``) project
 with ``p_cam = quat2dcm(q).T @ p_body + r`` where ``quat2dcm`` builds the direction cosine matrix of
 the frame rotation VBS (camera) -> Tango (target), i.e. the passive matrix that maps camera
 coordinates to target coordinates, ``quat2dcm(q) = R(q).T`` for the Hamilton active ``R``. So the
 camera-to-target direction of the name and our body-to-camera direction are the same rotation
 seen passively and actively: ``p_cam = R(q) @ p_body + r`` and the internal quaternion is just the
 SPEED one reordered to scalar last (then the sign fixed). SPEED's camera frame is already
-x right, y down, z forward. ``tests/data/test_formats.py`` checks this against an independent
-implementation of ESA's projection on a made-up point set.
+x right, y down, z forward. SPEED+ then applies OpenCV's lens distortion with the camera's
+``distCoeffs`` (:func:`project_points` with ``dist_coeffs``). ``tests/data/test_speed_reference.py``
+checks both against re-typed ``quat2dcm`` / ``project_keypoints``.
 """
 
 from __future__ import annotations
