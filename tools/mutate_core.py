@@ -60,7 +60,7 @@ MUTATIONS = [
  ("callback resets mid-epoch nonfinite count", CB, "if self._epoch_in_progress != trainer.current_epoch:  # a mid-epoch resume keeps its restored count", "if True:"),
  ("callback slack in the batch dtype", CB, "dtype=torch.float32, copy=True)", "dtype=like.dtype if like is not None else torch.float32, copy=True)"),
  ("callback ignores a mismatched key", CB, "        elif declared != self.slack_key:", "        elif False:"),
- ("callback history without logger", CB, "if self.history_file is None or not trainer.loggers or trainer.fast_dev_run:", "if self.history_file is None:"),
+ ("callback history without logger", CB, "if self.history_file is None or not trainer.loggers or getattr(trainer, \"fast_dev_run\", False):", "if self.history_file is None:"),
 ]
 TESTS = ["tests/pso", "tests/callback", "src/pepso_lightning/pso", "src/pepso_lightning/callback.py"]
 

@@ -180,7 +180,8 @@ class PSOSlackCallback(Callback):
         if self._restored is not None:
             self._load_restored(self._restored, pl_module.device)
             self._restored = None
-            self._ensure_size(trainer, dim)
+            assert self.swarm is not None
+            self._ensure_size(trainer, dim or self.swarm.dim)  # a loader without a batch size keeps the swarm's
         elif dim is not None:
             self._create(trainer, num_particles, dim, pl_module.device)
         # else: created at the first batch, from its size
@@ -368,7 +369,7 @@ class PSOSlackCallback(Callback):
         history["global_best_fitness"].append(self.swarm.global_best_fitness.detach().cpu().clone())
         history["omega"].append(torch.tensor(self.swarm.omega, dtype=torch.float64))
         history["epoch"].append(torch.tensor(epoch))
-        if self.history_file is None or not trainer.loggers or trainer.fast_dev_run:
+        if self.history_file is None or not trainer.loggers or getattr(trainer, "fast_dev_run", False):
             return  # the history goes where the run's logs go, and nowhere in a run without logs
         log_dir = trainer.log_dir  # a collective in DDP: every rank asks, rank 0 writes
         if trainer.is_global_zero and log_dir is not None:
