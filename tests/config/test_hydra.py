@@ -54,6 +54,17 @@ def test_table1_cases(case):
         assert sweep.pso_enabled(cfg)
         assert cfg.pso.omega == {"c2": 0.5, "c3": 0.3, "c4": 0.2, "c5": 0.1}[case]
         assert cfg.pso.omega_damp == 0.5
+        # The paper's Eq. 5: the mean of the total, position and orientation losses.
+        assert list(cfg.pso.fitness_keys) == ["loss", "loss_position", "loss_orientation"]
+
+
+def test_table1_experiment_scores_every_pso_case_by_eq5():
+    cfg = compose("config", overrides=["experiment=table1"], return_hydra_config=True)
+    cases = cfg.hydra.sweeper.params.case.split(",")
+    assert cases == ["c1", "c2", "c3", "c4", "c5"]
+    for case in cases[1:]:
+        run = compose("config", overrides=["experiment=table1", f"case={case}"])
+        assert list(run.pso.fitness_keys) == ["loss", "loss_position", "loss_orientation"], case
 
 
 def test_unknown_key_is_named():
