@@ -245,3 +245,18 @@ def test_weights_download_without_network_is_one_line(tmp_path, monkeypatch, cap
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("pepso sweep: error: could not download the model weights (no network)") and "\n" not in err
+
+
+def test_rendering_inside_a_joblib_worker_does_not_hang(tmp_path):
+    """`hydra/launcher=joblib` runs jobs in loky workers, whose start method ('loky') multiprocessing
+    does not know: a render pool there lost every child at start and restarted them forever."""
+    script = (
+        "from joblib import Parallel, delayed\n"
+        "def job(i):\n"
+        "    from pepso_lightning.data import render_dataset\n"
+        f"    return render_dataset(r'{tmp_path}' + f'/set{{i}}', 16, size=(32, 24), workers=2, progress=False).name\n"
+        "if __name__ == '__main__':\n"
+        "    print(Parallel(n_jobs=2, backend='loky')(delayed(job)(i) for i in range(2)))\n")
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "['set0', 'set1']" in proc.stdout

@@ -373,7 +373,11 @@ def render_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
     try:
         poses: list = [None] * n
         bar = _progress(n, f"pepso synth {variant}", progress)
-        if workers == 1 or n < 8:
+        # In a process whose start method multiprocessing does not know (a joblib/loky worker, as in
+        # `pepso sweep hydra/launcher=joblib`) pool children die at start ("cannot find context for
+        # 'loky'") and the pool starts new ones forever: render in this process instead.
+        foreign = multiprocessing.get_start_method(allow_none=True) not in (None, *multiprocessing.get_all_start_methods())
+        if workers == 1 or n < 8 or foreign:
             _worker_init(options, str(tmp))
             results = map(_render_one, range(n))
             pool = None
