@@ -57,6 +57,12 @@ class PSOSlackCallback(Callback):
         fitness_keys: keys of the ``training_step`` output whose mean is the fitness. ``("loss",)``
             scores by the optimised loss; ``("loss", "loss_position", "loss_orientation")`` is the
             paper's Eq. 5. Lightning's division of ``"loss"`` by ``accumulate_grad_batches`` is undone.
+        particle_key: the batch key of a batch's identity. A batch that carries ``batch[particle_key]`` (a
+            Python int, or a CPU integer tensor whose values are all equal, e.g. one per sample) uses the
+            particle of that number; others use the particle of their batch index. This is how a
+            DataModule binds particles to fixed batches (the same samples in the same slots every
+            epoch). Identities are global particle numbers in ``[0, N)``, disjoint across ranks; a
+            Python int costs nothing, a tensor is read on the host (free on a CPU, a sync on a GPU).
         slack_key: the batch key the slack is written to. A model that declares the key it reads (an
             attribute ``slack_key``: the key, or ``None`` for a model that reads no slack; else
             ``hparams["slack_key"]``) is checked against it when training starts.
@@ -100,6 +106,7 @@ class PSOSlackCallback(Callback):
         velocity_mirror: bool = True,
         fitness_keys: Sequence[str] = ("loss",),
         slack_key: str = "pso_slack",
+        particle_key: str | None = "pso_particle",
         seed: int | None = None,
         dimension: int | None = None,
         history_file: str | None = "pso_history.pt",
@@ -117,6 +124,8 @@ class PSOSlackCallback(Callback):
             raise ValueError(f"`fitness_keys` must be a non-empty sequence of non-empty strings, got {fitness_keys!r}")
         if not isinstance(slack_key, str) or not slack_key:
             raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
+        if particle_key is not None and (not isinstance(particle_key, str) or not particle_key):
+            raise ValueError(f"`particle_key` must be a non-empty string or None, got {particle_key!r}")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
             raise ValueError(f"`seed` must be an int or None, got {seed!r}")
         if dimension is not None and (isinstance(dimension, bool) or not isinstance(dimension, int) or dimension < 1):
@@ -126,6 +135,7 @@ class PSOSlackCallback(Callback):
             raise ValueError(f"`history_file` must be a plain file name or None, got {history_file!r}")
         self.fitness_keys = tuple(fitness_keys)
         self.slack_key = slack_key
+        self.particle_key = particle_key
         self.seed = seed
         self.dimension = dimension
         self.history_file = history_file
@@ -138,6 +148,8 @@ class PSOSlackCallback(Callback):
         self._restored: dict[str, Any] | None = None
         self._resolved_seed: int | None = None
         self._current_batch: int | None = None
+        self._current_particle: int | None = None
+        self._scored_here: Tensor | None = None  # [N] bool: particles this rank scored in the epoch (DDP merge)
         self._epoch_in_progress: int | None = None  # trainer epoch whose particles moved, not yet finished
         self._epoch_fitness: Tensor | None = None  # fitness of every particle in the current epoch
         self._nonfinite_at_epoch_start: Tensor | None = None
@@ -256,14 +268,22 @@ class PSOSlackCallback(Callback):
                            f"{self.swarm.dim} slack values; extending every particle.")
             self.swarm.resize(dim=size)
         world = trainer.world_size
-        if (batch_idx + 1) * world > self.swarm.num_particles:
-            raise IndexError(f"PSOSlackCallback: batch index {batch_idx} has no particle; the swarm has "
-                             f"{self.swarm.num_particles // world} per rank. Did the dataloader grow mid-epoch?")
-        # Every rank moves the particles of all ranks for this batch index, so that all ranks draw the
-        # same random numbers and keep one generator state; each rank keeps only its own row.
-        moved = self.swarm.ask(slice(batch_idx * world, (batch_idx + 1) * world))
-        write_slack(batch, moved[trainer.global_rank, : size or self.swarm.dim], self.slack_key, pl_module.device)
+        identity = self._batch_identity(batch, batch_idx)
+        if identity is not None:
+            # Every rank makes one ask of the same shape per step, so the generators stay equal.
+            particle = identity
+            slack = self.swarm.ask(slice(identity, identity + 1))[0]
+        else:
+            if (batch_idx + 1) * world > self.swarm.num_particles:
+                raise IndexError(f"PSOSlackCallback: batch index {batch_idx} has no particle; the swarm has "
+                                 f"{self.swarm.num_particles // world} per rank. Did the dataloader grow mid-epoch?")
+            # Every rank moves the particles of all ranks for this batch index, so that all ranks draw the
+            # same random numbers and keep one generator state; each rank keeps only its own row.
+            particle = batch_idx * world + trainer.global_rank
+            slack = self.swarm.ask(slice(batch_idx * world, (batch_idx + 1) * world))[trainer.global_rank]
+        write_slack(batch, slack[: size or self.swarm.dim], self.slack_key, pl_module.device)
         self._current_batch = batch_idx
+        self._current_particle = particle
         self._epoch_in_progress = trainer.current_epoch
 
     @override
@@ -276,7 +296,8 @@ class PSOSlackCallback(Callback):
         fitness = self._fitness(outputs, trainer, pl_module)
         if fitness is None:
             return
-        particle = batch_idx * trainer.world_size + trainer.global_rank
+        particle = self._current_particle
+        assert particle is not None
         if self.on_nonfinite == "raise" and not bool(torch.isfinite(fitness)):
             values = {k: outputs[k] for k in self.fitness_keys} if isinstance(outputs, Mapping) else outputs
             raise FloatingPointError(
@@ -288,6 +309,37 @@ class PSOSlackCallback(Callback):
         self.swarm.tell(fitness, particle)
         assert self._epoch_fitness is not None
         self._epoch_fitness[particle] = fitness
+        if trainer.world_size > 1:
+            self._scored(trainer)[particle] = True
+
+    def _batch_identity(self, batch: Mapping[str, Any], batch_idx: int) -> int | None:
+        """The particle named by ``batch[particle_key]``, or None when the batch carries no identity."""
+        if self.particle_key is None or self.particle_key not in batch:
+            return None
+        assert self.swarm is not None
+        value = batch[self.particle_key]
+        where = f"PSOSlackCallback: batch {batch_idx}: batch[{self.particle_key!r}]"
+        if isinstance(value, Tensor):
+            if value.device.type != "cpu" or value.is_floating_point() or value.numel() == 0:
+                raise TypeError(f"{where} must be a Python int or a CPU integer tensor, got a {value.dtype} tensor on "
+                                f"{value.device} of shape {tuple(value.shape)}; give the batch an int identity")
+            values = value.reshape(-1).tolist()
+            if any(v != values[0] for v in values):
+                raise ValueError(f"{where} names several particles {sorted(set(values))}; every sample of a batch "
+                                 "must carry the batch's one identity")
+            value = values[0]
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise TypeError(f"{where} must be a Python int (the batch's particle), got {type(value).__name__}")
+        if not 0 <= value < self.swarm.num_particles:
+            raise IndexError(f"{where} = {value} is not a particle of a swarm of {self.swarm.num_particles} "
+                             f"(identities are global batch numbers in [0, {self.swarm.num_particles}))")
+        return value
+
+    def _scored(self, trainer: pl.Trainer) -> Tensor:
+        assert self.swarm is not None
+        if self._scored_here is None or self._scored_here.numel() != self.swarm.num_particles:
+            self._scored_here = torch.zeros(self.swarm.num_particles, dtype=torch.bool, device=self.swarm.device)
+        return self._scored_here
 
     def _fitness(self, outputs: Any, trainer: pl.Trainer, pl_module: pl.LightningModule) -> Tensor | None:
         if outputs is None:
@@ -336,6 +388,7 @@ class PSOSlackCallback(Callback):
         epoch = self._epoch_in_progress
         if trainer.world_size > 1:
             self._synchronise(trainer)
+            self._scored(trainer).zero_()
         assert self._epoch_fitness is not None and self._nonfinite_at_epoch_start is not None
         metrics: dict[str, Tensor] = {
             "pso/omega": torch.tensor(swarm.omega),
@@ -398,7 +451,10 @@ class PSOSlackCallback(Callback):
         swarm = self.swarm
         assert swarm is not None and self._epoch_fitness is not None and self._nonfinite_at_epoch_start is not None
         strategy, world = trainer.strategy, trainer.world_size
-        owner = torch.arange(swarm.num_particles, device=swarm.device) % world
+        # Each particle from the rank that scored it this epoch (batch k of rank r is particle k*world + r,
+        # or the batch's identity); one nobody scored was moved identically everywhere, so rank 0's copy.
+        scored = strategy.all_gather(self._scored(trainer).to(torch.uint8))  # [world, N]
+        owner = torch.argmax(scored, dim=0)
         index = torch.arange(swarm.num_particles, device=swarm.device)
 
         def merge(t: Tensor) -> Tensor:

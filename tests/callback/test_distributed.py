@@ -14,8 +14,10 @@ SCRIPT = Path(__file__).with_name("ddp_run.py")
 pytestmark = [pytest.mark.slow, pytest.mark.distributed]
 
 
-def run(out: Path, devices: int, max_epochs: int, ckpt: Path | None = None) -> None:
+def run(out: Path, devices: int, max_epochs: int, ckpt: Path | None = None, identity: bool = False) -> None:
     env = {**os.environ, "PYTHONWARNINGS": "ignore", "OMP_NUM_THREADS": "1"}  # 2 processes on 2 cores
+    if identity:
+        env["PEPSO_IDENTITY"] = "1"
     cmd = [sys.executable, str(SCRIPT), str(out), str(devices), str(max_epochs)] + ([str(ckpt)] if ckpt else [])
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
@@ -64,3 +66,21 @@ def test_ddp_checkpoint_resumes_on_one_or_two_processes(tmp_path, devices):
     assert after["iteration"] == 3 and after["global_best_fitness"] <= before["global_best_fitness"]
     if devices == 2:
         assert_same_swarm(load(tmp_path / "resumed" / "rank0_epoch2.pt"), load(tmp_path / "resumed" / "rank1_epoch2.pt"))
+
+
+def test_batch_identities_stay_global_under_ddp(tmp_path):
+    run(tmp_path, devices=2, max_epochs=3, identity=True)
+    for epoch in range(3):
+        assert_same_swarm(load(tmp_path / f"rank0_epoch{epoch}.pt"), load(tmp_path / f"rank1_epoch{epoch}.pt"))
+    final = load(tmp_path / "rank0_epoch2.pt")
+    # 8 fixed batches, 4 per rank (rank 0 serves batches 0-3, rank 1 batches 4-7, unlike the batch-index
+    # rule's k * 2 + r): 8 global particles, all scored, each taken from the rank that served it.
+    assert final["position"].shape == (8, 4)
+    assert final["evaluated"].all() and torch.isfinite(final["best_fitness"]).all()
+    assert final["global_best_fitness"] == final["best_fitness"].min()
+    # Epoch 0 feeds each particle at its start: the slack sum seen for batch j is particle j's start.
+    start = load(tmp_path / "rank0_epoch0.pt")["position"]
+    for rank in (0, 1):
+        seen = load(tmp_path / f"rank{rank}_slack.pt")  # (epoch, batch_idx, slack sum)
+        sums = sorted(round(float(s), 4) for e, _, s in seen.tolist() if e == 0)
+        assert sums == sorted(round(float(start[j].sum()), 4) for j in range(4 * rank, 4 * rank + 4))
