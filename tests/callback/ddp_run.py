@@ -17,8 +17,8 @@ import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
 sys.path.insert(0, str(Path(__file__).parent))
-from torch.utils.data import DataLoader, Sampler  # noqa: E402
-from toys import DictData, RecordingModel, loader  # noqa: E402
+from torch.utils.data import DataLoader  # noqa: E402
+from toys import DictData, RecordingModel, ShuffledFixedBatches, loader  # noqa: E402
 
 from pepso_lightning import PSOSlackCallback  # noqa: E402
 
@@ -31,22 +31,11 @@ class DumpSwarm(Callback):
         torch.save(self.pso.swarm.state_dict(), self.out / f"rank{trainer.global_rank}_epoch{trainer.current_epoch}.pt")
 
 
-class RankBatches(Sampler):
+def rank_batches(rank: int, world: int) -> ShuffledFixedBatches:
     """Fixed batches of 4 of 32 samples; rank r serves the r-th contiguous block of batches (rank 0: 0-3 of 8,
     rank 1: 4-7), not the batch-index pattern j % world; the order is reshuffled every pass."""
-
-    def __init__(self, rank: int, world: int) -> None:
-        per_rank = 8 // world
-        self.batches = [list(range(4 * j, 4 * j + 4)) for j in range(rank * per_rank, (rank + 1) * per_rank)]
-        self.passes = 0
-
-    def __len__(self) -> int:
-        return len(self.batches)
-
-    def __iter__(self):
-        order = torch.randperm(len(self.batches), generator=torch.Generator().manual_seed(self.passes)).tolist()
-        self.passes += 1
-        return iter([self.batches[i] for i in order])
+    per_rank = 8 // world
+    return ShuffledFixedBatches([list(range(4 * j, 4 * j + 4)) for j in range(rank * per_rank, (rank + 1) * per_rank)])
 
 
 class Identified(DictData):
@@ -56,7 +45,7 @@ class Identified(DictData):
 
 class IdentityData(pl.LightningDataModule):
     def train_dataloader(self) -> DataLoader:  # called once the processes are launched: ranks are known
-        return DataLoader(Identified(32), batch_sampler=RankBatches(self.trainer.global_rank, self.trainer.world_size))
+        return DataLoader(Identified(32), batch_sampler=rank_batches(self.trainer.global_rank, self.trainer.world_size))
 
 
 def main() -> None:

@@ -35,15 +35,21 @@ def assert_same_swarm(a: dict, b: dict) -> None:
             assert value == b[key], key
 
 
-def test_two_ranks_hold_the_same_global_swarm_every_epoch(tmp_path):
-    run(tmp_path, devices=2, max_epochs=3)
-    for epoch in range(3):
-        assert_same_swarm(load(tmp_path / f"rank0_epoch{epoch}.pt"), load(tmp_path / f"rank1_epoch{epoch}.pt"))
-    final = load(tmp_path / "rank0_epoch2.pt")
-    # 32 samples / 2 ranks / batch 4 = 4 batches per rank -> 8 global particles, all scored.
+def assert_one_global_swarm_of_8_scored_particles(out: Path, epochs: int = 3) -> dict:
+    """Both ranks hold the same swarm after every epoch; the last one has 8 scored particles."""
+    for epoch in range(epochs):
+        assert_same_swarm(load(out / f"rank0_epoch{epoch}.pt"), load(out / f"rank1_epoch{epoch}.pt"))
+    final = load(out / f"rank0_epoch{epochs - 1}.pt")
     assert final["position"].shape == (8, 4)
     assert final["evaluated"].all() and torch.isfinite(final["best_fitness"]).all()
     assert final["global_best_fitness"] == final["best_fitness"].min()
+    return final
+
+
+def test_two_ranks_hold_the_same_global_swarm_every_epoch(tmp_path):
+    run(tmp_path, devices=2, max_epochs=3)
+    # 32 samples / 2 ranks / batch 4 = 4 batches per rank -> 8 global particles, all scored.
+    final = assert_one_global_swarm_of_8_scored_particles(tmp_path)
     # Each rank fed its own particles: rank r at batch k got particle k*2+r (epoch 0: initial positions).
     slack0, slack1 = load(tmp_path / "rank0_slack.pt"), load(tmp_path / "rank1_slack.pt")
     assert not torch.equal(slack0[:, 2], slack1[:, 2])
@@ -70,14 +76,9 @@ def test_ddp_checkpoint_resumes_on_one_or_two_processes(tmp_path, devices):
 
 def test_batch_identities_stay_global_under_ddp(tmp_path):
     run(tmp_path, devices=2, max_epochs=3, identity=True)
-    for epoch in range(3):
-        assert_same_swarm(load(tmp_path / f"rank0_epoch{epoch}.pt"), load(tmp_path / f"rank1_epoch{epoch}.pt"))
-    final = load(tmp_path / "rank0_epoch2.pt")
     # 8 fixed batches, 4 per rank (rank 0 serves batches 0-3, rank 1 batches 4-7, unlike the batch-index
     # rule's k * 2 + r): 8 global particles, all scored, each taken from the rank that served it.
-    assert final["position"].shape == (8, 4)
-    assert final["evaluated"].all() and torch.isfinite(final["best_fitness"]).all()
-    assert final["global_best_fitness"] == final["best_fitness"].min()
+    assert_one_global_swarm_of_8_scored_particles(tmp_path)
     # Epoch 0 feeds each particle at its start: the slack sum seen for batch j is particle j's start.
     start = load(tmp_path / "rank0_epoch0.pt")["position"]
     for rank in (0, 1):

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-from toys import DictData, RecordingModel, make_trainer
-from torch.utils.data import DataLoader, Sampler
+from toys import DictData, RecordingModel, ShuffledFixedBatches, make_trainer
+from torch.utils.data import DataLoader
 
 from pepso_lightning import PSOSlackCallback
 from pepso_lightning.pso import Swarm
@@ -13,20 +13,9 @@ from pepso_lightning.pso import Swarm
 BATCH = 4
 
 
-class FixedBatches(Sampler):
+def fixed_batches(n: int) -> ShuffledFixedBatches:
     """Batch j is always samples [4j, 4j+4); the order of the batches is reshuffled every pass."""
-
-    def __init__(self, n: int) -> None:
-        self.batches = [list(range(j * BATCH, (j + 1) * BATCH)) for j in range(n // BATCH)]
-        self.passes = 0
-
-    def __len__(self) -> int:
-        return len(self.batches)
-
-    def __iter__(self):
-        order = torch.randperm(len(self.batches), generator=torch.Generator().manual_seed(self.passes)).tolist()
-        self.passes += 1
-        return iter([self.batches[j] for j in order])
+    return ShuffledFixedBatches([list(range(j * BATCH, (j + 1) * BATCH)) for j in range(n // BATCH)])
 
 
 class WithIdentity(DictData):
@@ -51,7 +40,7 @@ def fit(tmp_path, collate=None, **pso):
     torch.manual_seed(0)
     model = Recording()
     callback = PSOSlackCallback(seed=5, **pso)
-    data = DataLoader(WithIdentity(24), batch_sampler=FixedBatches(24), collate_fn=collate)
+    data = DataLoader(WithIdentity(24), batch_sampler=fixed_batches(24), collate_fn=collate)
     make_trainer([callback], tmp_path, max_epochs=3).fit(model, data)
     return model, callback
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import lightning.pytorch as pl
 import torch
 from torch import nn
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 
 class DictData(Dataset):
@@ -65,3 +65,19 @@ def make_trainer(callbacks, tmp_path=None, **kwargs) -> pl.Trainer:
 
 def loader(batch_size: int = 4, n: int = 30, dataset=None, **kwargs) -> DataLoader:
     return DataLoader(dataset if dataset is not None else DictData(n), batch_size=batch_size, **kwargs)
+
+
+class ShuffledFixedBatches(Sampler):
+    """A batch sampler over fixed batches (lists of indices), served in a new seeded order every pass."""
+
+    def __init__(self, batches: list[list[int]]) -> None:
+        self.batches = batches
+        self.passes = 0
+
+    def __len__(self) -> int:
+        return len(self.batches)
+
+    def __iter__(self):
+        order = torch.randperm(len(self.batches), generator=torch.Generator().manual_seed(self.passes)).tolist()
+        self.passes += 1
+        return iter([self.batches[j] for j in order])
