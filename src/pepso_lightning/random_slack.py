@@ -17,6 +17,7 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.utilities import rank_zero_warn
 from typing_extensions import override
 
+from pepso_lightning.pso.config import check_bounds
 from pepso_lightning.slack import batch_size, check_slack_contract, require_dict_batch, write_slack
 
 _STATE_VERSION = 1
@@ -45,11 +46,7 @@ class RandomSlackCallback(Callback):
     def __init__(self, lower: float = -20.0, upper: float = 20.0, slack_key: str = "pso_slack",
                  seed: int | None = None) -> None:
         super().__init__()
-        for name, value in (("lower", lower), ("upper", upper)):
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not float("-inf") < value < float("inf"):
-                raise ValueError(f"`{name}` must be a finite number, got {value!r}")
-        if not lower < upper:
-            raise ValueError(f"`lower` must be < `upper`, got lower={lower}, upper={upper}")
+        check_bounds(lower, upper)  # the swarm's own check: the same bounds mean the same thing
         if not isinstance(slack_key, str) or not slack_key:
             raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):

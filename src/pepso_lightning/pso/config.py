@@ -10,6 +10,20 @@ from typing import Any
 _NUMBERS = ("omega", "omega_damp", "c1", "c2", "lower", "upper", "velocity_fraction")
 
 
+def check_finite(name: str, value: object) -> None:
+    """Raises ``ValueError`` naming ``name`` unless ``value`` is a finite int or float (not a bool)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise ValueError(f"`{name}` must be a finite number, got {value!r}")
+
+
+def check_bounds(lower: float, upper: float) -> None:
+    """Raises ``ValueError`` unless ``lower`` and ``upper`` are finite with ``lower < upper``."""
+    check_finite("lower", lower)
+    check_finite("upper", upper)
+    if not lower < upper:
+        raise ValueError(f"`lower` must be < `upper`, got lower={lower}, upper={upper}")
+
+
 @dataclass(frozen=True)
 class SwarmConfig:
     """The swarm's hyper-parameters (the paper's Eqs. 7-8).
@@ -48,9 +62,7 @@ class SwarmConfig:
 
     def __post_init__(self) -> None:
         for name in _NUMBERS:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"`{name}` must be a finite number, got {value!r}")
+            check_finite(name, getattr(self, name))
         if self.omega < 0:
             raise ValueError(f"`omega` must be >= 0, got {self.omega}")
         if not 0 < self.omega_damp <= 1:
@@ -59,8 +71,7 @@ class SwarmConfig:
             raise ValueError(f"`c1` must be >= 0, got {self.c1}")
         if self.c2 < 0:
             raise ValueError(f"`c2` must be >= 0, got {self.c2}")
-        if not self.lower < self.upper:
-            raise ValueError(f"`lower` must be < `upper`, got lower={self.lower}, upper={self.upper}")
+        check_bounds(self.lower, self.upper)
         if not 0 < self.velocity_fraction <= 1:
             raise ValueError(f"`velocity_fraction` must be in (0, 1], got {self.velocity_fraction}")
         if not isinstance(self.velocity_mirror, bool):
