@@ -113,17 +113,22 @@ def test_table1_multirun_each_case_in_its_own_folder(tmp_path):
     assert omegas == [-1, 0.1, 0.2, 0.3, 0.5]
 
 
-@pytest.mark.slow
-def test_omega_sweep_with_the_joblib_launcher(tmp_path):
+def omega_sweep(tmp_path, *launcher_args: str) -> None:
+    """``pso.omega=0.5,0.3`` at toy size through ``python -m pepso_lightning.sweep -m`` into tmp_path/multi."""
     env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
-    cmd = [sys.executable, "-m", "pepso_lightning.sweep", "-m", "pso.omega=0.5,0.3", "pso.omega_damp=0.5",
-           "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path / 'multi'}", *TINY,
+    cmd = [sys.executable, "-m", "pepso_lightning.sweep", "-m", "pso.omega=0.5,0.3", *launcher_args,
+           f"hydra.sweep.dir={tmp_path / 'multi'}", *TINY,
            "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "trainer.limit_test_batches=1",
            "trainer.enable_progress_bar=false"]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
     omegas = sorted(OmegaConf.load(p).pso.omega for p in (tmp_path / "multi").glob("*/config.yaml"))
     assert omegas == [0.3, 0.5]
+
+
+@pytest.mark.slow
+def test_omega_sweep_with_the_joblib_launcher(tmp_path):
+    omega_sweep(tmp_path, "pso.omega_damp=0.5", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
     assert all(json.loads(p.read_text())["monitor"] == "test/esa_score" for p in (tmp_path / "multi").glob("*/monitor.json"))
 
 
@@ -215,15 +220,7 @@ def test_optuna_sweeper_two_trials_minimise_the_monitor(tmp_path):
 @pytest.mark.slow
 def test_submitit_local_launcher_runs_the_sweep(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="the cluster extra is not installed")
-    env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
-    cmd = [sys.executable, "-m", "pepso_lightning.sweep", "-m", "pso.omega=0.5,0.3", "hydra/launcher=submitit_local",
-           "hydra.launcher.timeout_min=20", f"hydra.sweep.dir={tmp_path / 'multi'}", *TINY,
-           "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "trainer.limit_test_batches=1",
-           "trainer.enable_progress_bar=false"]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-4000:]
-    omegas = sorted(OmegaConf.load(p).pso.omega for p in (tmp_path / "multi").glob("*/config.yaml"))
-    assert omegas == [0.3, 0.5]
+    omega_sweep(tmp_path, "hydra/launcher=submitit_local", "hydra.launcher.timeout_min=20")
     assert len(list((tmp_path / "multi").glob("*/monitor.json"))) == 2
     assert list((tmp_path / "multi" / ".submitit").glob("*/*_result.pkl"))  # ran as submitit jobs
 
