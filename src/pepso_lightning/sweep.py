@@ -85,6 +85,15 @@ def register_schemas() -> None:
         store.store(group="schema", name=group, node=signature_config(path, instantiable, exclude))
 
 
+def method_name(slack_callback: Any) -> str:
+    """The run's method, as result.json names it: "conventional", "pe-pso" or "random-slack"."""
+    if slack_callback is None:
+        return "conventional"
+    from pepso_lightning.random_slack import RandomSlackCallback
+
+    return "random-slack" if isinstance(slack_callback, RandomSlackCallback) else "pe-pso"
+
+
 def pso_enabled(cfg: DictConfig) -> bool:
     node = cfg.get("pso")
     return node is not None and "_target_" in node
@@ -111,7 +120,7 @@ def fit_config(cfg: DictConfig, out_dir: str | Path, extra_callbacks: Sequence[C
         callbacks.append(SaveWeights(save_weights))
     return fit_and_test(lambda: instantiate(cfg.model), datamodule, out_dir=out, seed=seed,
                         callbacks=callbacks, trainer_kwargs=trainer_kwargs,
-                        name="pe-pso" if pso else "conventional", test=bool(cfg.run_test))
+                        name=method_name(pso[0] if pso else None), test=bool(cfg.run_test))
 
 
 def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:

@@ -79,7 +79,7 @@ def test_every_config_runs_fast_dev_run(tmp_path, model, pso):
     sweep.run(cfg, out_dir=tmp_path / "run")
     assert (tmp_path / "run" / "config.yaml").is_file()
     assert json.loads((tmp_path / "run" / "result.json").read_text())["name"] == (
-        "pe-pso" if pso == "on" else "conventional")
+        {"on": "pe-pso", "off": "conventional", "random": "random-slack"}[pso])
 
 
 @pytest.mark.slow

@@ -127,6 +127,33 @@ def test_loss_weight_mode_is_the_hand_computed_weighted_mean(batch_factory):
     assert torch.equal(model(batch["image"], slack)[0], position)
 
 
+def test_pixel_offset_mode_shifts_each_image_by_its_slack_on_the_0_255_scale(batch_factory):
+    model = _model(slack_mode="pixel_offset").eval()
+    assert model.net.position_head[0].in_features == model.net.feature_size  # no slack input
+    assert model.slack_key == "pso_slack"
+    batch = batch_factory()
+    batch["image"][0, :, 0, 0] = torch.tensor([0.5, 0.98, 0.02])  # pixels worked by hand below
+    slack = torch.tensor([51.0, -20.0, 0.0, 20.0])
+    seen = []
+    handle = model.net.register_forward_pre_hook(lambda _, args: seen.append(args[0].clone()))
+    with torch.no_grad():
+        model(batch["image"], slack)
+        model(batch["image"])
+    handle.remove()
+    shifted, plain = seen
+    # 0.5 + 51/255 = 0.7; 0.98 + 0.2 clips at 1; 0.02 + 0.2 = 0.22 (slack 51 = 0.2 on the [0, 1] scale)
+    assert torch.allclose(shifted[0, :, 0, 0], torch.tensor([0.7, 1.0, 0.22]))
+    assert torch.allclose(shifted[1], (batch["image"][1] - 20 / 255).clamp(0, 1))
+    assert torch.equal(shifted[2], batch["image"][2])
+    assert torch.allclose(shifted[3], (batch["image"][3] + 20 / 255).clamp(0, 1))
+    assert torch.equal(plain, batch["image"])  # no slack: the images as they are
+    # Training uses the batch's slack; evaluation (eval_slack="neutral") the images unchanged.
+    batch["pso_slack"] = slack
+    assert torch.equal(model.batch_slack(batch, "train"), slack) and model.batch_slack(batch, "test") is None
+    losses = model.compute_losses(batch, slack)[0]
+    assert losses["loss"].item() != model.compute_losses(batch, None)[0]["loss"].item()  # the shift reaches the loss
+
+
 def test_none_mode_ignores_the_slack_exactly(batch_factory):
     model = _model(slack_mode="none").eval()
     batch = batch_factory()

@@ -11,6 +11,7 @@ from torch.utils.data import DataLoader
 
 from .augment import URSONetAugment
 from .dataset import CACHE_MODES, SeededEpochSampler, SpacecraftPoseDataset
+from .fixed_batches import TRAIN_BATCH_MODES, FixedBatchSampler, IdentityCollate, compose_batches
 from .formats import SPLITS, DatasetFormatError, DatasetIndex, PoseSample, open_dataset
 from .loader import ResumableDataLoader
 
@@ -43,6 +44,14 @@ class SpacecraftDataModule(pl.LightningDataModule):
         urso_y_up: URSO files come from a camera with negative fy, as UrsoNet's (see :mod:`.conventions`).
         speedplus_domain: for the SPEED+ root, the test domain: "synthetic" (no test list),
             "lightbox" or "sunlamp".
+        train_batches: "reshuffled" (default): a new seeded permutation of the training samples each
+            epoch; "fixed": the training batches are composed once (seeded by ``seed``) and every
+            epoch serves the same batches, the same samples in the same slots, in a new seeded order,
+            each batch carrying its identity as a Python int under ``batch[particle_key]`` (how
+            ``PSOSlackCallback`` binds particle k to batch k; :mod:`.fixed_batches`). A shorter last
+            batch is served last; under DDP only full batches, a multiple of the number of ranks,
+            are composed, and a ``limit_train_batches`` of the trainer composes that many.
+        particle_key: the batch key of the identity in "fixed" mode (the callback's ``particle_key``).
         synthetic_n, synthetic_variant, synthetic_size, synthetic_max_angle_deg, synthetic_seed,
         synthetic_depth_range: the synthetic set used when ``data_dir`` is None: number of images,
             "easy" or "hard", rendered (width, height) (None = ``image_size``, else 320x240),
@@ -60,7 +69,8 @@ class SpacecraftDataModule(pl.LightningDataModule):
                  synthetic_size: tuple[int, int] | None = None, synthetic_max_angle_deg: float | None = 30.0,
                  synthetic_seed: int = 0, synthetic_root: str | Path | None = None,
                  synthetic_depth_range: tuple[float, float] = (10.0, 40.0),
-                 speedplus_domain: str = "synthetic") -> None:
+                 speedplus_domain: str = "synthetic", train_batches: str = "reshuffled",
+                 particle_key: str = "pso_particle") -> None:
         super().__init__()
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size={batch_size!r}: expected a positive integer")
@@ -76,6 +86,10 @@ class SpacecraftDataModule(pl.LightningDataModule):
             raise ValueError(f"num_folds={num_folds!r}: expected None or an integer >= 2")
         if num_folds is not None and not (isinstance(fold, int) and 0 <= fold < num_folds):
             raise ValueError(f"fold={fold!r}: expected an integer in [0, {num_folds - 1}] for num_folds={num_folds}")
+        if train_batches not in TRAIN_BATCH_MODES:
+            raise ValueError(f"train_batches={train_batches!r}: expected one of {TRAIN_BATCH_MODES}")
+        if not isinstance(particle_key, str) or not particle_key:
+            raise ValueError(f"particle_key={particle_key!r}: expected a non-empty batch key")
         if cache not in CACHE_MODES:
             raise ValueError(f"cache={cache!r}: expected one of {CACHE_MODES}")
         if cache == "disk" and cache_dir is None:
@@ -128,6 +142,7 @@ class SpacecraftDataModule(pl.LightningDataModule):
         self.persistent_workers = (num_workers > 0) if persistent_workers is None else bool(persistent_workers)
         self.urso_y_up = urso_y_up
         self.speedplus_domain = speedplus_domain
+        self.train_batches, self.particle_key = train_batches, particle_key
         self.index: DatasetIndex | None = None
         self.splits: dict[str, list[PoseSample]] = {}
         self._datasets: dict[str, SpacecraftPoseDataset] = {}
@@ -228,8 +243,28 @@ class SpacecraftDataModule(pl.LightningDataModule):
         n = len(self.dataset("train"))
         return n // self.batch_size if self.drop_last else -(-n // self.batch_size)
 
+    def _fixed_batch_loader(self, ds: SpacecraftPoseDataset) -> DataLoader:
+        trainer = self.trainer  # set by Lightning; None when used alone
+        world, rank = (trainer.world_size, trainer.global_rank) if trainer is not None else (1, 0)
+        limit = getattr(trainer, "limit_train_batches", None) if trainer is not None else None
+        full = self.drop_last or world > 1
+        count = len(ds) // self.batch_size if full else -(-len(ds) // self.batch_size)
+        if isinstance(limit, int):
+            count = min(count, limit * world)
+        elif isinstance(limit, float) and limit < 1.0:
+            count = max(1, int(count * limit))
+        count -= count % world
+        batches = compose_batches(len(ds), self.batch_size, self.seed, num_batches=count, full_only=full)
+        ds.identity_key = self.particle_key
+        sampler = FixedBatchSampler(batches, seed=self.seed, num_replicas=world, rank=rank)
+        return ResumableDataLoader(ds, batch_size=self.batch_size, sampler=sampler, num_workers=self.num_workers,
+                                   pin_memory=self.pin_memory, collate_fn=IdentityCollate(self.particle_key),
+                                   persistent_workers=self.persistent_workers and self.num_workers > 0)
+
     def _loader(self, split: str, train: bool) -> DataLoader:
         ds = self.dataset(split)
+        if train and self.train_batches == "fixed":
+            return self._fixed_batch_loader(ds)
         # The training loader is resumable mid-epoch: Lightning saves and restores its position.
         return (ResumableDataLoader if train else DataLoader)(
             ds, batch_size=self.batch_size,

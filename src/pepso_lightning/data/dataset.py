@@ -143,9 +143,14 @@ class SpacecraftPoseDataset(Dataset):
             return image
         return decode_image(self.samples[index], self.source_size, self.image_size)
 
-    def __getitem__(self, key: int | tuple[int, int]) -> dict:
+    #: Where a key's third element (a fixed batch's identity, :mod:`.fixed_batches`) goes in the sample.
+    identity_key = "pso_particle"
+
+    def __getitem__(self, key: int | tuple[int, int] | tuple[int, int, int]) -> dict:
+        identity = None
         if isinstance(key, (tuple, list)):
             index, aug_seed = int(key[0]), int(key[1])
+            identity = int(key[2]) if len(key) > 2 else None
         else:
             index, aug_seed = int(key), None
         if not -len(self) <= index < len(self):
@@ -164,6 +169,8 @@ class SpacecraftPoseDataset(Dataset):
             out["quaternion"] = torch.as_tensor(quaternion, dtype=torch.float32)
         out["camera_matrix"] = torch.as_tensor(self.camera_matrix, dtype=torch.float32)
         out["sample_id"] = sample.sample_id
+        if identity is not None:
+            out[self.identity_key] = identity
         return out
 
 

@@ -14,6 +14,10 @@ Slack modes (``slack_mode``):
 - ``"loss_weight"``: the per-sample losses are weighted by ``B * softmax(slack /
   slack_temperature)`` (positive, batch mean exactly 1, larger slack -> larger weight). No
   slack -> all weights 1.
+- ``"pixel_offset"``: each image's intensities are shifted by its slack on the 0-255 scale,
+  ``clamp(image + slack / 255, 0, 1)``, before the network (and its normalisation) sees it:
+  a per-image brightness offset, the reading under which the paper's bounds +-20 are the range
+  of URSONet's own brightness augmentation (docs/POSE.md). No slack -> images unchanged.
 - ``"none"``: any slack in the batch is ignored; the conventional method.
 
 At validation, test and predict time ``eval_slack="neutral"`` (default) uses no slack (zeros
@@ -48,7 +52,7 @@ from pepso_lightning.pose.weights import load_backbone_weights
 
 __all__ = ["URSONet"]
 
-_SLACK_MODES = ("input", "loss_weight", "none")
+_SLACK_MODES = ("input", "loss_weight", "pixel_offset", "none")
 _EVAL_SLACK = ("neutral", "batch")
 _ORIENTATIONS = ("soft_classification", "regression")
 _SCHEDULERS = ("none", "cosine", "step")
@@ -94,6 +98,17 @@ class EpochMeans(Metric):
 
     def compute(self) -> Tensor:
         return self.total / self.count
+
+
+def offset_intensities(image: Tensor, slack: Tensor) -> Tensor:
+    """``clamp(image + slack / 255, 0, 1)`` per image: ``image`` [B, C, H, W] in [0, 1], ``slack`` [B]
+    on the 0-255 scale (a brightness offset clipped to the pixel range, as adding to uint8 pixels does).
+
+    >>> offset_intensities(torch.full((2, 1, 1, 1), 0.5), torch.tensor([51.0, -255.0])).flatten()
+    tensor([0.7000, 0.0000])
+    """
+    shift = slack.to(image.dtype).reshape(-1, *([1] * (image.dim() - 1))) / 255.0
+    return (image + shift).clamp(0.0, 1.0)
 
 
 class URSONet(pl.LightningModule):
@@ -157,7 +172,7 @@ class URSONet(pl.LightningModule):
         bin_decoding: Literal["volume_weighted", "plain"] = "volume_weighted",
         position_weight: float = 1.0,
         orientation_weight: float = 1.0,
-        slack_mode: Literal["input", "loss_weight", "none"] = "input",
+        slack_mode: Literal["input", "loss_weight", "pixel_offset", "none"] = "input",
         slack_key: str = "pso_slack",
         slack_scale: float = 0.05,
         slack_temperature: float = 10.0,
@@ -247,6 +262,8 @@ class URSONet(pl.LightningModule):
 
     def forward(self, image: Tensor, slack: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Raw outputs: position ``[B, 3]`` and orientation logits ``[B, N**3]`` or quaternion ``[B, 4]``."""
+        if self.hparams.slack_mode == "pixel_offset" and slack is not None:
+            image = offset_intensities(image, slack)
         return self.net(image, slack if self.hparams.slack_mode == "input" else None)
 
     def decode_orientation(self, orientation_output: Tensor) -> Tensor:

@@ -21,6 +21,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from pepso_lightning.errors import InputError
+from pepso_lightning.study.mechanism import ARM_KEYS, ARMS, MECHANISM_PRESETS, MechanismPreset, get_mechanism_preset
 from pepso_lightning.study.presets import CASE_LABELS, PRESETS, StudyPreset, get_preset
 
 __all__ = ["main", "run_study"]
@@ -80,9 +81,38 @@ def configured_preset(name: str, *, seeds: Sequence[int] | None = None, jobs: in
         raise InputError(str(error)) from None
 
 
+def configured_mechanism_preset(name: str, *, seeds: Sequence[int] | None = None, jobs: int | None = None,
+                                arms: Sequence[str] | None = None, overrides: Sequence[str] = ()) -> MechanismPreset:
+    """The mechanism preset ``name`` with the command line's seeds, jobs, arms and overrides (keys that
+    the arms or the study set are refused)."""
+    for override in overrides:
+        key = override_key(override)
+        owner = next((k for k in ARM_KEYS if key == k or key.startswith(k + ".")), None)
+        if owner is not None:
+            raise InputError(f"override {override!r}: the mechanism study's arms set {owner} themselves; "
+                             "choose arms with --arms, or run `pepso sweep`")
+    base, last = split_overrides(overrides)
+    preset = get_mechanism_preset(name)
+    changes: dict[str, object] = {}
+    if seeds is not None:
+        changes["seeds"] = tuple(int(s) for s in seeds)
+    if jobs is not None:
+        changes["jobs"] = int(jobs)
+    if arms is not None:
+        changes["arms"] = tuple(arms)
+    if base or last:
+        changes["base_overrides"] = (*preset.base_overrides, *base)
+        changes["user_overrides"] = (*preset.user_overrides, *last)
+    try:
+        return preset.replace(**changes) if changes else preset
+    except ValueError as error:
+        raise InputError(str(error)) from None
+
+
 def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None = None, jobs: int | None = None,
               cases: Sequence[str] | None = None, overrides: Sequence[str] = (), cache_dir: str | Path | None = None, report_only: bool = False,
-              command: str = "", publish: str | Path | None = None, log=print) -> Path:
+              command: str = "", publish: str | Path | None = None, log=print, arms: Sequence[str] | None = None
+              ) -> Path:
     """Runs (or resumes) the study of ``preset_name`` into ``out``; returns the report's path.
 
     ``overrides`` are Hydra overrides added to every run after the preset's (e.g.
@@ -96,6 +126,19 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
     from pepso_lightning.study.report import machine_description, publish_report, write_report
     from pepso_lightning.study.runner import compose_run_config, plan_runs, run_all
 
+    if preset_name in MECHANISM_PRESETS:
+        if cases is not None:
+            raise InputError(f"--cases: the {preset_name!r} preset has arms, not Table 1 cases (use --arms)")
+        mechanism = configured_mechanism_preset(preset_name, seeds=seeds, jobs=jobs, arms=arms, overrides=overrides)
+        from pepso_lightning.study.mechanism import run_mechanism_study
+
+        report = run_mechanism_study(mechanism, out, cache_dir=cache_dir, report_only=report_only, command=command,
+                                     log=log)
+        if publish is not None:
+            log(f"published: {publish_report(Path(out), publish)}")
+        return report
+    if arms is not None:
+        raise InputError(f"--arms: only the mechanism presets {sorted(MECHANISM_PRESETS)} have arms")
     preset = configured_preset(preset_name, seeds=seeds, jobs=jobs, cases=cases, overrides=overrides)
     study = Path(out)
     study.mkdir(parents=True, exist_ok=True)
@@ -133,11 +176,14 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="pepso study", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--preset", choices=sorted(PRESETS), default="cpu", help="which size (default: cpu)")
+    parser.add_argument("--preset", choices=sorted(PRESETS) + sorted(MECHANISM_PRESETS), default="cpu",
+                        help="which study and size (default: cpu; 'mechanism': the PE-PSO mechanism study)")
     parser.add_argument("--out", type=Path, required=True, help="study folder (runs/, figures/, report.md)")
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds of the case grid (default: preset's)")
     parser.add_argument("--cases", nargs="+", choices=sorted(CASE_LABELS), default=None,
                         help="Table 1 cases (must include c1; default: preset's)")
+    parser.add_argument("--arms", nargs="+", choices=sorted(ARMS), default=None,
+                        help="arms of a mechanism preset (must include conventional; default: preset's)")
     parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: preset's)")
     parser.add_argument("--cache-dir", type=Path, default=None,
                         help="where the synthetic sets are kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)")
@@ -153,6 +199,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
     if args.seeds is not None and len(set(args.seeds)) != len(args.seeds):
         parser.error(f"--seeds must be distinct, got {args.seeds}")
+    if args.arms is not None and "conventional" not in args.arms:
+        parser.error(f"--arms must include conventional (the control), got {args.arms}")
     if args.cases is not None and "c1" not in args.cases:
         parser.error(f"--cases must include c1 (the conventional method, the control), got {args.cases}")
     if args.out.exists() and not args.out.is_dir():
@@ -168,15 +216,22 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.print_commands:
             from pepso_lightning.study.runner import compose_run_config, plan_runs, sweep_commands
 
-            preset = configured_preset(args.preset, seeds=args.seeds, cases=args.cases, overrides=args.overrides)
-            runs = plan_runs(preset, args.out, cache_dir=args.cache_dir)
+            if args.preset in MECHANISM_PRESETS:
+                from pepso_lightning.study.mechanism import plan_mechanism_runs
+
+                mechanism = configured_mechanism_preset(args.preset, seeds=args.seeds, arms=args.arms,
+                                                        overrides=args.overrides)
+                runs = plan_mechanism_runs(mechanism, args.out, cache_dir=args.cache_dir)
+            else:
+                preset = configured_preset(args.preset, seeds=args.seeds, cases=args.cases, overrides=args.overrides)
+                runs = plan_runs(preset, args.out, cache_dir=args.cache_dir)
             compose_run_config(runs[-1].overrides)  # an override Hydra refuses is named now, not by each job
             for line in sweep_commands(runs, args.out, report_command=command.strip() + " --report-only"):
                 print(line)
             return 0
         run_study(args.preset, args.out, seeds=args.seeds, jobs=args.jobs, cases=args.cases,
                   overrides=args.overrides, cache_dir=args.cache_dir, report_only=args.report_only,
-                  command=command.strip(), publish=args.publish)
+                  command=command.strip(), publish=args.publish, arms=args.arms)
     except Exception as error:
         bad = input_error(error)  # a config, override or data folder the user got wrong: one line, exit 2
         if bad is None:

@@ -17,7 +17,8 @@ import random
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
-__all__ = ["t_quantile", "t_cdf", "sign_flip_test", "PairedSummary", "paired_summary"]
+__all__ = ["t_quantile", "t_cdf", "sign_flip_test", "PairedSummary", "paired_summary", "minimum_detectable_effect",
+           "pairs_needed"]
 
 
 def _t_pdf(x: float, df: float) -> float:
@@ -138,3 +139,34 @@ def paired_summary(control: Sequence[float], treatment: Sequence[float], confide
     return PairedSummary(n=n, mean_difference=mean, ci_low=mean - half, ci_high=mean + half,
                          p_value=sign_flip_test(diffs), mean_control=sum(map(float, control)) / n,
                          mean_treatment=sum(map(float, treatment)) / n)
+
+
+def minimum_detectable_effect(sd_difference: float, n: int, *, alpha: float = 0.05, power: float = 0.8) -> float:
+    """The smallest true mean difference a paired t test of ``n`` pairs detects with probability
+    ``power`` (two-sided level ``alpha``), given the SD of the paired differences:
+    ``(t(1 - alpha/2, n-1) + t(power, n-1)) * sd / sqrt(n)`` (the usual approximation of the
+    noncentral t; e.g. Cohen 1988, ch. 2, or any power-analysis text).
+
+    >>> round(minimum_detectable_effect(1.0, 10), 3)   # (2.262 + 0.883) / sqrt(10)
+    0.995
+    """
+    if n < 2:
+        return math.nan
+    if not (0 < alpha < 1 and 0 < power < 1):
+        raise ValueError(f"alpha and power must be in (0, 1), got alpha={alpha!r}, power={power!r}")
+    return (t_quantile(1 - alpha / 2, n - 1) + t_quantile(power, n - 1)) * float(sd_difference) / math.sqrt(n)
+
+
+def pairs_needed(sd_difference: float, effect: float, *, alpha: float = 0.05, power: float = 0.8,
+                 max_n: int = 10_000) -> int:
+    """The fewest pairs whose :func:`minimum_detectable_effect` is at most ``effect``.
+
+    >>> pairs_needed(1.0, 0.995)
+    10
+    """
+    if not effect > 0:
+        raise ValueError(f"effect must be > 0, got {effect!r}")
+    for n in range(2, max_n + 1):
+        if minimum_detectable_effect(sd_difference, n, alpha=alpha, power=power) <= effect:
+            return n
+    raise ValueError(f"more than {max_n} pairs needed for effect {effect!r} at SD {sd_difference!r}")

@@ -1,0 +1,362 @@
+"""``pepso study --preset mechanism``: does the swarm's choice of slack help, and does binding
+particles to batches matter?
+
+The Table 1 study compares PE-PSO with the conventional method as the paper wires it. This study
+isolates the mechanism with arms that differ in one thing each, all on the demo's model and data,
+paired by seed (the same initial weights, the same fixed batches in the same order):
+
+- ``conventional``: no slack; the control of every "does it change anything" comparison.
+- ``pso_pixel``: PE-PSO (w = 0.3, w_damp = 0.5, Eq. 5 fitness), slack read as a brightness
+  offset per image (``slack_mode="pixel_offset"``), particle k bound to fixed batch k.
+- ``random_pixel``: the same slack reading with values drawn uniformly in [-20, 20] at every step
+  (``RandomSlackCallback``): "the swarm's choice" against "any slack, acting as noise".
+- ``pso_pixel_unbound``: as ``pso_pixel`` (the same batches in the same order), but the particle
+  is the batch's position in the epoch, as with a reshuffling loader: only the binding differs.
+- ``pso_pixel_reshuffled``: as ``pso_pixel`` on a loader that reshuffles the samples every epoch
+  (the paper's wiring; the Table 1 study's) and its control ``conventional_reshuffled``.
+- ``pso_input`` and ``pso_loss_weight``: the two other readings of Eq. 6 (slack as a head input,
+  slack as a per-sample loss weight), bound to fixed batches.
+
+Runs go seed by seed (every arm of seed 0, then of seed 1, ...), so a study stopped early still
+holds complete pairs; it resumes like the Table 1 study.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import statistics
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from pepso_lightning.study.runner import RunSpec, _budget, _quote
+from pepso_lightning.study.stats import minimum_detectable_effect, paired_summary
+
+__all__ = ["Arm", "ARMS", "COMPARISONS", "MechanismPreset", "MECHANISM_PRESETS", "get_mechanism_preset",
+           "plan_mechanism_runs", "summarise_mechanism", "write_mechanism_report", "MECHANISM_KEYS"]
+
+_EQ5 = "pso.fitness_keys=[loss,loss_position,loss_orientation]"
+_W = ("pso.omega=0.3", "pso.omega_damp=0.5")
+_FIXED = "data.train_batches=fixed"
+
+
+@dataclass(frozen=True)
+class Arm:
+    """One arm of the study: a name (its run folder), a label and the Hydra overrides that make it."""
+
+    name: str
+    label: str
+    overrides: tuple[str, ...]
+
+
+ARMS: dict[str, Arm] = {a.name: a for a in (
+    Arm("conventional", "conventional, fixed batches", ("pso=off", _FIXED)),
+    Arm("pso_pixel", "PE-PSO, pixel offset, bound", ("model.slack_mode=pixel_offset", _FIXED, _EQ5, *_W)),
+    Arm("random_pixel", "random slack, pixel offset", ("pso=random", "model.slack_mode=pixel_offset", _FIXED)),
+    Arm("pso_pixel_unbound", "PE-PSO, pixel offset, unbound",
+        ("model.slack_mode=pixel_offset", _FIXED, _EQ5, *_W, "pso.particle_key=null")),
+    Arm("pso_input", "PE-PSO, head input, bound", ("model.slack_mode=input", _FIXED, _EQ5, *_W)),
+    Arm("pso_loss_weight", "PE-PSO, loss weight, bound", ("model.slack_mode=loss_weight", _FIXED, _EQ5, *_W)),
+    Arm("conventional_reshuffled", "conventional, reshuffled", ("pso=off", "data.train_batches=reshuffled")),
+    Arm("pso_pixel_reshuffled", "PE-PSO, pixel offset, reshuffled",
+        ("model.slack_mode=pixel_offset", "data.train_batches=reshuffled", _EQ5, *_W)),
+)}
+
+#: The preset's arms: 6 x 8 seeds fit about 100 minutes on 2 cores. The binding question is asked by
+#: ``pso_pixel_unbound`` (the same batches in the same order, only the particle map differs) rather
+#: than by the reshuffled pair, which also changes the batches; ``--arms`` adds those two.
+DEFAULT_ARMS = ("conventional", "pso_pixel", "random_pixel", "pso_pixel_unbound", "pso_input", "pso_loss_weight")
+
+#: (treatment, control, the question it answers). Differences are treatment - control.
+COMPARISONS: tuple[tuple[str, str, str], ...] = (
+    ("pso_pixel", "conventional", "does PE-PSO (pixel offset) change the result?"),
+    ("pso_pixel", "random_pixel", "does the swarm's choice beat random slack?"),
+    ("random_pixel", "conventional", "does random slack (brightness noise) change the result?"),
+    ("pso_pixel", "pso_pixel_unbound", "does binding particles to batches matter?"),
+    ("pso_pixel_reshuffled", "conventional_reshuffled", "does PE-PSO change the result on reshuffled batches?"),
+    ("pso_input", "conventional", "does PE-PSO (head input) change the result?"),
+    ("pso_loss_weight", "conventional", "does PE-PSO (loss weight) change the result?"),
+)
+
+MECHANISM_KEYS = [("test/position_error_m", "position error (m)"),
+                  ("test/orientation_error_deg", "orientation error (deg)"), ("test/esa_score", "ESA score")]
+
+
+@dataclass(frozen=True)
+class MechanismPreset:
+    """The arms, seeds and budget of a mechanism study; overrides apply to every run."""
+
+    name: str
+    arms: tuple[str, ...] = DEFAULT_ARMS
+    seeds: tuple[int, ...] = tuple(range(8))
+    n_images: int = 1200
+    epochs: int = 16
+    limit_train_batches: int | None = None
+    base_overrides: tuple[str, ...] = ()
+    user_overrides: tuple[str, ...] = ()
+    jobs: int = 2
+    torch_threads: int = 1
+    #: The largest minimum detectable effect on the ESA score the design aims at, as a fraction of
+    #: the conventional score (80% power, two-sided 5%, paired).
+    mde_target: float = 0.03
+    notes: str = ""
+
+    def __post_init__(self) -> None:
+        unknown = [a for a in self.arms if a not in ARMS]
+        if unknown:
+            raise ValueError(f"arms must be among {sorted(ARMS)}, got {unknown}")
+        if "conventional" not in self.arms:
+            raise ValueError("arms must include 'conventional' (the control)")
+        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
+            raise ValueError(f"seeds must be distinct and non-empty, got {self.seeds}")
+        for name in ("n_images", "epochs", "jobs", "torch_threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+
+    def replace(self, **changes: object) -> MechanismPreset:
+        return dataclasses.replace(self, **changes)
+
+    @property
+    def comparisons(self) -> list[tuple[str, str, str]]:
+        return [c for c in COMPARISONS if c[0] in self.arms and c[1] in self.arms]
+
+
+def _mechanism_cpu() -> MechanismPreset:
+    from pepso_lightning.study.presets import _demo_overrides
+
+    return MechanismPreset(name="mechanism", base_overrides=_demo_overrides(),
+                           notes="the demo's model and data, 16 epochs of 120 batches of 8")
+
+
+def _mechanism_tiny() -> MechanismPreset:
+    from pepso_lightning.study.presets import _tiny
+
+    return MechanismPreset(name="mechanism-tiny", seeds=(0, 1), n_images=40, epochs=2, limit_train_batches=3,
+                           jobs=1, base_overrides=_tiny().base_overrides, notes="for tests: seconds, meaningless numbers")
+
+
+MECHANISM_PRESETS = {"mechanism": _mechanism_cpu, "mechanism-tiny": _mechanism_tiny}
+
+
+def get_mechanism_preset(name: str) -> MechanismPreset:
+    if name not in MECHANISM_PRESETS:
+        raise ValueError(f"preset must be one of {sorted(MECHANISM_PRESETS)}, got {name!r}")
+    return MECHANISM_PRESETS[name]()
+
+
+def plan_mechanism_runs(preset: MechanismPreset, study_dir: str | Path, cache_dir: str | Path | None = None
+                        ) -> list[RunSpec]:
+    """Every run, seed by seed (all arms of the first seed first)."""
+    base = list(preset.base_overrides)
+    if cache_dir is not None:
+        base.append(f"data.synthetic_root={_quote(str(Path(cache_dir).resolve()))}")
+    data = [f"data.synthetic_n={preset.n_images}", "data.synthetic_variant=easy"]
+    runs = []
+    for seed in preset.seeds:
+        for name in preset.arms:
+            runs.append(RunSpec(f"{name}/seed{seed}", "grid", name, seed, "user", None, tuple(
+                base + data + list(ARMS[name].overrides) + [f"seed={seed}", "data.seed=${seed}"]
+                + _budget(preset.epochs, preset.limit_train_batches, checkpoint=False) + list(preset.user_overrides))))
+    return runs
+
+
+def _value(result: dict[str, Any], key: str) -> float:
+    value = result.get("test", {}).get(key)
+    return math.nan if value is None else float(value)
+
+
+def summarise_mechanism(preset: MechanismPreset, runs: Sequence[RunSpec], study_dir: str | Path) -> dict[str, Any]:
+    """Per arm and seed the test errors, ESA score and fit time; per comparison the paired statistics
+    and the minimum detectable effect (80% power, two-sided 5%) from the spread of its differences."""
+    per_arm: dict[str, dict[int, dict[str, float]]] = {}
+    missing = []
+    for spec in runs:
+        path = Path(study_dir) / "runs" / spec.run_id / "result.json"
+        if not path.is_file():
+            missing.append(spec.run_id)
+            continue
+        result = json.loads(path.read_text())
+        values = {k: _value(result, k) for k, _ in MECHANISM_KEYS}
+        values["fit_time_s"] = float(result.get("fit_time_s") or math.nan)
+        per_arm.setdefault(spec.case, {})[spec.seed] = values
+    paired = []
+    for treatment, control, question in preset.comparisons:
+        a, b = per_arm.get(control, {}), per_arm.get(treatment, {})
+        seeds = sorted(set(a) & set(b))
+        if len(seeds) < 2:
+            continue
+        for key, label in MECHANISM_KEYS:
+            s = paired_summary([a[x][key] for x in seeds], [b[x][key] for x in seeds])
+            diffs = [b[x][key] - a[x][key] for x in seeds]
+            sd = statistics.stdev(diffs)
+            mde = minimum_detectable_effect(sd, len(seeds))
+            paired.append({"treatment": treatment, "control": control, "question": question, "metric": key,
+                           "label": label, **s.as_dict(), "sd_difference": sd, "mde": mde,
+                           "mde_relative": mde / s.mean_control if s.mean_control else math.nan})
+    return {"per_arm": per_arm, "paired": paired, "missing": missing}
+
+
+def _fmt(value: float, digits: int = 4) -> str:
+    return "-" if value is None or math.isnan(value) else f"{value:.{digits}g}"
+
+
+def _pct(value: float) -> str:
+    return "-" if math.isnan(value) else f"{100 * value:+.1f}%"
+
+
+def _arm_table(preset: MechanismPreset, per_arm: dict[str, dict[int, dict[str, float]]]) -> list[str]:
+    head = "| arm | " + " | ".join(label for _, label in MECHANISM_KEYS) + " | fit time (s) |"
+    lines = [head, "| --- |" + " ---: |" * (len(MECHANISM_KEYS) + 1)]
+    for name in preset.arms:
+        by_seed = per_arm.get(name, {})
+        if not by_seed:
+            continue
+        cells = []
+        for key, _ in [*MECHANISM_KEYS, ("fit_time_s", "")]:
+            values = [v[key] for v in by_seed.values() if not math.isnan(v[key])]
+            mean = statistics.fmean(values) if values else math.nan
+            sd = statistics.stdev(values) if len(values) > 1 else math.nan
+            cells.append(f"{_fmt(mean, 3)}" if key == "fit_time_s" else f"{_fmt(mean)} ± {_fmt(sd, 2)}")
+        lines.append(f"| {ARMS[name].label} (`{name}`, n={len(by_seed)}) | " + " | ".join(cells) + " |")
+    return lines
+
+
+def _interval_reading(row: dict[str, Any], lower_is_better: bool) -> str:
+    lo, hi = row["ci_low"], row["ci_high"]
+    if math.isnan(lo):
+        return "one pair: no interval"
+    if lo <= 0 <= hi:
+        return "the interval includes zero: no difference detected"
+    better = (hi < 0) == lower_is_better
+    return f"the interval excludes zero: {row['treatment']} {'better' if better else 'worse'} than {row['control']}"
+
+
+def mechanism_verdict(preset: MechanismPreset, summary: dict[str, Any]) -> list[str]:
+    """Lines of the verdict: each comparison's ESA reading, the multiplicity and the power."""
+    rows = [r for r in summary["paired"] if r["metric"] == "test/esa_score"]
+    if not rows:
+        return ["No comparison has two complete pairs yet."]
+    m = len(rows)
+    n = min(r["n"] for r in rows)
+    lines = [f"{m} comparisons of the ESA score (lower is better), each with its own 95% interval (no correction "
+             f"for multiplicity): with {m} of them, about {0.05 * m:.2g} would exclude zero by chance alone if no arm "
+             f"differed; a Bonferroni reading asks p < {0.05 / m:.2g}. With {n} pairs the sign-flip test cannot go "
+             f"below p = {2 / 2 ** n:.3g}.", ""]
+    for r in rows:
+        lines.append(f"- **{r['question']}** `{r['treatment']}` - `{r['control']}` ({r['n']} pairs): "
+                     f"{_fmt(r['mean_difference'])} ({_pct(r['relative_change'])}), 95% CI "
+                     f"[{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}], p = {_fmt(r['p_value'], 3)}; "
+                     f"{_interval_reading(r, True)}. Minimum detectable effect {_fmt(r['mde'])} "
+                     f"({100 * r['mde_relative']:.1f}% of the control's score).")
+    worst = max(r["mde_relative"] for r in rows)
+    target = preset.mde_target
+    lines += ["", f"Power: the largest minimum detectable effect on the ESA score (80% power, two-sided 5%, paired, "
+                  f"from the measured spread of each comparison's differences) is {100 * worst:.1f}% of its control's "
+                  f"score; the design aimed at {100 * target:.0f}%: "
+                  + ("met." if worst <= target else "not met; more seeds would be needed.")]
+    return lines
+
+
+PAPER_CHANGES = (
+    "The paper's own reported changes (Kamsing et al., Appl. Sci. 2025; single runs, PE-PSO case 3 against "
+    "the conventional method): on the test set from COCO weights -13.1% position and -29.1% orientation error; "
+    "from the Soyuz_hard weights -7.8% and -0.3%; mean K-fold position error -1.5%. They are single runs "
+    "without intervals, beside which the intervals above stand.")
+
+
+def write_mechanism_report(preset: MechanismPreset, runs: Sequence[RunSpec], study_dir: str | Path, *,
+                           baseline: dict[str, float] | None = None, command: str = "",
+                           wall_time_s: float | None = None, run_times: dict[str, float] | None = None,
+                           machine: str = "") -> Path:
+    """Writes ``report.md`` and ``summary.json`` (with the invocation's wall time and run times)."""
+    from pepso_lightning.experiment import write_json_atomic, write_text_atomic
+
+    study = Path(study_dir)
+    summary = summarise_mechanism(preset, runs, study)
+    done = len(runs) - len(summary["missing"])
+    run_times = run_times or {}
+    lines = [f"# PE-PSO mechanism study, preset `{preset.name}`", ""]
+    if command:
+        lines += [f"Command: `{command}`", ""]
+    lines += [f"Runs finished: {done} of {len(runs)}.",
+              f"Seeds: {', '.join(map(str, preset.seeds))}; {preset.epochs} epochs"
+              + (f" x {preset.limit_train_batches} batches" if preset.limit_train_batches else " over every batch")
+              + f"; {preset.n_images} synthetic easy images; {preset.jobs} worker process(es) of "
+              f"{preset.torch_threads} torch thread(s).",
+              f"Overrides of every run: `{' '.join(preset.base_overrides + preset.user_overrides)}`.", ""]
+    if machine:
+        lines += [f"Machine: {machine}.", ""]
+    if wall_time_s is not None:
+        lines += [f"Wall time of the invocation that made the runs: {wall_time_s:.0f} s ({len(run_times)} runs made, "
+                  f"{sum(run_times.values()):.0f} run-seconds).", ""]
+    lines += ["Arms (each differs from the one it is compared with in one thing):", ""]
+    lines += [f"- `{name}`: {ARMS[name].label}: `{' '.join(ARMS[name].overrides)}`" for name in preset.arms]
+    lines += ["", "## Test set, per arm (mean ± standard deviation over seeds)", "", *_arm_table(preset, summary["per_arm"])]
+    if baseline:
+        lines += ["", f"Constant guess (mean training position and attitude) on the same test set: position "
+                      f"{_fmt(baseline['test/position_error_m'])} m, orientation {_fmt(baseline['test/orientation_error_deg'])} "
+                      f"deg, ESA score {_fmt(baseline['test/esa_score'])}."]
+    lines += ["", "## Paired differences (treatment - control, paired by seed)", "",
+              "95% t interval, two-sided sign-flip permutation p (exact), and the minimum detectable effect (MDE) "
+              "at 80% power, two-sided 5%: (t(0.975, n-1) + t(0.80, n-1)) x SD of the differences / sqrt(n). "
+              "Negative differences mean lower error.", "",
+              "| treatment - control | metric | pairs | control | treatment | difference | 95% CI | relative | p | MDE |",
+              "| --- | --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: |"]
+    for r in summary["paired"]:
+        lines.append(f"| `{r['treatment']}` - `{r['control']}` | {r['label']} | {r['n']} | {_fmt(r['mean_control'])} | "
+                     f"{_fmt(r['mean_treatment'])} | {_fmt(r['mean_difference'])} | [{_fmt(r['ci_low'])}, "
+                     f"{_fmt(r['ci_high'])}] | {_pct(r['relative_change'])} | {_fmt(r['p_value'], 3)} | "
+                     f"{_fmt(r['mde'])} ({100 * r['mde_relative']:.1f}%) |")
+    lines += ["", "## Verdict", "", *mechanism_verdict(preset, summary), "", PAPER_CHANGES, ""]
+    if summary["missing"]:
+        lines += [f"Unfinished runs: {', '.join(summary['missing'])}.", ""]
+    study.mkdir(parents=True, exist_ok=True)
+    write_json_atomic(study / "summary.json", {**summary, "per_arm": {a: {str(s): v for s, v in d.items()}
+                                                                      for a, d in summary["per_arm"].items()},
+                                               "wall_time_s": wall_time_s, "run_times_s": run_times,
+                                               "machine": machine, "command": command})
+    report = study / "report.md"
+    write_text_atomic(report, "\n".join(lines))
+    return report
+
+
+#: Keys the arms set (beside those of the Table 1 study): a user value would make arms equal.
+ARM_KEYS = ("model.slack_mode", "data.train_batches", "pso")
+
+
+def run_mechanism_study(preset: MechanismPreset, out: str | Path, *, cache_dir: str | Path | None = None,
+                        report_only: bool = False, command: str = "", log: Any = print) -> Path:
+    """Runs (or resumes) the mechanism study into ``out``; returns the report's path."""
+    import time
+
+    from hydra.utils import instantiate
+
+    from pepso_lightning.demo import constant_guess
+    from pepso_lightning.study.report import machine_description
+    from pepso_lightning.study.runner import compose_run_config, run_all
+
+    study = Path(out)
+    study.mkdir(parents=True, exist_ok=True)
+    runs = plan_mechanism_runs(preset, study, cache_dir=cache_dir)
+    recorded: dict[str, Any] = {}
+    if report_only and (study / "summary.json").is_file():
+        recorded = json.loads((study / "summary.json").read_text())
+    machine = recorded.get("machine") or machine_description() + (
+        " (described when this report was rebuilt, not during the runs)" if report_only
+        else " (load average at the start of the runs)")
+    command = recorded.get("command") or command
+    log(f"study '{preset.name}': {len(runs)} runs into {study.resolve()} ({preset.jobs} worker process(es))")
+    start = time.perf_counter()
+    if report_only:
+        times, wall = recorded.get("run_times_s") or {}, recorded.get("wall_time_s")
+    else:
+        times = run_all(runs, study, jobs=preset.jobs, torch_threads=preset.torch_threads, log=log)
+        wall = time.perf_counter() - start
+    baseline = constant_guess(instantiate(compose_run_config(runs[0].overrides).data))
+    report = write_mechanism_report(preset, runs, study, baseline=baseline, command=command, wall_time_s=wall,
+                                    run_times=times, machine=machine)
+    log(f"report: {report}")
+    return report

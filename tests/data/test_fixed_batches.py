@@ -1,0 +1,165 @@
+"""`SpacecraftDataModule(train_batches="fixed")`: the same batches every epoch, each with its identity."""
+
+from __future__ import annotations
+
+import lightning.pytorch as pl
+import pytest
+import torch
+
+from pepso_lightning import PSOSlackCallback
+from pepso_lightning.data import SpacecraftDataModule
+from pepso_lightning.data.fixed_batches import FixedBatchSampler, IdentityCollate, compose_batches
+
+BATCH = 3
+
+
+def module(root, mode="fixed", seed=0, **kw) -> SpacecraftDataModule:
+    return SpacecraftDataModule(root, batch_size=BATCH, seed=seed, train_batches=mode, **kw)
+
+
+def epochs_of(dm: SpacecraftDataModule, epochs: int = 3) -> list[list[tuple[object, list[str]]]]:
+    """Per epoch, per batch: (identity or None, sample ids in slot order)."""
+    loader = dm.train_dataloader()
+    out = []
+    for epoch in range(epochs):
+        loader.sampler.set_epoch(epoch)
+        out.append([(b.get("pso_particle"), list(b["sample_id"])) for b in loader])
+    return out
+
+
+def test_fixed_batches_hold_the_same_samples_in_the_same_slots_every_epoch(easy_dataset):
+    dm = module(easy_dataset)
+    n = len(dm.dataset("train"))
+    epochs = epochs_of(dm)
+    first = dict(epochs[0])
+    assert sorted(first) == list(range(-(-n // BATCH)))  # every batch once, identities 0..N-1
+    assert all(isinstance(k, int) for k in first)  # a Python int: never moved to a device
+    for served in epochs[1:]:
+        assert dict(served) == first  # batch k: same samples, same slots
+    orders = [[k for k, _ in served] for served in epochs]
+    assert len({tuple(o) for o in orders}) > 1  # served in a new order each epoch
+    assert all(len(first[k]) == BATCH for k in orders[0][:-1])  # the short batch, if any, comes last
+    assert sorted(s for ids in first.values() for s in ids) == sorted(s.sample_id for s in dm.splits["train"])
+
+
+def test_reshuffled_batches_carry_no_identity_and_change_composition(easy_dataset):
+    epochs = epochs_of(module(easy_dataset, "reshuffled"))
+    assert all(k is None for served in epochs for k, _ in served)
+    compositions = [{frozenset(ids) for _, ids in served} for served in epochs]
+    assert compositions[0] != compositions[1]
+
+
+def test_fixed_batches_are_seeded(easy_dataset):
+    assert epochs_of(module(easy_dataset, seed=3)) == epochs_of(module(easy_dataset, seed=3))
+    assert epochs_of(module(easy_dataset, seed=3), 1) != epochs_of(module(easy_dataset, seed=4), 1)
+
+
+def test_mid_epoch_resume_serves_the_rest_of_the_epoch(easy_dataset):
+    dm = module(easy_dataset)
+    loader = dm.train_dataloader()
+    loader.sampler.set_epoch(1)
+    it = iter(loader)
+    [next(it) for _ in range(2)]
+    state = loader.state_dict()
+    rest = [(b["pso_particle"], list(b["sample_id"])) for b in it]
+    again = module(easy_dataset).train_dataloader()
+    again.load_state_dict(state)
+    again.sampler.set_epoch(1)
+    assert [(b["pso_particle"], list(b["sample_id"])) for b in again] == rest
+
+
+def test_ranks_get_disjoint_batches_with_global_identities():
+    batches = compose_batches(26, 4, seed=1, full_only=True)  # 6 full batches, 2 samples left out
+    assert len(batches) == 6 and all(len(b) == 4 for b in batches)
+    for epoch in range(3):
+        seen = []
+        for rank in range(2):
+            sampler = FixedBatchSampler(batches, seed=2, num_replicas=2, rank=rank)
+            sampler.set_epoch(epoch)
+            keys = list(sampler)
+            assert len(keys) == len(sampler) == 12
+            by_id: dict[int, list[int]] = {}
+            for index, _, ident in keys:
+                by_id.setdefault(ident, []).append(index)
+            assert all(by_id[k] == batches[k] for k in by_id)  # each identity's global batch, in slot order
+            seen += list(by_id)
+        assert sorted(seen) == list(range(6))  # disjoint, together every batch
+
+
+def test_under_ddp_the_datamodule_composes_full_batches_per_rank(easy_dataset):
+    class FakeTrainer:  # what the DataModule reads of a DDP trainer
+        world_size, limit_train_batches = 2, 1.0
+
+    served = []
+    for rank in range(2):
+        dm = module(easy_dataset)
+        trainer = FakeTrainer()
+        trainer.global_rank = rank
+        dm.trainer = trainer
+        served.append([(b["pso_particle"], list(b["sample_id"])) for b in dm.train_dataloader()])
+    n = len(module(easy_dataset).dataset("train"))
+    full = (n // BATCH) - (n // BATCH) % 2
+    assert len(served[0]) == len(served[1]) == full // 2
+    assert sorted(k for s in served for k, _ in s) == list(range(full))
+    assert all(len(ids) == BATCH for s in served for _, ids in s)
+
+
+def test_limit_train_batches_composes_that_many(easy_dataset):
+    class FakeTrainer:
+        world_size, global_rank, limit_train_batches = 1, 0, 2
+
+    dm = module(easy_dataset)
+    dm.trainer = FakeTrainer()
+    epochs = epochs_of(dm)
+    assert all(sorted(k for k, _ in served) == [0, 1] for served in epochs)
+    assert dict(epochs[0]) == dict(epochs[2])
+
+
+def test_identity_collate_refuses_mixed_batches():
+    with pytest.raises(ValueError, match=r"samples of batches \[0, 1\].*batch_size"):
+        IdentityCollate()([{"x": torch.zeros(1), "pso_particle": 0}, {"x": torch.zeros(1), "pso_particle": 1}])
+
+
+@pytest.mark.parametrize("kwargs, needle", [
+    ({"train_batches": "fixd"}, r"train_batches='fixd': expected one of \('reshuffled', 'fixed'\)"),
+    ({"particle_key": ""}, r"particle_key='': expected a non-empty batch key"),
+])
+def test_bad_arguments(easy_dataset, kwargs, needle):
+    with pytest.raises(ValueError, match=needle):
+        SpacecraftDataModule(easy_dataset, **kwargs)
+
+
+class SlackRecorder(pl.LightningModule):
+    """Records, per step, the particle, the sample ids and the slack each sample met."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.weight = torch.nn.Parameter(torch.ones(1))
+        self.steps: list[tuple[int, int, list[str], torch.Tensor]] = []
+
+    def training_step(self, batch, batch_idx):
+        self.steps.append((self.current_epoch, batch["pso_particle"], list(batch["sample_id"]),
+                           batch["pso_slack"].clone()))
+        return (self.weight * batch["image"].mean(dim=(1, 2, 3)) * (1 + batch["pso_slack"] / 100)).mean() ** 2
+
+    def configure_optimizers(self):
+        return torch.optim.SGD(self.parameters(), lr=0.01)
+
+
+@pytest.mark.filterwarnings("ignore:You passed in a `val_dataloader` but have no `validation_step`")
+def test_with_the_callback_slack_element_i_always_meets_the_same_image(easy_dataset, tmp_path):
+    dm = module(easy_dataset)
+    model = SlackRecorder()
+    pso = PSOSlackCallback(seed=1, history_file=None)
+    pl.Trainer(max_epochs=3, callbacks=[pso], logger=False, enable_checkpointing=False, enable_progress_bar=False,
+               enable_model_summary=False, limit_val_batches=0, default_root_dir=tmp_path).fit(model, dm)
+    assert pso.swarm is not None and pso.swarm.num_particles == dm.train_batches_per_epoch
+    met: dict[tuple[int, int], str] = {}
+    slack_of: dict[tuple[int, int], torch.Tensor] = {}
+    for epoch, particle, ids, slack in model.steps:
+        for slot, sample in enumerate(ids):
+            assert met.setdefault((particle, slot), sample) == sample  # same image in every epoch
+        slack_of[(epoch, particle)] = slack
+    assert len({e for e, _ in slack_of}) == 3
+    # the slack moved between epochs, so each image met particle k's changing element, not a constant
+    assert not torch.equal(slack_of[(0, 0)], slack_of[(2, 0)][:len(slack_of[(0, 0)])])

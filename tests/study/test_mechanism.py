@@ -1,0 +1,125 @@
+"""`pepso study --preset mechanism`: arms, pairing, power, and an end-to-end tiny study."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+from hydra.utils import instantiate
+
+from pepso_lightning import PSOSlackCallback
+from pepso_lightning.errors import InputError
+from pepso_lightning.random_slack import RandomSlackCallback
+from pepso_lightning.study.cli import main
+from pepso_lightning.study.mechanism import (
+    ARMS,
+    DEFAULT_ARMS,
+    get_mechanism_preset,
+    mechanism_verdict,
+    plan_mechanism_runs,
+)
+from pepso_lightning.study.runner import compose_run_config
+from pepso_lightning.study.stats import minimum_detectable_effect, pairs_needed
+
+
+def test_minimum_detectable_effect_by_hand():
+    # (t(0.975, n-1) + t(0.80, n-1)) * sd / sqrt(n), t values from a printed table (e.g. NIST/SEMATECH
+    # e-Handbook 1.3.6.7.2): df 9: 2.262 and 0.883; df 4: 2.776 and 0.941; df 7: 2.365 and 0.896.
+    assert minimum_detectable_effect(1.0, 10) == pytest.approx((2.262 + 0.883) / math.sqrt(10), abs=1e-3)
+    assert minimum_detectable_effect(0.01, 5) == pytest.approx((2.776 + 0.941) * 0.01 / math.sqrt(5), abs=1e-5)
+    assert minimum_detectable_effect(0.007, 8) == pytest.approx((2.365 + 0.896) * 0.007 / math.sqrt(8), abs=1e-5)
+    assert minimum_detectable_effect(0.007, 8, power=0.9) > minimum_detectable_effect(0.007, 8)
+    assert math.isnan(minimum_detectable_effect(1.0, 1))
+    # The fewest pairs: at sd 0.007 an effect of 0.0093 needs 7 (MDE 0.00887), 6 are not enough (0.00998).
+    assert pairs_needed(0.007, 0.0093) == 7
+
+
+def test_plan_pairs_every_arm_by_seed_in_seed_major_order(tmp_path):
+    preset = get_mechanism_preset("mechanism")
+    assert preset.arms == DEFAULT_ARMS and len(preset.seeds) == 8 and preset.epochs == 16
+    runs = plan_mechanism_runs(preset, tmp_path)
+    assert len(runs) == len(DEFAULT_ARMS) * 8
+    assert [r.seed for r in runs[:len(DEFAULT_ARMS)]] == [0] * len(DEFAULT_ARMS)  # seed 0 complete first
+    assert [r.case for r in runs[:len(DEFAULT_ARMS)]] == list(DEFAULT_ARMS)
+    for run in runs:
+        assert f"seed={run.seed}" in run.overrides and "data.seed=${seed}" in run.overrides
+        assert "trainer.max_epochs=16" in run.overrides and "trainer.limit_train_batches=null" in run.overrides
+        assert run.run_id == f"{run.case}/seed{run.seed}"
+    # Within a seed the arms differ only by their own overrides.
+    seed0 = [r for r in runs if r.seed == 0]
+    common = set.intersection(*(set(r.overrides) for r in seed0))
+    for run in seed0:
+        assert set(run.overrides) - common <= set(ARMS[run.case].overrides)
+
+
+@pytest.mark.parametrize("arm, callback, slack_mode, train_batches, particle_key", [
+    ("conventional", None, "input", "fixed", None),
+    ("pso_pixel", PSOSlackCallback, "pixel_offset", "fixed", "pso_particle"),
+    ("pso_pixel_unbound", PSOSlackCallback, "pixel_offset", "fixed", None),
+    ("random_pixel", RandomSlackCallback, "pixel_offset", "fixed", None),
+    ("pso_input", PSOSlackCallback, "input", "fixed", "pso_particle"),
+    ("pso_loss_weight", PSOSlackCallback, "loss_weight", "fixed", "pso_particle"),
+    ("conventional_reshuffled", None, "input", "reshuffled", None),
+    ("pso_pixel_reshuffled", PSOSlackCallback, "pixel_offset", "reshuffled", "pso_particle"),
+])
+def test_each_arm_composes_to_what_it_says(tmp_path, arm, callback, slack_mode, train_batches, particle_key):
+    preset = get_mechanism_preset("mechanism").replace(arms=tuple(ARMS), seeds=(3,))
+    spec = next(r for r in plan_mechanism_runs(preset, tmp_path) if r.case == arm)
+    cfg = compose_run_config(spec.overrides)
+    assert cfg.model.slack_mode == slack_mode and cfg.data.train_batches == train_batches
+    assert cfg.seed == 3 and cfg.data.seed == 3
+    if callback is None:
+        assert "_target_" not in (cfg.get("pso") or {})
+        return
+    made = instantiate(cfg.pso)
+    assert type(made) is callback
+    if callback is PSOSlackCallback:
+        assert made.fitness_keys == ("loss", "loss_position", "loss_orientation")  # Eq. 5
+        assert (made.config.omega, made.config.omega_damp) == (0.3, 0.5)
+        assert made.particle_key == particle_key
+    else:
+        assert (made.lower, made.upper) == (-20.0, 20.0)
+
+
+def test_overrides_the_arms_set_are_refused(tmp_path, capsys):
+    for override in ("model.slack_mode=input", "data.train_batches=fixed", "pso.omega=0.5"):
+        with pytest.raises(InputError, match="arms set|study sets"):
+            main(["--preset", "mechanism-tiny", "--out", str(tmp_path), "--", override])
+    with pytest.raises(InputError, match="--cases"):
+        main(["--preset", "mechanism-tiny", "--out", str(tmp_path), "--cases", "c1", "c3"])
+    with pytest.raises(InputError, match="--arms: only the mechanism presets"):
+        main(["--preset", "tiny", "--out", str(tmp_path), "--arms", "conventional"])
+
+
+def test_verdict_counts_comparisons_and_states_power():
+    preset = get_mechanism_preset("mechanism-tiny")
+    row = dict(metric="test/esa_score", n=8, treatment="pso_pixel", control="conventional", question="q?",
+               mean_difference=0.02, relative_change=0.0625, ci_low=0.01, ci_high=0.03, p_value=0.0078, mde=0.012,
+               mde_relative=0.0375)
+    lines = "\n".join(mechanism_verdict(preset, {"paired": [row, {**row, "treatment": "pso_input", "ci_low": -0.01,
+                                                                   "mde_relative": 0.02}]}))
+    assert "2 comparisons" in lines and "p < 0.025" in lines and "cannot go below p = 0.00781" in lines
+    assert "pso_pixel worse than conventional" in lines and "includes zero" in lines
+    assert "3.8% of its control's score; the design aimed at 3%: not met" in lines
+
+
+def test_tiny_mechanism_study_end_to_end(tmp_path):
+    study, cache = tmp_path / "study", tmp_path / "cache"
+    argv = ["--preset", "mechanism-tiny", "--out", str(study), "--cache-dir", str(cache),
+            "--arms", "conventional", "pso_pixel", "random_pixel"]
+    assert main(argv) == 0
+    for arm in ("conventional", "pso_pixel", "random_pixel"):
+        for seed in (0, 1):
+            result = json.loads((study / "runs" / arm / f"seed{seed}" / "result.json").read_text())
+            assert result["test"]["test/esa_score"] > 0
+    report = (study / "report.md").read_text()
+    assert "Runs finished: 6 of 6." in report
+    assert "| `pso_pixel` - `random_pixel` | ESA score | 2 |" in report
+    assert "3 comparisons of the ESA score" in report and "Minimum detectable effect" in report
+    assert "-29.1% orientation" in report  # the paper's own numbers beside ours
+    summary = json.loads((study / "summary.json").read_text())
+    assert {r["treatment"] for r in summary["paired"]} == {"pso_pixel", "random_pixel"}
+    # Resumes: nothing left to run, same numbers.
+    assert main(argv) == 0
+    assert json.loads((study / "summary.json").read_text())["paired"] == summary["paired"]
