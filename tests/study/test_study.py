@@ -190,11 +190,29 @@ def test_overall_verdict_counts_intervals_and_states_the_limits():
     none = overall_verdict([dict(base, ci_low=-0.02, ci_high=0.03), dict(base, ci_low=-0.01, ci_high=0.01, n=5)])
     assert "did not detectably change" in none and "all 2 95% intervals include zero" in none
     assert "still allows is 4.0%" in none and "cannot go below p = 0.25" in none
+    assert "with 5 pairs it cannot go below p = 0.0625" in none  # the K-fold limit beside the seeds'
+    assert "about 0.1 of 2 would still exclude zero by chance" in none and "p < 0.025" in none
     some = overall_verdict([dict(base, ci_low=-0.1, ci_high=-0.05), dict(base, ci_low=0.01, ci_high=0.02),
                             dict(base, metric="test/position_error_m", ci_low=-1.0, ci_high=-0.5)])
     assert "Of 2 95% intervals, 1 exclude zero on the side of PE-PSO" in some and "1 on the side of the conv" in some
     assert "still allows is 20.0%" in some
     assert "no conclusion" in overall_verdict([dict(base, n=1, ci_low=float("nan"), ci_high=float("nan"))])
+
+
+def test_metric_by_metric_names_the_intervals_that_exclude_zero():
+    from pepso_lightning.study.report import metric_by_metric
+
+    base = dict(study="hard init", case="c4", n=3, mean_difference=0.0, mean_control=1.0, relative_change=0.0,
+                p_value=0.25)
+    lines = metric_by_metric([
+        dict(base, metric="test/position_error_m", label="position error (m)", ci_low=0.005, ci_high=0.05),
+        dict(base, case="c2", metric="test/position_error_m", label="position error (m)", ci_low=-0.1, ci_high=0.1),
+        dict(base, metric="test/esa_score", label="ESA score", ci_low=-0.02, ci_high=0.03),
+        dict(base, metric="test/esa_score", label="ESA score", n=1, ci_low=float("nan"), ci_high=float("nan"))])
+    assert lines == [
+        "- position error (m): 2 intervals; 0 exclude zero with a lower value for the treatment, 1 with a higher "
+        "value (hard init, 4: PE-PSO w=0.2, w_damp=0.5); the rest include zero.",
+        "- ESA score: 1 interval; all include zero."]
 
 
 def test_publish_needs_a_report(tmp_path):

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pepso_lightning.study.report import PAPER_CHANGES, metric_by_metric
 from pepso_lightning.study.runner import RunSpec, _budget, _quote
 from pepso_lightning.study.stats import minimum_detectable_effect, paired_summary
 
@@ -260,13 +261,6 @@ def mechanism_verdict(preset: MechanismPreset, summary: dict[str, Any]) -> list[
     return lines
 
 
-PAPER_CHANGES = (
-    "The paper's own reported changes (Kamsing et al., Appl. Sci. 2025; single runs, PE-PSO case 3 against "
-    "the conventional method): on the test set from COCO weights -13.1% position and -29.1% orientation error; "
-    "from the Soyuz_hard weights -7.8% and -0.3%; mean K-fold position error -1.5%. They are single runs "
-    "without intervals, beside which the intervals above stand.")
-
-
 def write_mechanism_report(preset: MechanismPreset, runs: Sequence[RunSpec], study_dir: str | Path, *,
                            baseline: dict[str, float] | None = None, command: str = "",
                            wall_time_s: float | None = None, run_times: dict[str, float] | None = None,
@@ -310,7 +304,10 @@ def write_mechanism_report(preset: MechanismPreset, runs: Sequence[RunSpec], stu
                      f"{_fmt(r['mean_treatment'])} | {_fmt(r['mean_difference'])} | [{_fmt(r['ci_low'])}, "
                      f"{_fmt(r['ci_high'])}] | {_pct(r['relative_change'])} | {_fmt(r['p_value'], 3)} | "
                      f"{_fmt(r['mde'])} ({100 * r['mde_relative']:.1f}%) |")
-    lines += ["", "## Verdict", "", *mechanism_verdict(preset, summary), "", PAPER_CHANGES, ""]
+    lines += ["", "## Verdict", "", *mechanism_verdict(preset, summary), "",
+              "What the intervals show, metric by metric (treatment minus control; a lower value is better for "
+              "every metric):", "", *metric_by_metric(summary["paired"], lambda r: f"{r['treatment']} - {r['control']}"),
+              "", PAPER_CHANGES, ""]
     if summary["missing"]:
         lines += [f"Unfinished runs: {', '.join(summary['missing'])}.", ""]
     study.mkdir(parents=True, exist_ok=True)

@@ -194,10 +194,45 @@ def overall_verdict(paired: list[dict[str, Any]]) -> str:
     else:
         head = (f"Of {len(rows)} 95% intervals, {lower} exclude zero on the side of PE-PSO (lower ESA score) and "
                 f"{higher} on the side of the conventional method; the rest include zero.")
+    sizes = sorted({r["n"] for r in rows})
+    limits = "; ".join(f"with {n} pairs it cannot go below p = {2 / 2 ** n:.3g}" for n in sizes)
     return (f"{head} The largest improvement any interval still allows is {100 * max(allowed, 0.0):.1f}% of the "
             f"conventional method's score. The intervals are per comparison, without a correction for making "
-            f"{len(rows)} of them; with {smallest_n} pairs the sign-flip test cannot go below "
-            f"p = {2 / 2 ** smallest_n:.3g}.")
+            f"{len(rows)} of them: if PE-PSO changed nothing, about {0.05 * len(rows):.2g} of {len(rows)} would "
+            f"still exclude zero by chance, and a Bonferroni reading of the family asks p < {0.05 / len(rows):.2g} "
+            f"of each, which the sign-flip test cannot give here ({limits}; "
+            f"{smallest_n} pairs being the fewest).")
+
+
+def metric_by_metric(paired: list[dict[str, Any]], name: Any = None) -> list[str]:
+    """Per metric, how many 95% intervals exclude zero and on which side (every metric here is an
+    error or a loss: lower is better), naming those that do. ``name(row)`` labels a comparison."""
+    name = name or (lambda r: f"{r['study']}, {CASE_LABELS[r['case']]}")
+    lines = []
+    by_metric: dict[str, list[dict[str, Any]]] = {}
+    for r in paired:
+        if not math.isnan(r["ci_low"]):
+            by_metric.setdefault(r["label"], []).append(r)
+    for label, rows in by_metric.items():
+        lower = [name(r) for r in rows if r["ci_high"] < 0]
+        higher = [name(r) for r in rows if r["ci_low"] > 0]
+        text = f"- {label}: {len(rows)} interval{'s' if len(rows) != 1 else ''}; "
+        if not lower and not higher:
+            text += "all include zero."
+        else:
+            text += (f"{len(lower)} exclude zero with a lower value for the treatment"
+                     + (f" ({'; '.join(lower)})" if lower else "")
+                     + f", {len(higher)} with a higher value" + (f" ({'; '.join(higher)})" if higher else "")
+                     + "; the rest include zero.")
+        lines.append(text)
+    return lines
+
+
+#: The paper's own reported changes, to stand beside a replication's intervals.
+PAPER_CHANGES = (
+    "The paper's own reported changes (Kamsing et al., Appl. Sci. 2025, PE-PSO against the conventional method, "
+    "single runs without intervals): on the test set, starting from COCO weights, -13.1% position and -29.1% "
+    "orientation error; starting from the Soyuz_hard weights, -7.8% and -0.3%; mean K-fold position error -1.5%.")
 
 
 def machine_description() -> str:
@@ -380,7 +415,9 @@ def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | 
     if summary["paired"]:
         parts += ["## Paired statistics: PE-PSO minus conventional", "", _paired_table(summary["paired"]), "",
                   "## Verdict (ESA score: test set, or held-out fold)", "", overall_verdict(summary["paired"]), "",
-                  *verdicts(summary["paired"]), ""]
+                  *verdicts(summary["paired"]), "",
+                  "What the intervals show, metric by metric (PE-PSO minus conventional; a lower value is better "
+                  "for every metric):", "", *metric_by_metric(summary["paired"]), "", PAPER_CHANGES, ""]
     parts += ["## Figures", ""]
     if preset.inits and preset.seeds:
         init = preset.inits[0]
