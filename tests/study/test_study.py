@@ -122,8 +122,13 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     assert recorded["machine"].endswith("(load average at the start of the runs)") and recorded["machine"] in rebuilt
     assert f"Command: `pepso study --preset tiny --out {study} --cache-dir {cache}`" in rebuilt
     published = page.read_text()
-    assert published.startswith("# PE-PSO study, preset `tiny`\n\n*Written by `pepso study --publish`")
-    assert published.split("\n", 3)[3] == rebuilt.replace("](figures/", "](results_figures/").split("\n", 1)[1]
+    assert published.startswith("# Results\n")
+    section = published.split("<!-- pepso study section: table1 -->\n\n", 1)[1]
+    assert section.startswith("## PE-PSO study, preset `tiny`\n\n*Written by `pepso study --publish`")
+    # the report's text, its headings one level down (a section of the page), figure links rewritten
+    expected = rebuilt.replace("](figures/", "](results_figures/").split("\n", 1)[1]
+    expected = "\n".join("#" + line if line.startswith("#") else line for line in expected.split("\n"))
+    assert section.split("\n", 4)[4] == expected.strip() + "\n"
     assert "](results_figures/fig5_slack.png)" in page.read_text()
     assert (page.parent / "results_figures" / "fig4_losses_per_epoch.png").read_bytes()[:4] == b"\x89PNG"
     assert not list(page.parent.glob("*.tmp"))
@@ -213,6 +218,28 @@ def test_metric_by_metric_names_the_intervals_that_exclude_zero():
         "- position error (m): 2 intervals; 0 exclude zero with a lower value for the treatment, 1 with a higher "
         "value (hard init, 4: PE-PSO w=0.2, w_damp=0.5); the rest include zero.",
         "- ESA score: 1 interval; all include zero."]
+
+
+def test_publish_replaces_its_own_section_and_keeps_the_others(tmp_path):
+    from pepso_lightning.study.report import publish_report
+
+    page = tmp_path / "RESULTS.md"
+    page.write_text("# PE-PSO study, preset `cpu`\n\nold table 1 numbers\n")  # a page from before sections
+    for name, text in (("mech", "# PE-PSO mechanism study\n\nmechanism v1\n"), ("t1", "# PE-PSO study\n\nnew t1\n")):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "report.md").write_text(text)
+    publish_report(tmp_path / "mech", page, section="mechanism")
+    first = page.read_text()
+    assert first.index("mechanism v1") < first.index("old table 1 numbers")  # adopted as "table1", kept
+    assert "## PE-PSO study, preset `cpu`" in first and "## PE-PSO mechanism study" in first
+    publish_report(tmp_path / "t1", page, section="table1")
+    second = page.read_text()
+    assert "mechanism v1" in second and "new t1" in second and "old table 1 numbers" not in second
+    (tmp_path / "mech" / "report.md").write_text("# PE-PSO mechanism study\n\nmechanism v2\n")
+    publish_report(tmp_path / "mech", page, section="mechanism")
+    third = page.read_text()
+    assert "mechanism v2" in third and "mechanism v1" not in third and "new t1" in third
+    assert third.count("<!-- pepso study section:") == 2
 
 
 def test_publish_needs_a_report(tmp_path):

@@ -135,7 +135,7 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
         report = run_mechanism_study(mechanism, out, cache_dir=cache_dir, report_only=report_only, command=command,
                                      log=log)
         if publish is not None:
-            log(f"published: {publish_report(Path(out), publish)}")
+            log(f"published: {publish_report(Path(out), publish, section='mechanism')}")
         return report
     if arms is not None:
         raise InputError(f"--arms: only the mechanism presets {sorted(MECHANISM_PRESETS)} have arms")

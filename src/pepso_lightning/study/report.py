@@ -265,11 +265,36 @@ def machine_description() -> str:
             f"Python {platform.python_version()}, torch {torch.__version__}, lightning {lightning.__version__}")
 
 
-def publish_report(study_dir: str | Path, page: str | Path) -> Path:
-    """Copies ``report.md`` to ``page`` (e.g. ``docs/RESULTS.md``) with its figures beside it.
+SECTION_MARK = "<!-- pepso study section: {} -->"
 
-    The figures go to ``<page stem>_figures/`` next to the page and the links are rewritten to
-    point there; nothing else in the text changes. The page is written atomically.
+
+def _split_sections(text: str) -> tuple[str, dict[str, str]]:
+    """(the page's head, {section name: text}) of a page :func:`publish_report` wrote; a page without
+    section marks is one study's report, adopted as section "table1" under a new head."""
+    prefix, _, _ = SECTION_MARK.partition("{}")
+    if prefix not in text:
+        return "", {"table1": _demote(text.strip())} if text.strip() else {}
+    head, *chunks = text.split(prefix)
+    sections = {}
+    for chunk in chunks:
+        name, _, body = chunk.partition(" -->")
+        sections[name.strip()] = body.strip()
+    return head.strip(), sections
+
+
+def _demote(text: str) -> str:
+    """Markdown headings one level down (a report's ``#`` title becomes a section's ``##``)."""
+    return "\n".join("#" + line if line.startswith("#") else line for line in text.split("\n"))
+
+
+def publish_report(study_dir: str | Path, page: str | Path, section: str = "table1") -> Path:
+    """Puts ``report.md`` into ``page`` (e.g. ``docs/RESULTS.md``) as its section ``section``, the
+    figures beside the page.
+
+    A page holds one section per kind of study ("table1", "mechanism"): publishing replaces its own
+    section and keeps the others (a page written before sections existed is kept as "table1"). The
+    figures go to ``<page stem>_figures/`` next to the page and the links are rewritten to point
+    there; nothing else in the report's text changes. The page is written atomically.
     """
     import shutil
 
@@ -286,7 +311,15 @@ def publish_report(study_dir: str | Path, page: str | Path) -> Path:
     lines = report.read_text().replace("](figures/", f"]({figures.name}/").split("\n")
     note = (f"*Written by `pepso study --publish` from `{report}`: the numbers are the run's, unedited. "
             "Rebuild with the same command and `--report-only --publish`.*")
-    write_text_atomic(page, "\n".join([lines[0], "", note, *lines[1:]]))
+    body = _demote("\n".join([lines[0], "", note, *lines[1:]]).strip())
+    head, sections = _split_sections(page.read_text()) if page.is_file() else ("", {})
+    sections[section] = body
+    head = head or ("# Results\n\nThe published studies, each written by `pepso study --publish` from its run "
+                    "folders: the PE-PSO mechanism study and the Table 1 study (the paper's protocol).")
+    order = [k for k in ("mechanism", "table1") if k in sections] + [k for k in sections if k not in
+                                                                       ("mechanism", "table1")]
+    text = "\n\n".join([head, *(SECTION_MARK.format(k) + "\n\n" + sections[k] for k in order)]) + "\n"
+    write_text_atomic(page, text)
     return page
 
 
