@@ -29,7 +29,7 @@ from pepso_lightning.data.synth_cli import parse_size
 
 def load() -> str:
     try:
-        return "load average %.2f %.2f %.2f" % os.getloadavg()
+        return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
     except OSError:
         return "load average n/a"
 
@@ -47,8 +47,7 @@ class Images(Dataset):
         return len(self.x)
 
     def __getitem__(self, i: int) -> dict[str, torch.Tensor]:
-        return {"image": self.x[i], "target": self.y[i], "position": self.position[i],
-                "quaternion": self.quaternion[i]}
+        return {"image": self.x[i], "target": self.y[i], "position": self.position[i], "quaternion": self.quaternion[i]}
 
 
 class Net(pl.LightningModule):
@@ -108,14 +107,14 @@ class TimedPSO(PSOSlackCallback):
 
 
 def demo_model(size: tuple[int, int]) -> pl.LightningModule:
-    """The demo's URSONet (its DemoConfig model settings, read now) at ``size``."""
+    """The demo's URSONet (its CpuRecipe model settings, read now) at ``size``."""
     import dataclasses
     import inspect
 
-    from pepso_lightning.demo import DemoConfig
     from pepso_lightning.pose import URSONet
+    from pepso_lightning.recipe import CpuRecipe
 
-    demo = DemoConfig()
+    demo = CpuRecipe()
     names = set(inspect.signature(URSONet.__init__).parameters) - {"self"}
     kwargs = {f.name: getattr(demo, f.name) for f in dataclasses.fields(demo) if f.name in names}
     return URSONet(**{**kwargs, "image_size": size})
@@ -130,8 +129,15 @@ def run(with_pso: bool, args, model: pl.LightningModule, data: DataLoader) -> tu
         pso.hook_times = []
         callbacks.append(pso)
     trainer = pl.Trainer(
-        accelerator=args.device, devices=1, max_epochs=1, limit_train_batches=args.steps, logger=False,
-        enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False, callbacks=callbacks,
+        accelerator=args.device,
+        devices=1,
+        max_epochs=1,
+        limit_train_batches=args.steps,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        callbacks=callbacks,
     )
     trainer.fit(model, data)
     return timer.times, (pso.hook_times if pso else [])
@@ -139,16 +145,20 @@ def run(with_pso: bool, args, model: pl.LightningModule, data: DataLoader) -> tu
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--arch", default="demo",
-                        help="'demo' (the demo's URSONet, default) or a torchvision model name, e.g. resnet18")
+    parser.add_argument(
+        "--arch", default="demo", help="'demo' (the demo's URSONet, default) or a torchvision model name, e.g. resnet18"
+    )
     parser.add_argument("--size", default="128x96", help="input WIDTHxHEIGHT (default 128x96)")
     parser.add_argument("--batch-size", type=int, default=8)
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--steps", type=int, default=25, help="steps per run")
     parser.add_argument("--rounds", type=int, default=6, help="interleaved (without, with) pairs")
     parser.add_argument("--device", default="cpu")
-    parser.add_argument("--sync-debug", action="store_true",
-                        help="CUDA only: error on any host-device synchronisation inside the callback's hooks")
+    parser.add_argument(
+        "--sync-debug",
+        action="store_true",
+        help="CUDA only: error on any host-device synchronisation inside the callback's hooks",
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     width, height = parse_size(args.size)
@@ -172,6 +182,7 @@ def main() -> None:
                     return fn(self, *a)
                 finally:
                     torch.cuda.set_sync_debug_mode("default")
+
             return wrapped
 
         PSOSlackCallback.on_train_batch_start = strict(original[0])  # type: ignore[method-assign]
@@ -188,13 +199,17 @@ def main() -> None:
         hooks += hook_times
     m_without, m_with = statistics.median(without), statistics.median(with_)
     hook_per_step = 2 * statistics.median(hooks)  # two hooks per step
-    print(f"device {args.device}, {torch.get_num_threads()} threads, {args.arch} at {width}x{height}, batch "
-          f"{args.batch_size}, {args.rounds} interleaved rounds x {args.steps} steps; {load()}")
+    print(
+        f"device {args.device}, {torch.get_num_threads()} threads, {args.arch} at {width}x{height}, batch "
+        f"{args.batch_size}, {args.rounds} interleaved rounds x {args.steps} steps; {load()}"
+    )
     print(f"median step without callback: {m_without * 1e3:.2f} ms ({len(without)} steps)")
     print(f"median step with callback:    {m_with * 1e3:.2f} ms ({len(with_)} steps)")
     print(f"ratio with/without:           {m_with / m_without:.4f}")
-    print(f"time inside the callback's per-batch hooks: {hook_per_step * 1e3:.3f} ms/step "
-          f"= {100 * hook_per_step / m_without:.3f}% of a step (goal <= 0.3%); {load()}")
+    print(
+        f"time inside the callback's per-batch hooks: {hook_per_step * 1e3:.3f} ms/step "
+        f"= {100 * hook_per_step / m_without:.3f}% of a step (goal <= 0.3%); {load()}"
+    )
     if args.sync_debug:
         print("sync debug mode 'error': no host-device synchronisation inside the callback's per-batch hooks")
 

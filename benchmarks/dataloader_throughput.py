@@ -22,8 +22,8 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pipeline_efficiency import bare_images_per_s, demo_model_kwargs, load, make_model  # noqa: E402
 from pepso_lightning.data.synth_cli import parse_size  # noqa: E402
+from pipeline_efficiency import bare_images_per_s, demo_model_kwargs, load, make_model  # noqa: E402
 
 
 def loader_images_per_s(dm, epochs: int = 2) -> list[float]:
@@ -57,22 +57,30 @@ def main() -> None:
     from pepso_lightning.data.cache import synthetic_dataset
 
     root = synthetic_dataset(args.n, "easy", args.size, 30.0, 0, root=args.cache_dir, progress=False)
-    print(f"data-loader throughput: {args.n} images {args.size[0]}x{args.size[1]}, batch {args.batch_size}, "
-          f"augment {args.augment}; {load()}", flush=True)
+    print(
+        f"data-loader throughput: {args.n} images {args.size[0]}x{args.size[1]}, batch {args.batch_size}, "
+        f"augment {args.augment}; {load()}",
+        flush=True,
+    )
     rates = {}
     for workers in args.workers:
-        dm = SpacecraftDataModule(root, image_size=args.size, batch_size=args.batch_size, num_workers=workers,
-                                  augment=args.augment, seed=0)
+        dm = SpacecraftDataModule(
+            root, image_size=args.size, batch_size=args.batch_size, num_workers=workers, augment=args.augment, seed=0
+        )
         dm.setup("fit")
         rates[workers] = loader_images_per_s(dm)
-        print(f"workers {workers}: epoch 1 (decode) {rates[workers][0]:.0f} img/s, epoch 2 (memory cache) "
-              f"{rates[workers][1]:.0f} img/s", flush=True)
+        print(
+            f"workers {workers}: epoch 1 (decode) {rates[workers][0]:.0f} img/s, epoch 2 (memory cache) "
+            f"{rates[workers][1]:.0f} img/s",
+            flush=True,
+        )
     dm = SpacecraftDataModule(root, image_size=args.size, batch_size=args.batch_size, seed=0)
     batch = torch.utils.data.default_collate([dm.dataset("train")[i] for i in range(args.batch_size)])
     batch = {k: v for k, v in batch.items() if isinstance(v, torch.Tensor)}
     kwargs = {**model_defaults, "backbone": args.backbone, "image_size": args.size}
-    train = statistics.median(bare_images_per_s(make_model(kwargs), batch, args.train_steps, torch.device("cpu"))
-                              for _ in range(3))
+    train = statistics.median(
+        bare_images_per_s(make_model(kwargs), batch, args.train_steps, torch.device("cpu")) for _ in range(3)
+    )
     print(f"training consumes {train:.1f} img/s ({args.backbone}, forward+backward+step, {args.threads} thread(s))")
     for workers, (cold, warm) in rates.items():
         print(f"ratio loader/training, workers {workers}: decode {cold / train:.1f}x, cached {warm / train:.1f}x")

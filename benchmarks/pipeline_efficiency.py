@@ -79,14 +79,14 @@ class ChannelsLast(Callback):
 
 
 def demo_model_kwargs() -> dict[str, Any]:
-    """The demo's model settings (pepso_lightning.demo.DemoConfig, read now)."""
+    """The demo's model settings (pepso_lightning.recipe.CpuRecipe, read now)."""
     import dataclasses
     import inspect
 
-    from pepso_lightning.demo import DemoConfig
     from pepso_lightning.pose import URSONet
+    from pepso_lightning.recipe import CpuRecipe
 
-    demo = DemoConfig()
+    demo = CpuRecipe()
     names = set(inspect.signature(URSONet.__init__).parameters) - {"self"}
     return {f.name: getattr(demo, f.name) for f in dataclasses.fields(demo) if f.name in names}
 
@@ -105,15 +105,26 @@ def make_model(kwargs: dict[str, Any]):
     return URSONet(**kwargs)
 
 
-def bare_images_per_s(model, batch: dict[str, torch.Tensor], steps: int, device: torch.device,
-                      precision: str = "32", channels_last: bool = False, warmup: int = 2) -> float:
+def bare_images_per_s(
+    model,
+    batch: dict[str, torch.Tensor],
+    steps: int,
+    device: torch.device,
+    precision: str = "32",
+    channels_last: bool = False,
+    warmup: int = 2,
+) -> float:
     """Forward + loss + backward + clip + SGD step on one fixed batch already on the device."""
     model = model.to(device).train()
     if channels_last:
         model = model.to(memory_format=torch.channels_last)
         batch = {**batch, "image": batch["image"].contiguous(memory_format=torch.channels_last)}
-    optimizer = torch.optim.SGD(model.parameters(), lr=model.hparams.lr, momentum=model.hparams.momentum,
-                                weight_decay=model.hparams.weight_decay)
+    optimizer = torch.optim.SGD(
+        model.parameters(),
+        lr=model.hparams.lr,
+        momentum=model.hparams.momentum,
+        weight_decay=model.hparams.weight_decay,
+    )
     dtype = {"16-mixed": torch.float16, "bf16-mixed": torch.bfloat16}.get(precision)
     scaler = torch.amp.GradScaler(device.type) if dtype == torch.float16 else None
     slack = torch.zeros(batch["image"].shape[0], device=device)
@@ -147,9 +158,19 @@ def bare_images_per_s(model, batch: dict[str, torch.Tensor], steps: int, device:
     return steps * batch["image"].shape[0] / (time.perf_counter() - start)
 
 
-def lightning_images_per_s(model, datamodule, *, steps: int, epochs: int, device: str, precision: str = "32",
-                           channels_last: bool = False, pso: bool = True, log_dir: str | None = None,
-                           log_every_n_steps: int = 10) -> list[float]:
+def lightning_images_per_s(
+    model,
+    datamodule,
+    *,
+    steps: int,
+    epochs: int,
+    device: str,
+    precision: str = "32",
+    channels_last: bool = False,
+    pso: bool = True,
+    log_dir: str | None = None,
+    log_every_n_steps: int = 10,
+) -> list[float]:
     """Training images/s per epoch through a Trainer with the PSO callback and a CSV logger."""
     from lightning.pytorch.loggers import CSVLogger
 
@@ -158,16 +179,27 @@ def lightning_images_per_s(model, datamodule, *, steps: int, epochs: int, device
     timer = EpochStepTimer()
     callbacks: list[Callback] = [timer]
     if pso:
-        callbacks.append(PSOSlackCallback(omega=0.3, omega_damp=0.5,
-                                          fitness_keys=("loss", "loss_position", "loss_orientation")))
+        callbacks.append(
+            PSOSlackCallback(omega=0.3, omega_damp=0.5, fitness_keys=("loss", "loss_position", "loss_orientation"))
+        )
     if channels_last:
         callbacks.append(ChannelsLast())
     with tempfile.TemporaryDirectory() as tmp:
-        trainer = pl.Trainer(accelerator=device, devices=1, max_epochs=epochs, limit_train_batches=steps,
-                             limit_val_batches=0, num_sanity_val_steps=0, precision=precision,
-                             logger=CSVLogger(log_dir or tmp, name="", version="logs"), callbacks=callbacks,
-                             enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
-                             log_every_n_steps=log_every_n_steps)
+        trainer = pl.Trainer(
+            accelerator=device,
+            devices=1,
+            max_epochs=epochs,
+            limit_train_batches=steps,
+            limit_val_batches=0,
+            num_sanity_val_steps=0,
+            precision=precision,
+            logger=CSVLogger(log_dir or tmp, name="", version="logs"),
+            callbacks=callbacks,
+            enable_checkpointing=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            log_every_n_steps=log_every_n_steps,
+        )
         trainer.fit(model, datamodule=datamodule)
     batch_size = datamodule.batch_size
     return [batch_size / seconds for seconds in timer.per_epoch]
@@ -193,12 +225,22 @@ def profile_breakdown(model, datamodule, *, steps: int, device: str, bare_step_s
     with tempfile.TemporaryDirectory() as tmp:
         profiler = SimpleProfiler(dirpath=tmp, filename="profile")  # its own table goes to a file, not stdout
         pso = PSOSlackCallback(omega=0.3, omega_damp=0.5, fitness_keys=("loss", "loss_position", "loss_orientation"))
-        trainer = pl.Trainer(accelerator=device, devices=1, max_epochs=2, limit_train_batches=steps,
-                             limit_val_batches=0, num_sanity_val_steps=0, logger=CSVLogger(tmp, name="", version="logs"),
-                             callbacks=[pso], enable_checkpointing=False, enable_progress_bar=False,
-                             enable_model_summary=False, profiler=profiler)
+        trainer = pl.Trainer(
+            accelerator=device,
+            devices=1,
+            max_epochs=2,
+            limit_train_batches=steps,
+            limit_val_batches=0,
+            num_sanity_val_steps=0,
+            logger=CSVLogger(tmp, name="", version="logs"),
+            callbacks=[pso],
+            enable_checkpointing=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            profiler=profiler,
+        )
         trainer.fit(model, datamodule=datamodule)
-    durations = {k: v[len(v) // 2:] for k, v in profiler.recorded_durations.items()}  # epoch 2: the memory cache
+    durations = {k: v[len(v) // 2 :] for k, v in profiler.recorded_durations.items()}  # epoch 2: the memory cache
 
     def per_step(*names: str) -> float:
         return sum(statistics.median(durations[n]) for n in names if n in durations)
@@ -207,12 +249,15 @@ def profile_breakdown(model, datamodule, *, steps: int, device: str, bare_step_s
         return [n for n in durations if n.endswith(suffix)]
 
     step = per_step("run_training_batch") + per_step(*named("train_dataloader_next"))
-    forward = statistics.median(inner[len(inner) // 2:])
+    forward = statistics.median(inner[len(inner) // 2 :])
     training_step = per_step(*named("Strategy.training_step"))
     parts = [
         ("data fetch (next batch from the loader)", per_step(*named("train_dataloader_next"))),
         ("batch to device", per_step(*named("Strategy.batch_to_device"))),
-        ("PSO callback: on_train_batch_start", per_step(*[n for n in named(".on_train_batch_start") if "PSOSlack" in n])),
+        (
+            "PSO callback: on_train_batch_start",
+            per_step(*[n for n in named(".on_train_batch_start") if "PSOSlack" in n]),
+        ),
         ("training_step: forward + losses", forward),
         ("training_step: the rest (slack, loss and metric accumulation)", training_step - forward),
         ("backward", per_step(*named("Strategy.backward"))),
@@ -221,19 +266,28 @@ def profile_breakdown(model, datamodule, *, steps: int, device: str, bare_step_s
         ("PSO callback: on_train_batch_end", per_step(*[n for n in named(".on_train_batch_end") if "PSOSlack" in n])),
     ]
     optimizer_step = per_step(*named(".optimizer_step"))
-    closure = training_step + per_step(*named("Strategy.backward")) + per_step(*named(".configure_gradient_clipping")) \
+    closure = (
+        training_step
+        + per_step(*named("Strategy.backward"))
+        + per_step(*named(".configure_gradient_clipping"))
         + per_step(*named(".optimizer_zero_grad"))
+    )
     parts.append(("optimiser update and Lightning's loop (the remainder)", step - sum(v for _, v in parts)))
-    print(f"per-step breakdown (SimpleProfiler, epoch 2, medians): step {step * 1e3:.2f} ms, bare step "
-          f"{bare_step_s * 1e3:.2f} ms; {load()}")
+    print(
+        f"per-step breakdown (SimpleProfiler, epoch 2, medians): step {step * 1e3:.2f} ms, bare step "
+        f"{bare_step_s * 1e3:.2f} ms; {load()}"
+    )
     for label, seconds in parts:
         print(f"  {label:<62} {seconds * 1e3:8.3f} ms  {100 * seconds / step:6.2f}%")
-    print(f"  (optimizer_step with its closure {optimizer_step * 1e3:.2f} ms, of which the closure {closure * 1e3:.2f} ms)")
+    print(
+        f"  (optimizer_step with its closure {optimizer_step * 1e3:.2f} ms, "
+        f"of which the closure {closure * 1e3:.2f} ms)"
+    )
 
 
 def load() -> str:
     try:
-        return "load average %.2f %.2f %.2f" % os.getloadavg()
+        return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
     except OSError:
         return "load average n/a"
 
@@ -250,10 +304,14 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch CPU threads (default 1)")
     parser.add_argument("--num-workers", type=int, default=0, help="data-loader workers")
     parser.add_argument("--cache-dir", default=None, help="synthetic set cache (default $PEPSO_CACHE)")
-    parser.add_argument("--breakdown", action="store_true",
-                        help="also Lightning without the PSO callback, and without PSO and training metrics")
-    parser.add_argument("--profile", action="store_true",
-                        help="also print what each part of a Lightning step costs (SimpleProfiler)")
+    parser.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="also Lightning without the PSO callback, and without PSO and training metrics",
+    )
+    parser.add_argument(
+        "--profile", action="store_true", help="also print what each part of a Lightning step costs (SimpleProfiler)"
+    )
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     from pepso_lightning.data import SpacecraftDataModule
@@ -263,39 +321,59 @@ def main() -> None:
     device = torch.device(args.device)
     bare, cold, warm = [], [], []
     breakdown: dict[str, list[float]] = {}
-    print(f"pipeline efficiency: {args.backbone} {args.size[0]}x{args.size[1]} batch {args.batch_size}, {args.steps} "
-          f"steps, device {args.device}, {args.threads} thread(s), {args.num_workers} loader worker(s); {load()}",
-          flush=True)
+    print(
+        f"pipeline efficiency: {args.backbone} {args.size[0]}x{args.size[1]} batch {args.batch_size}, {args.steps} "
+        f"steps, device {args.device}, {args.threads} thread(s), {args.num_workers} loader worker(s); {load()}",
+        flush=True,
+    )
     for round_ in range(args.rounds):
         pl.seed_everything(round_, verbose=False)
-        dm = SpacecraftDataModule(root, image_size=args.size, batch_size=args.batch_size, seed=round_,
-                                  num_workers=args.num_workers)
+        dm = SpacecraftDataModule(
+            root, image_size=args.size, batch_size=args.batch_size, seed=round_, num_workers=args.num_workers
+        )
         batch = torch.utils.data.default_collate([dm.dataset("train")[i] for i in range(args.batch_size)])
         batch = {k: v.to(device) for k, v in batch.items() if isinstance(v, torch.Tensor)}
         bare.append(bare_images_per_s(make_model(kwargs), batch, args.steps, device))
         per_epoch = lightning_images_per_s(make_model(kwargs), dm, steps=args.steps, epochs=2, device=args.device)
         cold.append(per_epoch[0])
         warm.append(per_epoch[1])
-        print(f"round {round_ + 1}: bare {bare[-1]:.1f} img/s, Lightning epoch 1 (decoding) {cold[-1]:.1f} img/s, "
-              f"epoch 2 (memory cache) {warm[-1]:.1f} img/s, ratio warm/bare {warm[-1] / bare[-1]:.3f}", flush=True)
+        print(
+            f"round {round_ + 1}: bare {bare[-1]:.1f} img/s, Lightning epoch 1 (decoding) {cold[-1]:.1f} img/s, "
+            f"epoch 2 (memory cache) {warm[-1]:.1f} img/s, ratio warm/bare {warm[-1] / bare[-1]:.3f}",
+            flush=True,
+        )
         if args.breakdown:
-            for label, extra, pso in (("no PSO", {}, False), ("no PSO, no train metrics", {"log_train_metrics": False}, False)):
-                rate = lightning_images_per_s(make_model({**kwargs, **extra}), dm, steps=args.steps, epochs=2,
-                                              device=args.device, pso=pso)[1]
+            for label, extra, pso in (
+                ("no PSO", {}, False),
+                ("no PSO, no train metrics", {"log_train_metrics": False}, False),
+            ):
+                rate = lightning_images_per_s(
+                    make_model({**kwargs, **extra}), dm, steps=args.steps, epochs=2, device=args.device, pso=pso
+                )[1]
                 breakdown.setdefault(label, []).append(rate / bare[-1])
                 print(f"         Lightning {label}: epoch 2 {rate:.1f} img/s, ratio {rate / bare[-1]:.3f}", flush=True)
-    ratios = [w / b for w, b in zip(warm, bare)]
-    print(f"median bare {statistics.median(bare):.1f} img/s; Lightning+data+PSO+logging {statistics.median(warm):.1f} "
-          f"img/s warm, {statistics.median(cold):.1f} img/s cold")
-    print(f"pipeline efficiency (warm / bare, per-round median): {statistics.median(ratios):.3f} (goal >= 0.95); "
-          f"cold / bare {statistics.median([c / b for c, b in zip(cold, bare)]):.3f}; {load()}")
+    ratios = [w / b for w, b in zip(warm, bare, strict=True)]
+    print(
+        f"median bare {statistics.median(bare):.1f} img/s; Lightning+data+PSO+logging {statistics.median(warm):.1f} "
+        f"img/s warm, {statistics.median(cold):.1f} img/s cold"
+    )
+    print(
+        f"pipeline efficiency (warm / bare, per-round median): {statistics.median(ratios):.3f} (goal >= 0.95); "
+        f"cold / bare {statistics.median([c / b for c, b in zip(cold, bare, strict=True)]):.3f}; {load()}"
+    )
     for label, values in breakdown.items():
         print(f"  Lightning {label} / bare, median: {statistics.median(values):.3f}")
     if args.profile:
-        dm = SpacecraftDataModule(root, image_size=args.size, batch_size=args.batch_size, seed=0,
-                                  num_workers=args.num_workers)
-        profile_breakdown(make_model(kwargs), dm, steps=args.steps, device=args.device,
-                          bare_step_s=args.batch_size / statistics.median(bare))
+        dm = SpacecraftDataModule(
+            root, image_size=args.size, batch_size=args.batch_size, seed=0, num_workers=args.num_workers
+        )
+        profile_breakdown(
+            make_model(kwargs),
+            dm,
+            steps=args.steps,
+            device=args.device,
+            bare_step_s=args.batch_size / statistics.median(bare),
+        )
 
 
 if __name__ == "__main__":

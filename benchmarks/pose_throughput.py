@@ -20,7 +20,7 @@ import argparse
 import os
 import statistics
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 
@@ -83,15 +83,25 @@ def round_trip(num_bins: int, count: int, decoding: str) -> torch.Tensor:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--backbone", action="append", help="backbone(s); default resnet18 and mobilenet_v3_small")
-    parser.add_argument("--size", type=int, nargs=2, action="append", metavar=("W", "H"),
-                        help="image size per backbone (default 160x120 for ResNet-18, 128x96 for MobileNet)")
+    parser.add_argument(
+        "--size",
+        type=int,
+        nargs=2,
+        action="append",
+        metavar=("W", "H"),
+        help="image size per backbone (default 160x120 for ResNet-18, 128x96 for MobileNet)",
+    )
     parser.add_argument("--batch", type=int, default=4)
     parser.add_argument("--steps", type=int, default=10, help="timed steps per repeat")
     parser.add_argument("--warmup", type=int, default=3)
     parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--num-bins", type=int, default=24)
-    parser.add_argument("--orientation", choices=("soft_classification", "regression"), default="soft_classification",
-                        help="orientation head: N**3 bin logits (default) or a 4-value quaternion")
+    parser.add_argument(
+        "--orientation",
+        choices=("soft_classification", "regression"),
+        default="soft_classification",
+        help="orientation head: N**3 bin logits (default) or a 4-value quaternion",
+    )
     parser.add_argument("--threads", type=int, default=None, help="torch.set_num_threads (default: torch's)")
     parser.add_argument("--round-trip-count", type=int, default=10000)
     parser.add_argument("--round-trip-only", action="store_true")
@@ -124,7 +134,7 @@ def main() -> None:
         f"{backbone} {width}x{height} batch {args.batch} ({head})": make_training_step(
             backbone, width, height, args.batch, args.num_bins, args.orientation
         )
-        for backbone, (width, height) in zip(backbones, sizes)
+        for backbone, (width, height) in zip(backbones, sizes, strict=True)
     }
     load_before = os.getloadavg()[0]
     rates = interleaved_images_per_second(configurations, args.batch, args.steps, args.warmup, args.repeats)

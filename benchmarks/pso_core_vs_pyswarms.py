@@ -25,8 +25,9 @@ from pepso_lightning.pso.objectives import OBJECTIVES
 BOUNDS = {"sphere": 5.12, "rosenbrock": 10.0, "rastrigin": 5.12}
 
 
-def run_ours(name: str, dim: int, particles: int, iterations: int, seed: int, w: float, c1: float, c2: float,
-             dtype: torch.dtype) -> tuple[float, float]:
+def run_ours(
+    name: str, dim: int, particles: int, iterations: int, seed: int, w: float, c1: float, c2: float, dtype: torch.dtype
+) -> tuple[float, float]:
     bound = BOUNDS[name]
     cfg = SwarmConfig(omega=w, omega_damp=1.0, c1=c1, c2=c2, lower=-bound, upper=bound, velocity_fraction=1.0)
     swarm = Swarm(particles, dim, cfg, seed=seed, dtype=dtype)
@@ -38,8 +39,9 @@ def run_ours(name: str, dim: int, particles: int, iterations: int, seed: int, w:
     return seconds, float(swarm.global_best_fitness)
 
 
-def run_pyswarms(name: str, dim: int, particles: int, iterations: int, seed: int, w: float, c1: float,
-                 c2: float) -> tuple[float, float]:
+def run_pyswarms(
+    name: str, dim: int, particles: int, iterations: int, seed: int, w: float, c1: float, c2: float
+) -> tuple[float, float]:
     bound = BOUNDS[name]
     objective = OBJECTIVES[name]
     np.random.seed(seed)  # pyswarms draws from numpy's global generator
@@ -52,8 +54,12 @@ def run_pyswarms(name: str, dim: int, particles: int, iterations: int, seed: int
             import pyswarms
 
             optimizer = pyswarms.single.GlobalBestPSO(
-                n_particles=particles, dimensions=dim, options={"c1": c1, "c2": c2, "w": w},
-                bounds=(np.full(dim, -bound), np.full(dim, bound)), velocity_clamp=(-2 * bound, 2 * bound))
+                n_particles=particles,
+                dimensions=dim,
+                options={"c1": c1, "c2": c2, "w": w},
+                bounds=(np.full(dim, -bound), np.full(dim, bound)),
+                velocity_clamp=(-2 * bound, 2 * bound),
+            )
         finally:
             os.chdir(here)
 
@@ -78,27 +84,39 @@ def main() -> None:
     logging.getLogger("pyswarms").setLevel(logging.ERROR)
     torch.set_num_threads(1)  # small tensors: threads only add overhead; pyswarms' numpy is single-threaded too
     dims = [int(d) for d in args.dims.split(",")]
-    print(f"{args.particles} particles, {args.iterations} iterations, w={args.w}, c1=c2={args.c}, "
-          f"median of {args.seeds} seeds; time per iteration (ask+evaluate+tell); {load()}")
-    print(f"{'function':<11}{'dim':>4} {'ours ms':>9} {'pyswarms ms':>12} {'speed ratio':>12} "
-          f"{'ours cost':>11} {'pyswarms cost':>14}")
+    print(
+        f"{args.particles} particles, {args.iterations} iterations, w={args.w}, c1=c2={args.c}, "
+        f"median of {args.seeds} seeds; time per iteration (ask+evaluate+tell); {load()}"
+    )
+    print(
+        f"{'function':<11}{'dim':>4} {'ours ms':>9} {'pyswarms ms':>12} {'speed ratio':>12} "
+        f"{'ours cost':>11} {'pyswarms cost':>14}"
+    )
     for name in OBJECTIVES:
         for dim in dims:
-            ours = [run_ours(name, dim, args.particles, args.iterations, s, args.w, args.c, args.c, torch.float64)
-                    for s in range(args.seeds)]
-            theirs = [run_pyswarms(name, dim, args.particles, args.iterations, s, args.w, args.c, args.c)
-                      for s in range(args.seeds)]
+            ours = [
+                run_ours(name, dim, args.particles, args.iterations, s, args.w, args.c, args.c, torch.float64)
+                for s in range(args.seeds)
+            ]
+            theirs = [
+                run_pyswarms(name, dim, args.particles, args.iterations, s, args.w, args.c, args.c)
+                for s in range(args.seeds)
+            ]
             t_ours = statistics.median(t for t, _ in ours)
             t_theirs = statistics.median(t for t, _ in theirs)
-            print(f"{name:<11}{dim:>4} {t_ours * 1e3:9.3f} {t_theirs * 1e3:12.3f} {t_theirs / t_ours:11.2f}x "
-                  f"{statistics.median(c for _, c in ours):11.3g} {statistics.median(c for _, c in theirs):14.3g}")
-    print("speed ratio = pyswarms time / ours (above 1: ours is faster); our swarm with its default velocity mirror, "
-          f"pyswarms with its default boundary handling; {load()}")
+            print(
+                f"{name:<11}{dim:>4} {t_ours * 1e3:9.3f} {t_theirs * 1e3:12.3f} {t_theirs / t_ours:11.2f}x "
+                f"{statistics.median(c for _, c in ours):11.3g} {statistics.median(c for _, c in theirs):14.3g}"
+            )
+    print(
+        "speed ratio = pyswarms time / ours (above 1: ours is faster); our swarm with its default velocity mirror, "
+        f"pyswarms with its default boundary handling; {load()}"
+    )
 
 
 def load() -> str:
     try:
-        return "load average %.2f %.2f %.2f" % os.getloadavg()
+        return "load average {:.2f} {:.2f} {:.2f}".format(*os.getloadavg())
     except OSError:
         return "load average n/a"
 

@@ -47,16 +47,23 @@ def main() -> None:
     p.add_argument("--size", default="320x240")
     args = p.parse_args()
     size = tuple(int(v) for v in args.size.split("x"))
-    print(f"renderer throughput at {size[0]}x{size[1]}, PNG writing included; cpu_count={os.cpu_count()}; "
-          "shared machine: numbers are noisy")
-    print(f"{'variant':8s} {'workers':>7s} {'n':>5s} {'median img/s':>13s} {'best img/s':>11s} "
-          f"{'img/CPU-s':>10s}  trials (img/s)")
+    print(
+        f"renderer throughput at {size[0]}x{size[1]}, PNG writing included; cpu_count={os.cpu_count()}; "
+        "shared machine: numbers are noisy"
+    )
+    print(
+        f"{'variant':8s} {'workers':>7s} {'n':>5s} {'median img/s':>13s} {'best img/s':>11s} "
+        f"{'img/CPU-s':>10s}  trials (img/s)"
+    )
     for variant, n in (("easy", args.n_easy), ("hard", args.n_hard)):
         for workers in (1, 2):
             rates, cpu_rates = measure(variant, workers, n, args.trials, size)
             cpu = f"{statistics.median(cpu_rates):10.0f}" if cpu_rates else f"{'-':>10s}"
-            print(f"{variant:8s} {workers:7d} {n:5d} {statistics.median(rates):13.0f} {max(rates):11.0f} {cpu}  "
-                  + " ".join(f"{r:.0f}" for r in rates), flush=True)
+            print(
+                f"{variant:8s} {workers:7d} {n:5d} {statistics.median(rates):13.0f} {max(rates):11.0f} {cpu}  "
+                + " ".join(f"{r:.0f}" for r in rates),
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

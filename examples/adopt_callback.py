@@ -53,9 +53,14 @@ def main(max_epochs: int = 5, default_root_dir: str | None = None) -> tuple[pl.T
     pl.seed_everything(0, verbose=False)
     pso = PSOSlackCallback(omega=0.3, omega_damp=0.5)
     trainer = pl.Trainer(
-        max_epochs=max_epochs, callbacks=[pso],  # PE-PSO: add the callback
-        accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
-        enable_model_summary=False, default_root_dir=default_root_dir,
+        max_epochs=max_epochs,
+        callbacks=[pso],  # PE-PSO: add the callback
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=default_root_dir,
     )
     trainer.fit(Regressor(), DataLoader(NoisyLine(), batch_size=8, shuffle=True))
     return trainer, pso
@@ -64,5 +69,5 @@ def main(max_epochs: int = 5, default_root_dir: str | None = None) -> tuple[pl.T
 if __name__ == "__main__":
     trainer, pso = main()
     print(f"particles x slack values: {tuple(pso.swarm.position.shape)}")
-    print(f"inertia weight after {trainer.current_epoch} epochs: {pso.swarm.omega:.5f}")
+    print(f"inertia weight after {trainer.current_epoch} epochs: {pso.swarm.inertia:.5f}")
     print(f"global-best fitness (train loss): {pso.swarm.global_best_fitness.item():.4f}")

@@ -17,12 +17,45 @@ CASES = {
     "callback_overhead.py": (["--rounds", "1", "--steps", "4", "--size", "32x32"], "ratio with/without"),
     "pso_core_vs_pyswarms.py": (["--iterations", "5", "--seeds", "1", "--dims", "2"], "speed ratio"),
     "renderer_throughput.py": (["--n-easy", "8", "--n-hard", "4", "--trials", "1", "--size", "64x48"], "img"),
-    "pose_throughput.py": (["--backbone", "resnet18_half", "--size", "64", "48", "--steps", "2", "--warmup", "1",
-                            "--repeats", "1", "--num-bins", "4", "--round-trip-count", "50"], "img"),
+    "pose_throughput.py": (
+        [
+            "--backbone",
+            "resnet18_half",
+            "--size",
+            "64",
+            "48",
+            "--steps",
+            "2",
+            "--warmup",
+            "1",
+            "--repeats",
+            "1",
+            "--num-bins",
+            "4",
+            "--round-trip-count",
+            "50",
+        ],
+        "img",
+    ),
     "dataloader_throughput.py": (["--n", "20", "--size", "64x48", "--workers", "0", "--train-steps", "2"], ""),
     "pipeline_efficiency.py": (["--size", "64x48", "--steps", "4", "--rounds", "1", "--profile"], "per-step breakdown"),
-    "gpu_paper_setup.py": (["--device", "cpu", "--steps", "2", "--epochs", "1", "--size", "64x48",
-                            "--backbone", "resnet18", "--threads", "1"], "img"),
+    "gpu_paper_setup.py": (
+        [
+            "--device",
+            "cpu",
+            "--steps",
+            "2",
+            "--epochs",
+            "1",
+            "--size",
+            "64x48",
+            "--backbone",
+            "resnet18",
+            "--threads",
+            "1",
+        ],
+        "img",
+    ),
 }
 
 
@@ -32,8 +65,9 @@ def test_benchmark_runs(script, tmp_path):
         pytest.skip("pyswarms is in the `bench` extra")
     args, expected = CASES[script]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PEPSO_CACHE": str(tmp_path / "cache")}
-    proc = subprocess.run([sys.executable, str(BENCH / script), *args], capture_output=True, text=True,
-                          env=env, cwd=tmp_path, timeout=600)
+    proc = subprocess.run(
+        [sys.executable, str(BENCH / script), *args], capture_output=True, text=True, env=env, cwd=tmp_path, timeout=600
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-3000:]
     assert expected in proc.stdout + proc.stderr
     if script == "pso_core_vs_pyswarms.py":  # pyswarms' report.log stays out of the current folder

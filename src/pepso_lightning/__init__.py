@@ -1,8 +1,8 @@
 """pepso-lightning: PE-PSO for PyTorch Lightning pose models.
 
 The PSO maths lives in :mod:`pepso_lightning.pso` (no Lightning import), the Lightning glue in
-:mod:`pepso_lightning.callback` (its random-slack control in :mod:`pepso_lightning.random_slack`), the spacecraft pose network in :mod:`pepso_lightning.pose` and
-the data in :mod:`pepso_lightning.data`.
+:mod:`pepso_lightning.callback` (its random-slack control in :mod:`pepso_lightning.random_slack`),
+the spacecraft pose network in :mod:`pepso_lightning.pose` and the data in :mod:`pepso_lightning.data`.
 """
 
 from __future__ import annotations

@@ -26,8 +26,7 @@ from pepso_lightning.slack import batch_size, check_slack_contract, require_dict
 _STATE_VERSION = 2  # 2: the tuning arguments are saved with the swarm (`arguments`)
 NONFINITE_POLICIES = ("continue", "raise")
 # The arguments whose change on resume takes effect from then on (and is warned about).
-_TUNING = ("omega", "omega_damp", "c1", "c2", "lower", "upper", "velocity_fraction", "velocity_mirror",
-           "fitness_keys")
+_TUNING = ("omega", "omega_damp", "c1", "c2", "lower", "upper", "velocity_fraction", "velocity_mirror", "fitness_keys")
 
 
 class PSOSlackCallback(Callback):
@@ -115,8 +114,14 @@ class PSOSlackCallback(Callback):
     ) -> None:
         super().__init__()
         self.config = SwarmConfig(
-            omega=omega, omega_damp=omega_damp, c1=c1, c2=c2, lower=lower, upper=upper,
-            velocity_fraction=velocity_fraction, velocity_mirror=velocity_mirror,
+            omega=omega,
+            omega_damp=omega_damp,
+            c1=c1,
+            c2=c2,
+            lower=lower,
+            upper=upper,
+            velocity_fraction=velocity_fraction,
+            velocity_mirror=velocity_mirror,
         )
         if isinstance(fitness_keys, str):
             fitness_keys = (fitness_keys,)
@@ -130,8 +135,9 @@ class PSOSlackCallback(Callback):
             raise ValueError(f"`seed` must be an int or None, got {seed!r}")
         if dimension is not None and (isinstance(dimension, bool) or not isinstance(dimension, int) or dimension < 1):
             raise ValueError(f"`dimension` must be a positive int or None, got {dimension!r}")
-        if history_file is not None and (not isinstance(history_file, str) or not history_file
-                                         or os.sep in history_file):
+        if history_file is not None and (
+            not isinstance(history_file, str) or not history_file or os.sep in history_file
+        ):
             raise ValueError(f"`history_file` must be a plain file name or None, got {history_file!r}")
         self.fitness_keys = tuple(fitness_keys)
         self.slack_key = slack_key
@@ -153,8 +159,13 @@ class PSOSlackCallback(Callback):
         self._epoch_in_progress: int | None = None  # trainer epoch whose particles moved, not yet finished
         self._epoch_fitness: Tensor | None = None  # fitness of every particle in the current epoch
         self._nonfinite_at_epoch_start: Tensor | None = None
-        self._history: dict[str, list[Tensor]] = {"positions": [], "fitness": [], "global_best_fitness": [],
-                                                  "omega": [], "epoch": []}
+        self._history: dict[str, list[Tensor]] = {
+            "positions": [],
+            "fitness": [],
+            "global_best_fitness": [],
+            "omega": [],
+            "epoch": [],
+        }
         self._warned_no_output = False
 
     @property
@@ -176,8 +187,13 @@ class PSOSlackCallback(Callback):
         states = checkpoint.get("callbacks", {})
         if self.state_key in states:
             return
-        legacy = [k for k in states if isinstance(k, str) and k.startswith(f"{type(self).__qualname__}{{")
-                  and f"'slack_key': {self.slack_key!r}" in k]
+        legacy = [
+            k
+            for k in states
+            if isinstance(k, str)
+            and k.startswith(f"{type(self).__qualname__}{{")
+            and f"'slack_key': {self.slack_key!r}" in k
+        ]
         if len(legacy) == 1:
             states[self.state_key] = states[legacy[0]]
 
@@ -264,8 +280,10 @@ class PSOSlackCallback(Callback):
             self._create(trainer, self._num_particles(trainer), size or 1, pl_module.device)
         assert self.swarm is not None
         if size is not None and size > self.swarm.dim:
-            rank_zero_warn(f"PSOSlackCallback: batch {batch_idx} has {size} samples, more than the swarm's "
-                           f"{self.swarm.dim} slack values; extending every particle.")
+            rank_zero_warn(
+                f"PSOSlackCallback: batch {batch_idx} has {size} samples, more than the swarm's "
+                f"{self.swarm.dim} slack values; extending every particle."
+            )
             self.swarm.resize(dim=size)
         world = trainer.world_size
         identity = self._batch_identity(batch, batch_idx)
@@ -275,8 +293,10 @@ class PSOSlackCallback(Callback):
             slack = self.swarm.ask(slice(identity, identity + 1))[0]
         else:
             if (batch_idx + 1) * world > self.swarm.num_particles:
-                raise IndexError(f"PSOSlackCallback: batch index {batch_idx} has no particle; the swarm has "
-                                 f"{self.swarm.num_particles // world} per rank. Did the dataloader grow mid-epoch?")
+                raise IndexError(
+                    f"PSOSlackCallback: batch index {batch_idx} has no particle; the swarm has "
+                    f"{self.swarm.num_particles // world} per rank. Did the dataloader grow mid-epoch?"
+                )
             # Every rank moves the particles of all ranks for this batch index, so that all ranks draw the
             # same random numbers and keep one generator state; each rank keeps only its own row.
             particle = batch_idx * world + trainer.global_rank
@@ -321,18 +341,24 @@ class PSOSlackCallback(Callback):
         where = f"PSOSlackCallback: batch {batch_idx}: batch[{self.particle_key!r}]"
         if isinstance(value, Tensor):
             if value.device.type != "cpu" or value.is_floating_point() or value.numel() == 0:
-                raise TypeError(f"{where} must be a Python int or a CPU integer tensor, got a {value.dtype} tensor on "
-                                f"{value.device} of shape {tuple(value.shape)}; give the batch an int identity")
+                raise TypeError(
+                    f"{where} must be a Python int or a CPU integer tensor, got a {value.dtype} tensor on "
+                    f"{value.device} of shape {tuple(value.shape)}; give the batch an int identity"
+                )
             values = value.reshape(-1).tolist()
             if any(v != values[0] for v in values):
-                raise ValueError(f"{where} names several particles {sorted(set(values))}; every sample of a batch "
-                                 "must carry the batch's one identity")
+                raise ValueError(
+                    f"{where} names several particles {sorted(set(values))}; every sample of a batch "
+                    "must carry the batch's one identity"
+                )
             value = values[0]
         if isinstance(value, bool) or not isinstance(value, int):
             raise TypeError(f"{where} must be a Python int (the batch's particle), got {type(value).__name__}")
         if not 0 <= value < self.swarm.num_particles:
-            raise IndexError(f"{where} = {value} is not a particle of a swarm of {self.swarm.num_particles} "
-                             f"(identities are global batch numbers in [0, {self.swarm.num_particles}))")
+            raise IndexError(
+                f"{where} = {value} is not a particle of a swarm of {self.swarm.num_particles} "
+                f"(identities are global batch numbers in [0, {self.swarm.num_particles}))"
+            )
         return value
 
     def _scored(self, trainer: pl.Trainer) -> Tensor:
@@ -344,15 +370,19 @@ class PSOSlackCallback(Callback):
     def _fitness(self, outputs: Any, trainer: pl.Trainer, pl_module: pl.LightningModule) -> Tensor | None:
         if outputs is None:
             if not self._warned_no_output:
-                rank_zero_warn("PSOSlackCallback: training_step returned None (step skipped); the particle of "
-                               "such a batch is moved but not scored.")
+                rank_zero_warn(
+                    "PSOSlackCallback: training_step returned None (step skipped); the particle of "
+                    "such a batch is moved but not scored."
+                )
                 self._warned_no_output = True
             return None
         if isinstance(outputs, Tensor):
             outputs = {"loss": outputs}
         if not isinstance(outputs, Mapping):
-            raise TypeError(f"PSOSlackCallback: training_step must return a loss tensor or a dict of losses, "
-                            f"got {type(outputs).__name__}")
+            raise TypeError(
+                f"PSOSlackCallback: training_step must return a loss tensor or a dict of losses, "
+                f"got {type(outputs).__name__}"
+            )
         missing = [k for k in self.fitness_keys if k not in outputs]
         if missing:
             raise KeyError(
@@ -373,7 +403,9 @@ class PSOSlackCallback(Callback):
                 value = value * trainer.accumulate_grad_batches  # Lightning divided it; score the true loss
             terms.append(value)
         # The swarm casts to its own device and dtype in `tell`.
-        return terms[0] if len(terms) == 1 else torch.stack([t.to(terms[0].device, torch.float32) for t in terms]).mean()
+        return (
+            terms[0] if len(terms) == 1 else torch.stack([t.to(terms[0].device, torch.float32) for t in terms]).mean()
+        )
 
     # ------------------------------------------------------------------ per epoch
     @override
@@ -391,7 +423,7 @@ class PSOSlackCallback(Callback):
             self._scored(trainer).zero_()
         assert self._epoch_fitness is not None and self._nonfinite_at_epoch_start is not None
         metrics: dict[str, Tensor] = {
-            "pso/omega": torch.tensor(swarm.omega),
+            "pso/omega": torch.tensor(swarm.inertia),
             "pso/global_best_fitness": swarm.global_best_fitness,
             "pso/nonfinite_fitness": (swarm.nonfinite_count - self._nonfinite_at_epoch_start).float(),
             "pso/nonfinite_fitness_total": swarm.nonfinite_count.float(),
@@ -403,12 +435,19 @@ class PSOSlackCallback(Callback):
                 if std is not None:
                     metrics[f"pso/slack_std/{i}"] = std[i]
         if pl_module is not None:
-            pl_module.log_dict({k: v.float() for k, v in metrics.items()}, on_step=False, on_epoch=True,
-                               sync_dist=False, rank_zero_only=False)
+            pl_module.log_dict(
+                {k: v.float() for k, v in metrics.items()},
+                on_step=False,
+                on_epoch=True,
+                sync_dist=False,
+                rank_zero_only=False,
+            )
         nonfinite = int(metrics["pso/nonfinite_fitness"])  # one host read per epoch
         if nonfinite:
-            rank_zero_warn(f"PSOSlackCallback: {nonfinite} non-finite fitness value(s) in epoch {epoch} (all ranks); "
-                           "those particles were scored as unimproved (on_nonfinite='continue').")
+            rank_zero_warn(
+                f"PSOSlackCallback: {nonfinite} non-finite fitness value(s) in epoch {epoch} (all ranks); "
+                "those particles were scored as unimproved (on_nonfinite='continue')."
+            )
         self._record_history(trainer, epoch)
         swarm.end_epoch()
         self._epoch_fitness = torch.full_like(self._epoch_fitness, float("nan"))
@@ -420,7 +459,7 @@ class PSOSlackCallback(Callback):
         history["positions"].append(self.swarm.position.detach().cpu().clone())
         history["fitness"].append(self._epoch_fitness.detach().cpu().clone())
         history["global_best_fitness"].append(self.swarm.global_best_fitness.detach().cpu().clone())
-        history["omega"].append(torch.tensor(self.swarm.omega, dtype=torch.float64))
+        history["omega"].append(torch.tensor(self.swarm.inertia, dtype=torch.float64))
         history["epoch"].append(torch.tensor(epoch))
         if self.history_file is None or not trainer.loggers or getattr(trainer, "fast_dev_run", False):
             return  # the history goes where the run's logs go, and nowhere in a run without logs
@@ -437,10 +476,10 @@ class PSOSlackCallback(Callback):
             return {}
         out = {}
         for key, values in self._history.items():
-            shape = tuple(max(sizes) for sizes in zip(*(v.shape for v in values)))
+            shape = tuple(max(sizes) for sizes in zip(*(v.shape for v in values), strict=True))
             if any(tuple(v.shape) != shape for v in values):
                 padded = [torch.full(shape, float("nan"), dtype=v.dtype) for v in values]
-                for p, v in zip(padded, values):
+                for p, v in zip(padded, values, strict=True):
                     p[tuple(slice(0, n) for n in v.shape)] = v
                 values = padded
             out[key] = torch.stack(values)
@@ -450,27 +489,20 @@ class PSOSlackCallback(Callback):
         """Merges the ranks' swarms: each particle from the rank that owns it, the best global best."""
         swarm = self.swarm
         assert swarm is not None and self._epoch_fitness is not None and self._nonfinite_at_epoch_start is not None
-        strategy, world = trainer.strategy, trainer.world_size
+        strategy, _world = trainer.strategy, trainer.world_size
         # Each particle from the rank that scored it this epoch (batch k of rank r is particle k*world + r,
         # or the batch's identity); one nobody scored was moved identically everywhere, so rank 0's copy.
         scored = strategy.all_gather(self._scored(trainer).to(torch.uint8))  # [world, N]
         owner = torch.argmax(scored, dim=0)
         index = torch.arange(swarm.num_particles, device=swarm.device)
 
-        def merge(t: Tensor) -> Tensor:
+        def from_owner(t: Tensor) -> Tensor:
             gathered = strategy.all_gather(t)  # [world, N, ...]
             return gathered[owner, index]
 
-        swarm.position = merge(swarm.position)
-        swarm.velocity = merge(swarm.velocity)
-        swarm.best_position = merge(swarm.best_position)
-        swarm.best_fitness = merge(swarm.best_fitness)
-        swarm.evaluated = merge(swarm.evaluated.to(torch.uint8)).bool()
-        self._epoch_fitness = merge(self._epoch_fitness)
-        fitness = strategy.all_gather(swarm.global_best_fitness)  # [world]
-        positions = strategy.all_gather(swarm.global_best_position)  # [world, D]
-        best = torch.argmin(fitness)
-        swarm.global_best_fitness, swarm.global_best_position = fitness[best].clone(), positions[best].clone()
+        global_bests = (strategy.all_gather(swarm.global_best_fitness), strategy.all_gather(swarm.global_best_position))
+        swarm.merge(from_owner, global_bests)  # [world] fitness, [world, D] positions
+        self._epoch_fitness = from_owner(self._epoch_fitness)
         new = strategy.all_gather(swarm.nonfinite_count - self._nonfinite_at_epoch_start).sum()
         swarm.nonfinite_count = self._nonfinite_at_epoch_start + new
 
@@ -487,7 +519,8 @@ class PSOSlackCallback(Callback):
             "seed": self._resolved_seed,
             "epoch_fitness": self._epoch_fitness.detach().cpu().clone(),
             "nonfinite_at_epoch_start": int(self._nonfinite_at_epoch_start.item())
-            if self._nonfinite_at_epoch_start is not None else 0,
+            if self._nonfinite_at_epoch_start is not None
+            else 0,
             "history": {k: [v.clone() for v in vs] for k, vs in self._history.items()},
             "epoch_in_progress": self._epoch_in_progress,
         }
@@ -514,13 +547,17 @@ class PSOSlackCallback(Callback):
             return
         note = ""
         if "omega" in changed or "omega_damp" in changed:
-            old = self.swarm.omega
-            self.swarm.omega = self.config.omega * self.config.omega_damp ** self.swarm.iteration
-            note = (f"; the inertia weight after {self.swarm.iteration} epoch(s) is now omega * omega_damp ** "
-                    f"{self.swarm.iteration} = {self.swarm.omega:g} (was {old:g})")
+            old = self.swarm.inertia
+            self.swarm.inertia = self.config.omega * self.config.omega_damp**self.swarm.iteration
+            note = (
+                f"; the inertia weight after {self.swarm.iteration} epoch(s) is now omega * omega_damp ** "
+                f"{self.swarm.iteration} = {self.swarm.inertia:g} (was {old:g})"
+            )
         listed = ", ".join(f"{k}: {old!r} -> {new!r}" for k, (old, new) in changed.items())
-        rank_zero_warn(f"PSOSlackCallback: resuming with arguments that differ from the checkpoint's ({listed}); "
-                       f"the new values take effect from now on{note}.")
+        rank_zero_warn(
+            f"PSOSlackCallback: resuming with arguments that differ from the checkpoint's ({listed}); "
+            f"the new values take effect from now on{note}."
+        )
 
     def _load_restored(self, state: dict[str, Any], device: torch.device) -> None:
         self.swarm = Swarm.from_state_dict(state["swarm"], device=device)

@@ -58,8 +58,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "pepso") -> int:
         return 2
     module, function, _ = _COMMANDS[name]
     # Lightning 2.6 calls a torch 2.14 API that warns on every run; nothing a user can act on.
-    warnings.filterwarnings("ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated",
-                            category=FutureWarning)
+    warnings.filterwarnings(
+        "ignore", message=r"`isinstance\(treespec, LeafSpec\)` is deprecated", category=FutureWarning
+    )
     command = importlib.import_module(module)
     try:
         if name in _PASS_NAME:  # LightningCLI sub-commands receive their own name first
@@ -88,9 +89,12 @@ def config_main(argv: Sequence[str], prog: str = "pepso config") -> int:
 
     from pepso_lightning.configs import names, packaged_config_path
 
-    parser = argparse.ArgumentParser(prog=prog, description="Prints a LightningCLI config shipped in the "
-                                     "package, e.g. `pepso config soyuz_cpu > my.yaml`, then `pepso fit -c my.yaml`. "
-                                     "`-c NAME` takes one directly.")
+    parser = argparse.ArgumentParser(
+        prog=prog,
+        description="Prints a LightningCLI config shipped in the "
+        "package, e.g. `pepso config soyuz_cpu > my.yaml`, then `pepso fit -c my.yaml`. "
+        "`-c NAME` takes one directly.",
+    )
     parser.add_argument("name", choices=names(), help="which config")
     args = parser.parse_args(list(argv))
     path = packaged_config_path(args.name)

@@ -17,81 +17,34 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pepso_lightning.baseline import constant_guess
 from pepso_lightning.data.synth_cli import parse_depth_range, parse_size
-
+from pepso_lightning.plots import plot_slack
+from pepso_lightning.recipe import CpuRecipe
 
 CHECKPOINT_NAME = "final.ckpt"
+__all__ = ["DemoConfig", "constant_guess", "plot_slack", "run_demo", "main"]
 
 
 @dataclass(frozen=True)
-class DemoConfig:
-    """The demo's data, model and budget. Defaults: measured to fit 10 minutes on a 2-core CPU."""
+class DemoConfig(CpuRecipe):
+    """The CPU recipe (:class:`~pepso_lightning.recipe.CpuRecipe`) and the demo's own options."""
 
-    n_images: int = 1200
-    image_size: tuple[int, int] = (128, 96)
-    max_angle_deg: float = 30.0
-    # Near enough that the 7.4 m spacecraft spans up to 32-95 of the image's 128 pixels (fx = 64 px).
-    depth_range: tuple[float, float] = (5.0, 15.0)
-    variant: str = "easy"
-    backbone: str = "resnet18_half"
-    bottleneck_batch_norm: bool = True
-    num_bins: int = 10
-    # A kernel half as wide as URSONet's 6: at beta = 6 with 10 bins the soft targets of attitudes
-    # within 30 deg barely differ (0.24 nats between the best constant guess and the floor) and the
-    # test orientation error barely moved in this budget (19.2 deg, constant guess 21.6); at 3 it
-    # learned (12.6 deg; docs/POSE.md).
-    beta: float = 3.0
-    position_weight: float = 1.0
-    orientation_weight: float = 1.0
-    lr: float = 2e-3
-    lr_scheduler: str = "cosine"
-    # Batch 8, not the paper's 4: about 1.6x the training images per second on a 2-core CPU
-    # (measured 52-64 img/s at batch 4, 85-101 at batch 8, two threads).
-    batch_size: int = 8
-    max_epochs: int = 16
-    limit_train_batches: int | float | None = None
-    omega: float = 0.3
-    omega_damp: float = 0.5
-    seed: int = 0
     progress: bool = True
-
-
-
-
-def constant_guess(datamodule: Any) -> dict[str, float]:
-    """Test-split errors of predicting the mean training position and the mean training attitude."""
-    import torch
-
-    from pepso_lightning.pose import esa_score, orientation_error_deg, position_error
-
-    def poses(split: str) -> tuple[torch.Tensor, torch.Tensor]:
-        samples = datamodule.dataset(split).samples
-        t = torch.tensor([list(s.position) for s in samples], dtype=torch.float64)
-        q = torch.tensor([list(s.quaternion) for s in samples], dtype=torch.float64)
-        return t, q
-
-    t_train, q_train = poses("train")
-    t_test, q_test = poses("test")
-    # Mean attitude: the principal eigenvector of sum q q^T (sign-invariant average of quaternions).
-    _, vectors = torch.linalg.eigh(q_train.T @ q_train)
-    q_mean = vectors[:, -1]
-    t_hat = t_train.mean(0).expand_as(t_test)
-    q_hat = q_mean.expand_as(q_test)
-    return {
-        "test/position_error_m": float(position_error(t_hat, t_test).mean()),
-        "test/orientation_error_deg": float(orientation_error_deg(q_hat, q_test).mean()),
-        "test/esa_score": float(esa_score(t_hat, t_test, q_hat, q_test).mean()),
-    }
 
 
 def format_table(rows: list[tuple[str, dict[str, float], float | None]]) -> str:
     """Markdown table: method, position error, orientation error, ESA score, fit time."""
-    lines = ["| method | position error (m) | orientation error (deg) | ESA score | fit time (s) |",
-             "| --- | ---: | ---: | ---: | ---: |"]
+    lines = [
+        "| method | position error (m) | orientation error (deg) | ESA score | fit time (s) |",
+        "| --- | ---: | ---: | ---: | ---: |",
+    ]
     for name, m, seconds in rows:
         time_text = "-" if seconds is None else f"{seconds:.1f}"
-        lines.append(f"| {name} | {m['test/position_error_m']:.3f} | {m['test/orientation_error_deg']:.2f} | "
-                     f"{m['test/esa_score']:.4f} | {time_text} |")
+        lines.append(
+            f"| {name} | {m['test/position_error_m']:.3f} | {m['test/orientation_error_deg']:.2f} | "
+            f"{m['test/esa_score']:.4f} | {time_text} |"
+        )
     return "\n".join(lines)
 
 
@@ -101,48 +54,21 @@ def plot_epochs(results: Sequence[Any], path: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    keys = [("val/position_error_m", "validation position error (m)"),
-            ("val/orientation_error_deg", "validation orientation error (deg)"),
-            ("val/esa_score", "validation ESA score")]
+    keys = [
+        ("val/position_error_m", "validation position error (m)"),
+        ("val/orientation_error_deg", "validation orientation error (deg)"),
+        ("val/esa_score", "validation ESA score"),
+    ]
     fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.4))
-    for ax, (key, label) in zip(axes, keys):
+    for ax, (key, label) in zip(axes, keys, strict=True):
         for result in results:
             points = [(r["epoch"], r[key]) for r in result.epochs if key in r]
             if points:
-                ax.plot(*zip(*points), marker="o", ms=3, label=result.name)
+                ax.plot(*zip(*points, strict=True), marker="o", ms=3, label=result.name)
         ax.set_xlabel("epoch")
         ax.set_title(label, fontsize=10)
         ax.grid(alpha=0.3)
     axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
-def plot_slack(history_path: Path, path: Path, particles: Sequence[float] = (0.25, 0.5, 0.75)) -> None:
-    """The paper's Figure 5: slack values of a few particles over the epochs."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import torch
-
-    history = torch.load(history_path, weights_only=True)
-    positions = history["positions"]  # [E, N, D]
-    epochs, n, d = positions.shape
-    chosen = sorted({min(n - 1, int(f * n)) for f in particles})
-    columns = min(d, 4)  # a grid, not one long row, for batch sizes above 4
-    rows = math.ceil(d / columns)
-    fig, axes = plt.subplots(rows, columns, figsize=(3.4 * columns, 3.0 * rows), squeeze=False)
-    for ax in axes.flat[d:]:
-        ax.set_visible(False)
-    for i, ax in enumerate(axes.flat[:d]):
-        for k in chosen:
-            ax.plot(history["epoch"].tolist(), positions[:, k, i].tolist(), marker="o", ms=3, label=f"batch {k}")
-        ax.set_title(f"slack element {i + 1}", fontsize=10)
-        ax.set_xlabel("epoch")
-        ax.grid(alpha=0.3)
-    axes[0][0].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -159,11 +85,16 @@ def gallery_picks(predictions: Sequence[Any]) -> list[tuple[str, Any]]:
     [('best', 0.1), ('median', 0.3), ('worst', 0.9)]
     """
     ranked = sorted(predictions, key=lambda p: p.esa_score)
-    return list(zip(GALLERY_PICKS, (ranked[0], ranked[(len(ranked) - 1) // 2], ranked[-1])))
+    return list(zip(GALLERY_PICKS, (ranked[0], ranked[(len(ranked) - 1) // 2], ranked[-1]), strict=True))
 
 
-def write_gallery(picks: dict[str, list[tuple[str, Any]]], camera_matrix: Any, image_size: tuple[int, int],
-                  out_dir: Path, width: int = 384) -> Path:
+def write_gallery(
+    picks: dict[str, list[tuple[str, Any]]],
+    camera_matrix: Any,
+    image_size: tuple[int, int],
+    out_dir: Path,
+    width: int = 384,
+) -> Path:
     """One overlay PNG per pick in ``out_dir/gallery/`` and all of them on one page, ``gallery.png``
     (a row per method: best, median, worst)."""
     import cv2
@@ -178,8 +109,9 @@ def write_gallery(picks: dict[str, list[tuple[str, Any]]], camera_matrix: Any, i
     folder = out_dir / "gallery"
     folder.mkdir(parents=True, exist_ok=True)
     triangles = soyuz_mesh().triangles
-    fig, axes = plt.subplots(len(picks), len(GALLERY_PICKS), figsize=(4.0 * len(GALLERY_PICKS), 3.3 * len(picks)),
-                             squeeze=False)
+    fig, axes = plt.subplots(
+        len(picks), len(GALLERY_PICKS), figsize=(4.0 * len(GALLERY_PICKS), 3.3 * len(picks)), squeeze=False
+    )
     for row, (method, chosen) in enumerate(picks.items()):
         for col, (label, p) in enumerate(chosen):
             image = render_prediction(p, camera_matrix, image_size, triangles, None, axis_length=2.0, width=width)
@@ -205,8 +137,15 @@ def predict_test_split(checkpoint: Path, datamodule: Any, out_dir: Path, progres
 
     model = URSONet.load_from_checkpoint(checkpoint, weights=None, map_location="cpu")
     writer = PosePredictionWriter(output_dir=out_dir, verbose=False)
-    trainer = pl.Trainer(accelerator="cpu", devices=1, logger=False, enable_checkpointing=False,
-                         enable_progress_bar=progress, enable_model_summary=False, callbacks=[writer])
+    trainer = pl.Trainer(
+        accelerator="cpu",
+        devices=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=progress,
+        enable_model_summary=False,
+        callbacks=[writer],
+    )
     trainer.predict(model, datamodule=datamodule, return_predictions=False)
     return writer.predictions
 
@@ -221,100 +160,187 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
 
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
-    print(f"[1/4] dataset: {cfg.n_images} synthetic Soyuz images ({cfg.variant}, {cfg.image_size[0]}x"
-          f"{cfg.image_size[1]}, {cfg.depth_range[0]:g}-{cfg.depth_range[1]:g} m away, attitudes within "
-          f"{cfg.max_angle_deg:g} deg of the nominal one)", flush=True)
-    data_dir = synthetic_dataset(cfg.n_images, cfg.variant, cfg.image_size, cfg.max_angle_deg, cfg.seed,
-                                 root=cache_dir, progress=cfg.progress, depth_range=cfg.depth_range)
+    print(
+        f"[1/4] dataset: {cfg.n_images} synthetic Soyuz images ({cfg.variant}, {cfg.image_size[0]}x"
+        f"{cfg.image_size[1]}, {cfg.depth_range[0]:g}-{cfg.depth_range[1]:g} m away, attitudes within "
+        f"{cfg.max_angle_deg:g} deg of the nominal one)",
+        flush=True,
+    )
+    data_dir = synthetic_dataset(
+        cfg.n_images,
+        cfg.variant,
+        cfg.image_size,
+        cfg.max_angle_deg,
+        cfg.seed,
+        root=cache_dir,
+        progress=cfg.progress,
+        depth_range=cfg.depth_range,
+    )
     print(f"      in {data_dir}", flush=True)
 
     def datamodule() -> SpacecraftDataModule:
         return SpacecraftDataModule(data_dir, image_size=cfg.image_size, batch_size=cfg.batch_size, seed=cfg.seed)
 
     def model() -> URSONet:
-        return URSONet(backbone=cfg.backbone, image_size=cfg.image_size, num_bins=cfg.num_bins, beta=cfg.beta,
-                       bottleneck_batch_norm=cfg.bottleneck_batch_norm, position_weight=cfg.position_weight,
-                       orientation_weight=cfg.orientation_weight, lr=cfg.lr, lr_scheduler=cfg.lr_scheduler)
+        return URSONet(
+            backbone=cfg.backbone,
+            image_size=cfg.image_size,
+            num_bins=cfg.num_bins,
+            beta=cfg.beta,
+            bottleneck_batch_norm=cfg.bottleneck_batch_norm,
+            position_weight=cfg.position_weight,
+            orientation_weight=cfg.orientation_weight,
+            lr=cfg.lr,
+            lr_scheduler=cfg.lr_scheduler,
+        )
 
-    trainer_kwargs = dict(accelerator="cpu", devices=1, max_epochs=cfg.max_epochs, deterministic=True,
-                          limit_train_batches=cfg.limit_train_batches, enable_progress_bar=cfg.progress,
-                          enable_model_summary=False, enable_checkpointing=False, log_every_n_steps=10)
+    trainer_kwargs = dict(
+        accelerator="cpu",
+        devices=1,
+        max_epochs=cfg.max_epochs,
+        deterministic=True,
+        limit_train_batches=cfg.limit_train_batches,
+        enable_progress_bar=cfg.progress,
+        enable_model_summary=False,
+        enable_checkpointing=False,
+        log_every_n_steps=10,
+    )
     baseline_dm = datamodule()
     baseline = constant_guess(baseline_dm)
     runs = []
     for step, (name, callbacks) in enumerate(
-        [("conventional", []),
-         ("pe-pso", [PSOSlackCallback(omega=cfg.omega, omega_damp=cfg.omega_damp,
-                                      fitness_keys=("loss", "loss_position", "loss_orientation"))])],
+        [
+            ("conventional", []),
+            (
+                "pe-pso",
+                [
+                    PSOSlackCallback(
+                        omega=cfg.omega,
+                        omega_damp=cfg.omega_damp,
+                        fitness_keys=("loss", "loss_position", "loss_orientation"),
+                    )
+                ],
+            ),
+        ],
         start=2,
     ):
-        label = "the conventional method" if name == "conventional" else \
-            f"PE-PSO (w = {cfg.omega:g}, w_damp = {cfg.omega_damp:g})"
+        label = (
+            "the conventional method"
+            if name == "conventional"
+            else f"PE-PSO (w = {cfg.omega:g}, w_damp = {cfg.omega_damp:g})"
+        )
         print(f"[{step}/4] training {label}: {cfg.backbone}, {cfg.max_epochs} epochs, seed {cfg.seed}", flush=True)
-        result = fit_and_test(model, datamodule(), out_dir=out_dir / name, seed=cfg.seed, callbacks=callbacks,
-                              trainer_kwargs=trainer_kwargs, name=name, checkpoint_name=CHECKPOINT_NAME)
+        result = fit_and_test(
+            model,
+            datamodule(),
+            out_dir=out_dir / name,
+            seed=cfg.seed,
+            callbacks=callbacks,
+            trainer_kwargs=trainer_kwargs,
+            name=name,
+            checkpoint_name=CHECKPOINT_NAME,
+        )
         runs.append(result)
-        print(f"      test: position {result.test['test/position_error_m']:.3f} m, orientation "
-              f"{result.test['test/orientation_error_deg']:.2f} deg, fit {result.fit_time_s:.0f} s", flush=True)
+        print(
+            f"      test: position {result.test['test/position_error_m']:.3f} m, orientation "
+            f"{result.test['test/orientation_error_deg']:.2f} deg, fit {result.fit_time_s:.0f} s",
+            flush=True,
+        )
 
     print("[4/4] table, figures, test predictions and gallery", flush=True)
     picks = {}
     for r in runs:
-        predictions = predict_test_split(Path(r.out_dir) / CHECKPOINT_NAME, baseline_dm, Path(r.out_dir) / "predictions",
-                                         cfg.progress)
+        predictions = predict_test_split(
+            Path(r.out_dir) / CHECKPOINT_NAME, baseline_dm, Path(r.out_dir) / "predictions", cfg.progress
+        )
         picks[r.name] = gallery_picks(predictions)
     test_set = baseline_dm.dataset("test")
     write_gallery(picks, test_set.camera_matrix, test_set.image_size, out_dir)
-    rows = [("constant guess", baseline, None)] + [(r.name, r.test, r.fit_time_s) for r in runs]
+    rows: list[tuple[str, dict[str, float], float | None]] = [("constant guess", baseline, None)]
+    rows += [(r.name, r.test, r.fit_time_s) for r in runs]
     table = format_table(rows)
     plot_epochs(runs, out_dir / "errors_per_epoch.png")
     history = out_dir / "pe-pso" / "logs" / "pso_history.pt"
     if history.is_file():
         plot_slack(history, out_dir / "slack_trajectories.png")
-    summary = {
+    summary: dict[str, Any] = {
         "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
         "dataset": str(data_dir),
         "constant_guess": baseline,
-        "runs": {r.name: {"test": r.test, "fit_time_s": r.fit_time_s,
-                          "checkpoint": str(Path(r.out_dir) / CHECKPOINT_NAME),
-                          "gallery": {label: {"image": p.image_name, "esa_score": p.esa_score,
-                                              "position_error_m": p.position_error_m,
-                                              "orientation_error_deg": p.orientation_error_deg}
-                                      for label, p in picks[r.name]}} for r in runs},
+        "runs": {
+            r.name: {
+                "test": r.test,
+                "fit_time_s": r.fit_time_s,
+                "checkpoint": str(Path(r.out_dir) / CHECKPOINT_NAME),
+                "gallery": {
+                    label: {
+                        "image": p.image_name,
+                        "esa_score": p.esa_score,
+                        "position_error_m": p.position_error_m,
+                        "orientation_error_deg": p.orientation_error_deg,
+                    }
+                    for label, p in picks[r.name]
+                },
+            }
+            for r in runs
+        },
         "wall_time_s": time.perf_counter() - start,
     }
     write_json_atomic(out_dir / "results.json", summary)
     gallery_rows = "\n".join(
         f"| {name} | " + " | ".join(f"{g['image']} ({g['esa_score']:.3f})" for g in run["gallery"].values()) + " |"
-        for name, run in summary["runs"].items())
-    write_text_atomic(out_dir / "results.md",
-                      f"# pepso demo\n\n{table}\n\nDataset: `{data_dir}`. Total wall time {summary['wall_time_s']:.0f} s.\n\n"
-                      "Each method's final checkpoint is `<method>/final.ckpt`, its test predictions "
-                      "`<method>/predictions/predictions.csv` (URSO columns) and `errors.csv`.\n\n"
-                      "`gallery.png` (one PNG each in `gallery/`): test images by ESA score (image, score), "
-                      "the true pose in cyan, the predicted one in orange.\n\n"
-                      "| method | best | median | worst |\n| --- | --- | --- | --- |\n" + gallery_rows + "\n")
+        for name, run in summary["runs"].items()
+    )
+    write_text_atomic(
+        out_dir / "results.md",
+        f"# pepso demo\n\n{table}\n\nDataset: `{data_dir}`. Total wall time {summary['wall_time_s']:.0f} s.\n\n"
+        "Each method's final checkpoint is `<method>/final.ckpt`, its test predictions "
+        "`<method>/predictions/predictions.csv` (URSO columns) and `errors.csv`.\n\n"
+        "`gallery.png` (one PNG each in `gallery/`): test images by ESA score (image, score), "
+        "the true pose in cyan, the predicted one in orange.\n\n"
+        "| method | best | median | worst |\n| --- | --- | --- | --- |\n" + gallery_rows + "\n",
+    )
     print()
     print(table)
-    print(f"\nwall time {summary['wall_time_s']:.0f} s; results, plots, checkpoints (<method>/final.ckpt), "
-          f"test predictions and gallery.png in {out_dir.resolve()}")
+    print(
+        f"\nwall time {summary['wall_time_s']:.0f} s; results, plots, checkpoints (<method>/final.ckpt), "
+        f"test predictions and gallery.png in {out_dir.resolve()}"
+    )
     return summary
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     defaults = DemoConfig()
     parser = argparse.ArgumentParser(prog="pepso demo", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=None,
-                        help="results folder (default: runs/demo-<date>-<time> in the current folder)")
-    parser.add_argument("--cache-dir", type=Path, default=None,
-                        help="where the synthetic dataset is kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)")
+    parser.add_argument(
+        "--out", type=Path, default=None, help="results folder (default: runs/demo-<date>-<time> in the current folder)"
+    )
+    parser.add_argument(
+        "--cache-dir",
+        type=Path,
+        default=None,
+        help="where the synthetic dataset is kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)",
+    )
     parser.add_argument("--n", type=int, default=defaults.n_images, help="images to render")
-    parser.add_argument("--size", type=lambda text: parse_size(text, minimum=16), default=defaults.image_size,
-                        help="image and model input WxH")
-    parser.add_argument("--max-angle", type=float, default=defaults.max_angle_deg,
-                        help="attitudes within this many degrees of the nominal one")
-    parser.add_argument("--depth-range", type=parse_depth_range, default=defaults.depth_range, metavar="MIN,MAX",
-                        help="distance of the spacecraft along the optical axis, metres")
+    parser.add_argument(
+        "--size",
+        type=lambda text: parse_size(text, minimum=16),
+        default=defaults.image_size,
+        help="image and model input WxH",
+    )
+    parser.add_argument(
+        "--max-angle",
+        type=float,
+        default=defaults.max_angle_deg,
+        help="attitudes within this many degrees of the nominal one",
+    )
+    parser.add_argument(
+        "--depth-range",
+        type=parse_depth_range,
+        default=defaults.depth_range,
+        metavar="MIN,MAX",
+        help="distance of the spacecraft along the optical axis, metres",
+    )
     parser.add_argument("--epochs", type=int, default=defaults.max_epochs, help="epochs per method")
     parser.add_argument("--limit-train-batches", type=int, default=None, help="batches per epoch (default: all)")
     parser.add_argument("--backbone", default=defaults.backbone)
@@ -328,10 +354,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
     if not 0 < args.max_angle <= 180 or not math.isfinite(args.max_angle):
         parser.error(f"--max-angle must be in (0, 180], got {args.max_angle}")
-    cfg = DemoConfig(n_images=args.n, image_size=args.size, max_angle_deg=args.max_angle, max_epochs=args.epochs,
-                     depth_range=args.depth_range,
-                     limit_train_batches=args.limit_train_batches, backbone=args.backbone, omega=args.omega,
-                     omega_damp=args.omega_damp, seed=args.seed, progress=not args.no_progress)
+    cfg = DemoConfig(
+        n_images=args.n,
+        image_size=args.size,
+        max_angle_deg=args.max_angle,
+        max_epochs=args.epochs,
+        depth_range=args.depth_range,
+        limit_train_batches=args.limit_train_batches,
+        backbone=args.backbone,
+        omega=args.omega,
+        omega_damp=args.omega_damp,
+        seed=args.seed,
+        progress=not args.no_progress,
+    )
     out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
     run_demo(cfg, out, args.cache_dir)
     return 0

@@ -25,7 +25,8 @@ def download_failure(error: BaseException) -> InputError | None:
             return InputError(
                 f"could not download the model weights ({reason}); without network pass a local file instead: "
                 "model.weights=/path/to/weights.pth (--model.weights for pepso fit), a torchvision state dict "
-                "or a checkpoint, or null for random initialisation")
+                "or a checkpoint, or null for random initialisation"
+            )
         seen.add(id(current))
         current = current.__cause__ or current.__context__
     return None

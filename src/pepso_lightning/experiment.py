@@ -97,7 +97,8 @@ def fit_and_test(
     tests the final weights and writes ``result.json`` into ``out_dir``.
 
     ``trainer_kwargs`` go to :class:`lightning.pytorch.Trainer`, except ``callbacks``, ``logger``
-    and ``default_root_dir``, which the run sets (a CSV logger writes ``out_dir/logs/metrics.csv``, where the PSO history goes too).
+    and ``default_root_dir``, which the run sets (a CSV logger writes ``out_dir/logs/metrics.csv``,
+    where the PSO history goes too).
     ``checkpoint_name`` keeps the final weights as ``out_dir/<checkpoint_name>`` (a Lightning
     checkpoint, written atomically before the test; ``URSONet.load_from_checkpoint(path, weights=None)``).
     """
@@ -131,10 +132,11 @@ def fit_and_test(
     test_metrics: dict[str, float] = {}
     if test:
         (results,) = trainer.test(model, datamodule=datamodule, verbose=False)
-        if not trainer.fast_dev_run:  # one batch is a check, not a measurement
+        if not getattr(trainer, "fast_dev_run", False):  # one batch is a check, not a measurement
             test_metrics = {k: float(v) for k, v in results.items()}
-    result = RunResult(name=name, out_dir=str(out), seed=seed, fit_time_s=fit_time, test=test_metrics,
-                       epochs=recorder.epochs)
+    result = RunResult(
+        name=name, out_dir=str(out), seed=seed, fit_time_s=fit_time, test=test_metrics, epochs=recorder.epochs
+    )
     write_json_atomic(out / "result.json", asdict(result))
     return result
 

@@ -30,7 +30,7 @@ import sys
 import tempfile
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -53,16 +53,20 @@ def load_pose_model(checkpoint: str | os.PathLike[str]) -> Any:
 
     path = Path(checkpoint)
     if not path.is_file():
-        raise InputError(f"{path}: file not found; expected a checkpoint written by pepso fit or pepso demo "
-                         "(e.g. <results>/pe-pso/final.ckpt)")
+        raise InputError(
+            f"{path}: file not found; expected a checkpoint written by pepso fit or pepso demo "
+            "(e.g. <results>/pe-pso/final.ckpt)"
+        )
     try:
         raw = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as error:  # noqa: BLE001 - any unpickling failure means the same thing here
         raise InputError(f"{path}: not a readable checkpoint ({type(error).__name__}: {error})") from None
     if not isinstance(raw, dict) or "state_dict" not in raw or "hyper_parameters" not in raw:
         keys = sorted(raw) if isinstance(raw, dict) else type(raw).__name__
-        raise InputError(f"{path}: not a Lightning checkpoint of URSONet; expected keys 'state_dict' and "
-                         f"'hyper_parameters', found {keys}")
+        raise InputError(
+            f"{path}: not a Lightning checkpoint of URSONet; expected keys 'state_dict' and "
+            f"'hyper_parameters', found {keys}"
+        )
     try:
         model = URSONet.load_from_checkpoint(path, weights=None, map_location="cpu")
     except (TypeError, ValueError, RuntimeError, KeyError) as error:
@@ -90,7 +94,7 @@ def _torch_module(model: Any) -> Any:
             position, orientation = self.net(image, None)  # None = zeros, the neutral slack
             if self.soft:
                 probabilities = torch.softmax(orientation.index_select(1, self.kept_index).float(), dim=1)
-                weights = probabilities * self.decode_weights
+                weights = probabilities * cast(torch.Tensor, self.decode_weights)
                 scatter = torch.einsum("bm,mi,mj->bij", weights, self.kept_bins, self.kept_bins)
             else:
                 scatter = torch.einsum("bi,bj->bij", orientation, orientation)
@@ -112,8 +116,14 @@ def decode_scatter(scatter: np.ndarray) -> np.ndarray:
     return np.where(q[..., 3:4] < 0, -q, q)
 
 
-def export_onnx(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str], opset: int = DEFAULT_OPSET,
-                verify: bool = True, batch: int = 2, seed: int = 0) -> dict[str, Any]:
+def export_onnx(
+    checkpoint: str | os.PathLike[str],
+    out: str | os.PathLike[str],
+    opset: int = DEFAULT_OPSET,
+    verify: bool = True,
+    batch: int = 2,
+    seed: int = 0,
+) -> dict[str, Any]:
     """Exports the pose network of ``checkpoint`` to ``out`` (written beside it and renamed).
 
     With ``verify`` (needs onnxruntime) the exported model is run on ``batch`` random images and
@@ -139,10 +149,17 @@ def export_onnx(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str],
     os.close(fd)
     try:
         with torch.no_grad():
-            program = torch.onnx.export(module, (example,), dynamo=True, opset_version=opset,
-                                        input_names=[INPUT_NAME], output_names=list(OUTPUT_NAMES),
-                                        dynamic_shapes={"image": {0: torch.export.Dim("batch")}},
-                                        verbose=False, report=False)
+            program = torch.onnx.export(
+                module,
+                (example,),
+                dynamo=True,
+                opset_version=opset,
+                input_names=[INPUT_NAME],
+                output_names=list(OUTPUT_NAMES),
+                dynamic_shapes={"image": {0: torch.export.Dim("batch")}},
+                verbose=False,
+                report=False,
+            )
         assert program is not None
         proto = program.model_proto
         hp = model.hparams
@@ -152,8 +169,12 @@ def export_onnx(checkpoint: str | os.PathLike[str], out: str | os.PathLike[str],
             "image": f"float32 [batch, 3, {height}, {width}] RGB in [0, 1]",
             "position": "metres, camera frame x right, y down, z forward",
             "orientation_scatter": "top eigenvector = quaternion (x, y, z, w), body -> camera, w >= 0",
-            "orientation": str(hp.orientation), "num_bins": str(hp.num_bins), "beta": str(hp.beta),
-            "bin_decoding": str(hp.bin_decoding), "backbone": str(hp.backbone), "slack": "neutral (0)",
+            "orientation": str(hp.orientation),
+            "num_bins": str(hp.num_bins),
+            "beta": str(hp.beta),
+            "bin_decoding": str(hp.bin_decoding),
+            "backbone": str(hp.backbone),
+            "slack": "neutral (0)",
         }
         for key, value in metadata.items():
             entry = proto.metadata_props.add()
@@ -179,7 +200,7 @@ def compare_with_torch(model: Any, onnx_path: str | os.PathLike[str], images: An
     import torch
 
     session = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
-    outputs = dict(zip(OUTPUT_NAMES, session.run(list(OUTPUT_NAMES), {INPUT_NAME: images.numpy()})))
+    outputs = dict(zip(OUTPUT_NAMES, session.run(list(OUTPUT_NAMES), {INPUT_NAME: images.numpy()}), strict=True))
     with torch.no_grad():
         position, orientation = model(images)
         pose = model.predict_pose(images)
@@ -187,8 +208,12 @@ def compare_with_torch(model: Any, onnx_path: str | os.PathLike[str], images: An
     q_torch = pose["quaternion"].double().numpy()
     dots = np.clip(np.abs((q_onnx * q_torch).sum(axis=1)), 0.0, 1.0)
     return {
-        "max_abs_diff": float(max(np.abs(outputs["position"] - position.numpy()).max(),
-                                  np.abs(outputs["orientation"] - orientation.numpy()).max())),
+        "max_abs_diff": float(
+            max(
+                np.abs(outputs["position"] - position.numpy()).max(),
+                np.abs(outputs["orientation"] - orientation.numpy()).max(),
+            )
+        ),
         "max_angle_deg": float(np.degrees(2 * np.arccos(dots)).max()),
         "max_position_diff_m": float(np.abs(outputs["position"] - pose["position"].numpy()).max()),
     }
@@ -199,19 +224,23 @@ def main(argv: Sequence[str] | None = None, prog: str = "pepso export") -> int:
     parser.add_argument("checkpoint", type=Path, help="a Lightning checkpoint of URSONet (pepso fit, pepso demo)")
     parser.add_argument("--out", type=Path, required=True, help="the .onnx file to write")
     parser.add_argument("--opset", type=int, default=DEFAULT_OPSET, help=f"ONNX opset (default {DEFAULT_OPSET})")
-    parser.add_argument("--no-verify", action="store_true",
-                        help="skip running the export in onnxruntime against torch")
+    parser.add_argument("--no-verify", action="store_true", help="skip running the export in onnxruntime against torch")
     args = parser.parse_args(None if argv is None else list(argv))
     report = export_onnx(args.checkpoint, args.out, opset=args.opset, verify=not args.no_verify)
-    line = f"exported {args.checkpoint} -> {Path(report['path']).resolve()} (opset {report['opset']}, input " \
-           f"[batch, 3, {report['image_size'][1]}, {report['image_size'][0]}])"
+    line = (
+        f"exported {args.checkpoint} -> {Path(report['path']).resolve()} (opset {report['opset']}, input "
+        f"[batch, 3, {report['image_size'][1]}, {report['image_size'][0]}])"
+    )
     if "max_abs_diff" in report:
-        line += (f"; onnxruntime vs torch: outputs differ by at most {report['max_abs_diff']:.2e}, decoded "
-                 f"quaternions by {report['max_angle_deg']:.2e} deg")
+        line += (
+            f"; onnxruntime vs torch: outputs differ by at most {report['max_abs_diff']:.2e}, decoded "
+            f"quaternions by {report['max_angle_deg']:.2e} deg"
+        )
     print(line)
     if "max_abs_diff" in report and not (math.isfinite(report["max_abs_diff"]) and report["max_abs_diff"] <= 1e-4):
-        print(f"{prog}: the exported model differs from torch by {report['max_abs_diff']:.3g} (> 1e-4)",
-              file=sys.stderr)
+        print(
+            f"{prog}: the exported model differs from torch by {report['max_abs_diff']:.3g} (> 1e-4)", file=sys.stderr
+        )
         return 1
     return 0
 

@@ -33,10 +33,13 @@ def default_loggers() -> list[dict[str, Any]]:
     """CSV (``metrics.csv``) and TensorBoard (event files for ``tensorboard --logdir lightning_logs``),
     both into ``lightning_logs/version_N``: the TensorBoard logger is given the CSV one's version
     when the trainer is built, so the two share one folder."""
-    return [{"class_path": "lightning.pytorch.loggers.CSVLogger",
-             "init_args": {"save_dir": ".", "name": "lightning_logs"}},
-            {"class_path": "lightning.pytorch.loggers.TensorBoardLogger",
-             "init_args": {"save_dir": ".", "name": "lightning_logs"}}]
+    return [
+        {"class_path": "lightning.pytorch.loggers.CSVLogger", "init_args": {"save_dir": ".", "name": "lightning_logs"}},
+        {
+            "class_path": "lightning.pytorch.loggers.TensorBoardLogger",
+            "init_args": {"save_dir": ".", "name": "lightning_logs"},
+        },
+    ]
 
 
 class PepsoCLI(LightningCLI):
@@ -66,23 +69,35 @@ class PepsoCLI(LightningCLI):
         loggers = trainer.loggers
         tensorboard = [lg for lg in loggers if isinstance(lg, TensorBoardLogger)]
         csv = [lg for lg in loggers if isinstance(lg, CSVLogger)]
-        if (len(tensorboard) == 1 and len(csv) == 1 and tensorboard[0]._version is None
-                and Path(tensorboard[0].root_dir) == Path(csv[0].root_dir)):
+        if (
+            len(tensorboard) == 1
+            and len(csv) == 1
+            and tensorboard[0]._version is None
+            and Path(tensorboard[0].root_dir) == Path(csv[0].root_dir)
+        ):
             # One folder for both: the TensorBoard logger takes the CSV logger's version.
             tensorboard[0]._version = csv[0].version
-        if trainer.fast_dev_run:
+        if getattr(trainer, "fast_dev_run", False):
             # Lightning says checkpointing is off for fast_dev_run, yet ModelCheckpoint(save_last=True)
             # still writes last.ckpt at the end of training: a check run keeps no checkpoint.
-            trainer.callbacks = [c for c in trainer.callbacks if not isinstance(c, ModelCheckpoint)]
+            callbacks = trainer.callbacks  # type: ignore[attr-defined]  # set by Lightning's callback connector
+            trainer.callbacks = [c for c in callbacks if not isinstance(c, ModelCheckpoint)]  # type: ignore[attr-defined]
         return trainer
 
     def _check_input(self) -> None:
         # A wrong data folder or checkpoint path is reported before the trainer makes its log folder.
         ckpt = self.config.get(str(self.subcommand), {}).get("ckpt_path")
-        if ckpt and str(ckpt) not in ("last", "best", "hpc", "registry") and "://" not in str(ckpt) \
-                and not str(ckpt).startswith("registry:") and not Path(ckpt).is_file():
-            raise InputError(f"--ckpt_path {ckpt}: file not found; expected a checkpoint file "
-                             "(e.g. lightning_logs/version_0/checkpoints/last.ckpt)")
+        if (
+            ckpt
+            and str(ckpt) not in ("last", "best", "hpc", "registry")
+            and "://" not in str(ckpt)
+            and not str(ckpt).startswith("registry:")
+            and not Path(ckpt).is_file()
+        ):
+            raise InputError(
+                f"--ckpt_path {ckpt}: file not found; expected a checkpoint file "
+                "(e.g. lightning_logs/version_0/checkpoints/last.ckpt)"
+            )
         if isinstance(self.datamodule, SpacecraftDataModule) and self.datamodule.data_dir is not None:
             self.datamodule.setup()
 

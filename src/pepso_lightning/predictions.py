@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -31,12 +30,23 @@ import torch
 from lightning.pytorch.callbacks import BasePredictionWriter
 
 from pepso_lightning.data import conventions as cv
-from pepso_lightning.data.formats import POSE_COLUMNS, DatasetFormatError, PoseSample, urso_pose_rows, \
-    write_speed_labels
+from pepso_lightning.data.formats import (
+    POSE_COLUMNS,
+    DatasetFormatError,
+    PoseSample,
+    urso_pose_rows,
+    write_speed_labels,
+)
 from pepso_lightning.experiment import write_text_atomic
 
-__all__ = ["PosePrediction", "PosePredictionWriter", "draw_pose_overlay", "pose_file_name", "write_pose_file",
-           "write_errors_file"]
+__all__ = [
+    "PosePrediction",
+    "PosePredictionWriter",
+    "draw_pose_overlay",
+    "pose_file_name",
+    "write_pose_file",
+    "write_errors_file",
+]
 
 FORMATS = ("urso", "speed", "speedplus")
 MODELS = ("auto", "soyuz", "box")
@@ -69,8 +79,14 @@ def _check_format(fmt: str) -> None:
         raise ValueError(f"format={fmt!r}: expected one of {FORMATS}")
 
 
-def write_pose_file(path: str | Path, names: Sequence[str], positions: np.ndarray, quaternions: np.ndarray,
-                    fmt: str, urso_y_up: bool = True) -> Path:
+def write_pose_file(
+    path: str | Path,
+    names: Sequence[str],
+    positions: np.ndarray,
+    quaternions: np.ndarray,
+    fmt: str,
+    urso_y_up: bool = True,
+) -> Path:
     """Writes poses (internal convention, ``positions`` [N, 3], ``quaternions`` [N, 4]) of the images
     ``names`` in format ``fmt`` ("urso", "speed" or "speedplus", whose quaternion key is
     ``q_vbs2tango_true``); atomic (a kill leaves no partial file)."""
@@ -78,15 +94,17 @@ def write_pose_file(path: str | Path, names: Sequence[str], positions: np.ndarra
     positions = np.asarray(positions, dtype=np.float64).reshape(-1, 3)
     quaternions = np.asarray(quaternions, dtype=np.float64).reshape(-1, 4)
     if not len(names) == len(positions) == len(quaternions):
-        raise ValueError(f"{len(names)} names, {len(positions)} positions and {len(quaternions)} quaternions; "
-                         "expected one of each per image")
+        raise ValueError(
+            f"{len(names)} names, {len(positions)} positions and {len(quaternions)} quaternions; "
+            "expected one of each per image"
+        )
     path = Path(path)
     if fmt == "urso":
         rows = urso_pose_rows(positions, quaternions, urso_y_up)
         buffer = io.StringIO()
         writer = csv.writer(buffer, lineterminator="\n")
         writer.writerow(("filename", *POSE_COLUMNS))
-        for name, row in zip(names, rows):
+        for name, row in zip(names, rows, strict=True):
             writer.writerow((name, *row.split(",")))
         write_text_atomic(path, buffer.getvalue())
     else:
@@ -102,8 +120,9 @@ def write_errors_file(path: str | Path, predictions: Sequence[PosePrediction]) -
     for p in predictions:
         if not p.sample.labelled:
             continue
-        writer.writerow((p.image_name, f"{p.position_error_m:.6g}", f"{p.orientation_error_deg:.6g}",
-                         f"{p.esa_score:.6g}"))
+        writer.writerow(
+            (p.image_name, f"{p.position_error_m:.6g}", f"{p.orientation_error_deg:.6g}", f"{p.esa_score:.6g}")
+        )
     path = Path(path)
     write_text_atomic(path, buffer.getvalue())
     return path
@@ -124,8 +143,14 @@ def box_edges(half_extent: Sequence[float]) -> np.ndarray:
     return np.stack([corners[[i, j]] for i, j in edges])
 
 
-def _outline(triangles: np.ndarray, position: np.ndarray, quaternion: np.ndarray, k: np.ndarray,
-             size: tuple[int, int], dist: np.ndarray | None) -> list[np.ndarray]:
+def _outline(
+    triangles: np.ndarray,
+    position: np.ndarray,
+    quaternion: np.ndarray,
+    k: np.ndarray,
+    size: tuple[int, int],
+    dist: np.ndarray | None,
+) -> list[np.ndarray]:
     """Contours (pixel polylines) of the projected silhouette of a triangle mesh."""
     pts = triangles.reshape(-1, 3)
     depth = (pts @ cv.quaternion_to_matrix(quaternion).T + position)[:, 2]
@@ -140,16 +165,26 @@ def _outline(triangles: np.ndarray, position: np.ndarray, quaternion: np.ndarray
     return list(contours)
 
 
-def _draw_pose(image: np.ndarray, k: np.ndarray, position: np.ndarray, quaternion: np.ndarray,
-               colour: tuple[int, int, int], triangles: np.ndarray | None, edges: np.ndarray | None,
-               axis_length: float, thickness: int, dist: np.ndarray | None = None) -> bool:
+def _draw_pose(
+    image: np.ndarray,
+    k: np.ndarray,
+    position: np.ndarray,
+    quaternion: np.ndarray,
+    colour: tuple[int, int, int],
+    triangles: np.ndarray | None,
+    edges: np.ndarray | None,
+    axis_length: float,
+    thickness: int,
+    dist: np.ndarray | None = None,
+) -> bool:
     """Draws one pose; False (nothing drawn) when its origin is not in front of the camera."""
     if not position[2] > 0:
         return False
     size = (image.shape[1], image.shape[0])
     if triangles is not None:
-        cv2.polylines(image, _outline(triangles, position, quaternion, k, size, dist), True, colour, thickness,
-                      cv2.LINE_AA)
+        cv2.polylines(
+            image, _outline(triangles, position, quaternion, k, size, dist), True, colour, thickness, cv2.LINE_AA
+        )
     if edges is not None:
         uv = cv.project_points(edges.reshape(-1, 3), position, quaternion, k, dist).reshape(-1, 2, 2)
         for a, b in uv:
@@ -158,8 +193,9 @@ def _draw_pose(image: np.ndarray, k: np.ndarray, position: np.ndarray, quaternio
     axes = np.vstack([np.zeros(3), np.eye(3) * axis_length])
     uv = cv.project_points(axes, position, quaternion, k, dist)
     for i in range(3):
-        cv2.arrowedLine(image, _pixel(uv[0]), _pixel(uv[i + 1]), _AXIS_COLOURS[i], thickness + 1, cv2.LINE_AA,
-                        tipLength=0.15)
+        cv2.arrowedLine(
+            image, _pixel(uv[0]), _pixel(uv[i + 1]), _AXIS_COLOURS[i], thickness + 1, cv2.LINE_AA, tipLength=0.15
+        )
     cv2.circle(image, _pixel(uv[0]), thickness + 2, colour, -1, cv2.LINE_AA)
     return True
 
@@ -169,11 +205,20 @@ def _pixel(uv: np.ndarray) -> tuple[int, int]:
     return int(round(float(np.clip(uv[0], -limit, limit)))), int(round(float(np.clip(uv[1], -limit, limit))))
 
 
-def draw_pose_overlay(image_bgr: np.ndarray, camera_matrix: np.ndarray, position: np.ndarray,
-                      quaternion: np.ndarray, true_position: np.ndarray | None = None,
-                      true_quaternion: np.ndarray | None = None, triangles: np.ndarray | None = None,
-                      edges: np.ndarray | None = None, axis_length: float = 2.0, width: int | None = 640,
-                      lines: Sequence[str] = (), dist_coeffs: np.ndarray | None = None) -> np.ndarray:
+def draw_pose_overlay(
+    image_bgr: np.ndarray,
+    camera_matrix: np.ndarray,
+    position: np.ndarray,
+    quaternion: np.ndarray,
+    true_position: np.ndarray | None = None,
+    true_quaternion: np.ndarray | None = None,
+    triangles: np.ndarray | None = None,
+    edges: np.ndarray | None = None,
+    axis_length: float = 2.0,
+    width: int | None = 640,
+    lines: Sequence[str] = (),
+    dist_coeffs: np.ndarray | None = None,
+) -> np.ndarray:
     """A copy of ``image_bgr`` (its intrinsics ``camera_matrix``) with poses drawn on it.
 
     The predicted pose in orange, the true one (if given) in cyan: the outline of ``triangles``
@@ -195,10 +240,30 @@ def draw_pose_overlay(image_bgr: np.ndarray, camera_matrix: np.ndarray, position
     thickness = max(1, image.shape[1] // 320)
     lines = list(lines)
     if true_position is not None and true_quaternion is not None:
-        _draw_pose(image, k, np.asarray(true_position, np.float64), np.asarray(true_quaternion, np.float64),
-                   _TRUE_COLOUR, triangles, edges, axis_length, thickness, dist_coeffs)
-    if not _draw_pose(image, k, np.asarray(position, np.float64), np.asarray(quaternion, np.float64), _PRED_COLOUR,
-                      triangles, edges, axis_length, thickness + 1, dist_coeffs):
+        _draw_pose(
+            image,
+            k,
+            np.asarray(true_position, np.float64),
+            np.asarray(true_quaternion, np.float64),
+            _TRUE_COLOUR,
+            triangles,
+            edges,
+            axis_length,
+            thickness,
+            dist_coeffs,
+        )
+    if not _draw_pose(
+        image,
+        k,
+        np.asarray(position, np.float64),
+        np.asarray(quaternion, np.float64),
+        _PRED_COLOUR,
+        triangles,
+        edges,
+        axis_length,
+        thickness + 1,
+        dist_coeffs,
+    ):
         lines.append(f"predicted position z = {float(position[2]):.2f} m: behind the camera, not drawn")
     return _with_caption(image, lines)
 
@@ -212,30 +277,52 @@ def _with_caption(image: np.ndarray, lines: Sequence[str]) -> np.ndarray:
     step = h + base + 4
     strip = np.zeros((step * len(lines) + 4, image.shape[1], 3), np.uint8)
     for i, text in enumerate(lines):
-        cv2.putText(strip, text, (4, 2 + i * step + h + 2), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1,
-                    cv2.LINE_AA)
+        cv2.putText(
+            strip, text, (4, 2 + i * step + h + 2), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA
+        )
     return np.vstack([image, strip])
 
 
 def error_lines(p: PosePrediction) -> list[str]:
     if not p.sample.labelled:
         return [f"{p.image_name}: no true pose (an unlabelled list)", "orange: predicted; axes x red, y green, z blue"]
-    return [f"{p.image_name}: position error {p.position_error_m:.2f} m",
-            f"orientation error {p.orientation_error_deg:.1f} deg, ESA {p.esa_score:.3f}",
-            "cyan: truth, orange: predicted; axes x red, y green, z blue"]
+    return [
+        f"{p.image_name}: position error {p.position_error_m:.2f} m",
+        f"orientation error {p.orientation_error_deg:.1f} deg, ESA {p.esa_score:.3f}",
+        "cyan: truth, orange: predicted; axes x red, y green, z blue",
+    ]
 
 
-def render_prediction(p: PosePrediction, camera_matrix: np.ndarray, image_size: tuple[int, int],
-                      triangles: np.ndarray | None, edges: np.ndarray | None, axis_length: float,
-                      width: int | None = 640, dist_coeffs: np.ndarray | None = None) -> np.ndarray:
+def render_prediction(
+    p: PosePrediction,
+    camera_matrix: np.ndarray,
+    image_size: tuple[int, int],
+    triangles: np.ndarray | None,
+    edges: np.ndarray | None,
+    axis_length: float,
+    width: int | None = 640,
+    dist_coeffs: np.ndarray | None = None,
+) -> np.ndarray:
     """The overlay of one prediction on its image file (``camera_matrix`` is of ``image_size``,
     rescaled to the file's size; ``dist_coeffs`` the camera's lens distortion, if any)."""
     image = cv2.imread(str(p.sample.image_path), cv2.IMREAD_COLOR)
     if image is None:
         raise DatasetFormatError(f"{p.sample.image_path} ({p.sample.origin}): not a readable image")
     k = cv.scale_camera_matrix(camera_matrix, image_size, (image.shape[1], image.shape[0]))
-    return draw_pose_overlay(image, k, p.position, p.quaternion, p.sample.position, p.sample.quaternion,
-                             triangles, edges, axis_length, width, error_lines(p), dist_coeffs)
+    return draw_pose_overlay(
+        image,
+        k,
+        p.position,
+        p.quaternion,
+        p.sample.position,
+        p.sample.quaternion,
+        triangles,
+        edges,
+        axis_length,
+        width,
+        error_lines(p),
+        dist_coeffs,
+    )
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
@@ -249,6 +336,7 @@ def write_png(path: Path, image: np.ndarray) -> None:
 
 
 # --- the callback --------------------------------------------------------------------------------
+
 
 class PosePredictionWriter(BasePredictionWriter):
     """Writes the poses that ``trainer.predict`` computes, in the input dataset's own format.
@@ -271,13 +359,20 @@ class PosePredictionWriter(BasePredictionWriter):
     dataset has ``samples`` and ``camera_matrix``, as :class:`~pepso_lightning.data.SpacecraftPoseDataset`)
     and predictions ``{"position", "quaternion", "sample_id"}`` (``URSONet.predict_step``). The
     format is the datamodule's ``index.format`` ("urso", "speed" or "speedplus"); ``errors.csv`` lists
-    the labelled images only (an unlabelled list, e.g. SPEED's ``test.json``, has no errors). On several processes each rank
-    writes its own files, suffixed ``.rank<r>``.
+    the labelled images only (an unlabelled list, e.g. SPEED's ``test.json``, has no errors). On
+    several processes each rank writes its own files, suffixed ``.rank<r>``.
     """
 
-    def __init__(self, output_dir: str | Path | None = None, overlays: int = 0, overlay_width: int = 640,
-                 model: str = "auto", box_half_extent_m: tuple[float, float, float] = (2.0, 2.0, 2.0),
-                 axis_length_m: float = 2.0, verbose: bool = True) -> None:
+    def __init__(
+        self,
+        output_dir: str | Path | None = None,
+        overlays: int = 0,
+        overlay_width: int = 640,
+        model: str = "auto",
+        box_half_extent_m: tuple[float, float, float] = (2.0, 2.0, 2.0),
+        axis_length_m: float = 2.0,
+        verbose: bool = True,
+    ) -> None:
         super().__init__(write_interval="batch")
         if isinstance(overlays, bool) or not isinstance(overlays, int) or overlays < -1:
             raise ValueError(f"overlays={overlays!r}: expected an integer >= 0 (images to draw) or -1 (all)")
@@ -333,8 +428,10 @@ class PosePredictionWriter(BasePredictionWriter):
         loader = loaders[dataloader_idx] if isinstance(loaders, (list, tuple)) else loaders
         dataset = loader.dataset
         if not hasattr(dataset, "samples") or not hasattr(dataset, "camera_matrix"):
-            raise TypeError(f"{type(self).__name__} needs a dataset with `samples` and `camera_matrix` "
-                            f"(SpacecraftPoseDataset); got {type(dataset).__name__}")
+            raise TypeError(
+                f"{type(self).__name__} needs a dataset with `samples` and `camera_matrix` "
+                f"(SpacecraftPoseDataset); got {type(dataset).__name__}"
+            )
         return dataset
 
     # --- hooks -----------------------------------------------------------------------------------
@@ -344,14 +441,24 @@ class PosePredictionWriter(BasePredictionWriter):
         self._lookup = {}
         self._out = self._resolve_dir(trainer)
 
-    def write_on_batch_end(self, trainer: Any, pl_module: Any, prediction: Any, batch_indices: Any, batch: Any,
-                           batch_idx: int, dataloader_idx: int = 0) -> None:
+    def write_on_batch_end(
+        self,
+        trainer: Any,
+        pl_module: Any,
+        prediction: Any,
+        batch_indices: Any,
+        batch: Any,
+        batch_idx: int,
+        dataloader_idx: int = 0,
+    ) -> None:
         from pepso_lightning.pose import esa_score, orientation_error_deg, position_error
 
         missing = [k for k in ("position", "quaternion", "sample_id") if k not in prediction]
         if missing:
-            raise KeyError(f"{type(self).__name__}: the predict step's output lacks {missing}; expected "
-                           "{'position', 'quaternion', 'sample_id'} (URSONet.predict_step)")
+            raise KeyError(
+                f"{type(self).__name__}: the predict step's output lacks {missing}; expected "
+                "{'position', 'quaternion', 'sample_id'} (URSONet.predict_step)"
+            )
         dataset = self._dataset(trainer, dataloader_idx)
         lookup = self._lookup.get(dataloader_idx)
         if lookup is None:
@@ -363,17 +470,22 @@ class PosePredictionWriter(BasePredictionWriter):
         pos_err, ori_err, esa = [nan] * len(samples), [nan] * len(samples), [nan] * len(samples)
         labelled = [i for i, s in enumerate(samples) if s.labelled]
         if labelled:
-            t_true = torch.tensor(np.stack([samples[i].position for i in labelled]))
-            q_true = torch.tensor(np.stack([samples[i].quaternion for i in labelled]))
+            t_true = torch.tensor(np.stack([np.asarray(samples[i].position) for i in labelled]))
+            q_true = torch.tensor(np.stack([np.asarray(samples[i].quaternion) for i in labelled]))
             rows = torch.tensor(labelled)
-            for i, a, b, c in zip(labelled, position_error(t_pred[rows], t_true).tolist(),
-                                  orientation_error_deg(q_pred[rows], q_true).tolist(),
-                                  esa_score(t_pred[rows], t_true, q_pred[rows], q_true).tolist()):
+            for i, a, b, c in zip(
+                labelled,
+                position_error(t_pred[rows], t_true).tolist(),
+                orientation_error_deg(q_pred[rows], q_true).tolist(),
+                esa_score(t_pred[rows], t_true, q_pred[rows], q_true).tolist(),
+                strict=True,
+            ):
                 pos_err[i], ori_err[i], esa[i] = a, b, c
         start = len(self.predictions)
         for i, s in enumerate(samples):
-            self.predictions.append(PosePrediction(s, t_pred[i].numpy(), q_pred[i].numpy(), pos_err[i], ori_err[i],
-                                                   esa[i]))
+            self.predictions.append(
+                PosePrediction(s, t_pred[i].numpy(), q_pred[i].numpy(), pos_err[i], ori_err[i], esa[i])
+            )
         wanted = len(self.predictions) if self.overlays == -1 else min(self.overlays, len(self.predictions))
         if wanted > start:
             assert self._out is not None
@@ -382,8 +494,16 @@ class PosePredictionWriter(BasePredictionWriter):
             triangles, edges = self._shapes(trainer)
             dist = getattr(getattr(trainer.datamodule, "index", None), "dist_coeffs", None)
             for p in self.predictions[start:wanted]:
-                image = render_prediction(p, dataset.camera_matrix, dataset.image_size, triangles, edges,
-                                          self.axis_length_m, self.overlay_width, dist)
+                image = render_prediction(
+                    p,
+                    dataset.camera_matrix,
+                    dataset.image_size,
+                    triangles,
+                    edges,
+                    self.axis_length_m,
+                    self.overlay_width,
+                    dist,
+                )
                 write_png(folder / f"{Path(p.image_name).stem}.png", image)
 
     def on_predict_epoch_end(self, trainer: Any, pl_module: Any) -> None:
@@ -392,12 +512,21 @@ class PosePredictionWriter(BasePredictionWriter):
         suffix = f".rank{trainer.global_rank}" if trainer.world_size > 1 else ""
         names = [p.image_name for p in self.predictions]
         pose_file = self._out / (pose_file_name(fmt) + suffix)
-        write_pose_file(pose_file, names, np.array([p.position for p in self.predictions]).reshape(-1, 3),
-                        np.array([p.quaternion for p in self.predictions]).reshape(-1, 4), fmt, urso_y_up=y_up)
+        write_pose_file(
+            pose_file,
+            names,
+            np.array([p.position for p in self.predictions]).reshape(-1, 3),
+            np.array([p.quaternion for p in self.predictions]).reshape(-1, 4),
+            fmt,
+            urso_y_up=y_up,
+        )
         errors = write_errors_file(self._out / f"errors.csv{suffix}", self.predictions)
         self.written = {"poses": pose_file, "errors": errors}
         if self.verbose and trainer.is_global_zero:
             drawn = len(list((self._out / "overlays").glob("*.png"))) if (self._out / "overlays").is_dir() else 0
-            print(f"predictions: {len(self.predictions)} poses in {pose_file.resolve()} ({fmt} format), per-image "
-                  f"errors in {errors.name}" + (f", {drawn} overlays in {self._out.resolve() / 'overlays'}"
-                                                 if drawn else ""), flush=True)
+            print(
+                f"predictions: {len(self.predictions)} poses in {pose_file.resolve()} ({fmt} format), per-image "
+                f"errors in {errors.name}"
+                + (f", {drawn} overlays in {self._out.resolve() / 'overlays'}" if drawn else ""),
+                flush=True,
+            )

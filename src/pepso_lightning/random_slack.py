@@ -43,8 +43,9 @@ class RandomSlackCallback(Callback):
     ValueError: `lower` must be < `upper`, got lower=1.0, upper=1.0
     """
 
-    def __init__(self, lower: float = -20.0, upper: float = 20.0, slack_key: str = "pso_slack",
-                 seed: int | None = None) -> None:
+    def __init__(
+        self, lower: float = -20.0, upper: float = 20.0, slack_key: str = "pso_slack", seed: int | None = None
+    ) -> None:
         super().__init__()
         check_bounds(lower, upper)  # the swarm's own check: the same bounds mean the same thing
         if not isinstance(slack_key, str) or not slack_key:
@@ -74,28 +75,37 @@ class RandomSlackCallback(Callback):
         seed = self.seed if self.seed is not None else torch.initial_seed() % (2**63)
         if restored is not None:  # saved on another device type: reseed deterministically
             seed = int(torch.as_tensor(restored["generator_state"]).to(torch.int64).sum())
-            rank_zero_warn(f"RandomSlackCallback: random state saved on {restored.get('generator_device')}, "
-                           f"loaded on {device.type}; reseeded deterministically (seed {seed})")
+            rank_zero_warn(
+                f"RandomSlackCallback: random state saved on {restored.get('generator_device')}, "
+                f"loaded on {device.type}; reseeded deterministically (seed {seed})"
+            )
         elif trainer.world_size > 1:
             seed = trainer.strategy.broadcast(seed, src=0)
         self.generator.manual_seed(int(seed))
 
     @override
-    def on_train_batch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any,
-                             batch_idx: int) -> None:
+    def on_train_batch_start(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int
+    ) -> None:
         batch = require_dict_batch(batch, self.slack_key, type(self).__name__)
         assert self.generator is not None
         size = batch_size(batch) or 1
         u = torch.rand((trainer.world_size, size), generator=self.generator, device=self.generator.device)
-        write_slack(batch, self.lower + (self.upper - self.lower) * u[trainer.global_rank], self.slack_key,
-                    pl_module.device)
+        write_slack(
+            batch, self.lower + (self.upper - self.lower) * u[trainer.global_rank], self.slack_key, pl_module.device
+        )
 
     @override
     def state_dict(self) -> dict[str, Any]:
         if self.generator is None:
             return dict(self._restored) if self._restored is not None else {}
-        return {"version": _STATE_VERSION, "generator_state": self.generator.get_state(),
-                "generator_device": self.generator.device.type, "lower": self.lower, "upper": self.upper}
+        return {
+            "version": _STATE_VERSION,
+            "generator_state": self.generator.get_state(),
+            "generator_device": self.generator.device.type,
+            "lower": self.lower,
+            "upper": self.upper,
+        }
 
     @override
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:

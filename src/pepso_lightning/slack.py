@@ -72,5 +72,4 @@ def write_slack(batch: MutableMapping[str, Any], slack: Tensor, slack_key: str, 
     model that needs another dtype casts it.
     """
     like = next((v for v in batch.values() if isinstance(v, Tensor)), None)
-    batch[slack_key] = slack.to(device=like.device if like is not None else fallback, dtype=torch.float32,
-                                copy=True)
+    batch[slack_key] = slack.to(device=like.device if like is not None else fallback, dtype=torch.float32, copy=True)

@@ -20,7 +20,7 @@ import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 import hydra
 from hydra.core.config_store import ConfigStore
@@ -36,16 +36,21 @@ if TYPE_CHECKING:
     from pepso_lightning.experiment import RunResult
 
 CONFIG_MODULE = "pepso_lightning.conf"
-FAST_DEV_RUN_NOTE = ("trainer.fast_dev_run: one batch of each stage as a check; Lightning logs nothing and "
-                     "the run measures nothing (value null, result.json's test empty)")
+FAST_DEV_RUN_NOTE = (
+    "trainer.fast_dev_run: one batch of each stage as a check; Lightning logs nothing and "
+    "the run measures nothing (value null, result.json's test empty)"
+)
 
 # group -> (import path of the target, instantiate it?, constructor arguments left out)
 _SCHEMAS: dict[str, tuple[str, bool, tuple[str, ...]]] = {
     "model": ("pepso_lightning.pose.URSONet", True, ()),
     "data": ("pepso_lightning.data.SpacecraftDataModule", True, ()),
     "pso": ("pepso_lightning.callback.PSOSlackCallback", True, ()),
-    "trainer": ("lightning.pytorch.Trainer", False, ("callbacks", "logger", "default_root_dir", "plugins",
-                                                     "profiler", "model_registry")),
+    "trainer": (
+        "lightning.pytorch.Trainer",
+        False,
+        ("callbacks", "logger", "default_root_dir", "plugins", "profiler", "model_registry"),
+    ),
 }
 
 
@@ -118,9 +123,16 @@ def fit_config(cfg: DictConfig, out_dir: str | Path, extra_callbacks: Sequence[C
     callbacks = [*pso, *extra_callbacks]
     if save_weights:
         callbacks.append(SaveWeights(save_weights))
-    return fit_and_test(lambda: instantiate(cfg.model), datamodule, out_dir=out, seed=seed,
-                        callbacks=callbacks, trainer_kwargs=trainer_kwargs,
-                        name=method_name(pso[0] if pso else None), test=bool(cfg.run_test))
+    return fit_and_test(
+        lambda: instantiate(cfg.model),
+        datamodule,
+        out_dir=out,
+        seed=seed,
+        callbacks=callbacks,
+        trainer_kwargs=cast(dict[str, Any], trainer_kwargs),
+        name=method_name(pso[0] if pso else None),
+        test=bool(cfg.run_test),
+    )
 
 
 def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
@@ -133,8 +145,9 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
     if cfg.trainer.get("fast_dev_run"):
         # One batch is a check, not a measurement: Lightning logs nothing (no logs/) and the test
         # metrics are not kept; monitor.json says so.
-        write_json_atomic(Path(out_dir) / "monitor.json", {"monitor": str(cfg.monitor), "value": None,
-                                                           "note": FAST_DEV_RUN_NOTE})
+        write_json_atomic(
+            Path(out_dir) / "monitor.json", {"monitor": str(cfg.monitor), "value": None, "note": FAST_DEV_RUN_NOTE}
+        )
         return float("nan")
     value = result.metric(str(cfg.monitor))
     write_json_atomic(Path(out_dir) / "monitor.json", {"monitor": str(cfg.monitor), "value": value})
@@ -158,8 +171,12 @@ def _hydra_main(cfg: DictConfig) -> float:
 
 def input_error(error: BaseException) -> InputError | None:
     """The one-line message of a config or override the user got wrong (None: not such an error)."""
-    from hydra.errors import ConfigCompositionException, InstantiationException, MissingConfigException, \
-        OverrideParseException
+    from hydra.errors import (
+        ConfigCompositionException,
+        InstantiationException,
+        MissingConfigException,
+        OverrideParseException,
+    )
     from omegaconf.errors import OmegaConfBaseException
 
     from pepso_lightning.data.formats import DatasetFormatError
@@ -172,13 +189,15 @@ def input_error(error: BaseException) -> InputError | None:
         return failure
     if isinstance(error, InstantiationException):
         cause = error.__cause__ or error.__context__
-        key = next((line.split(":", 1)[1].strip() for line in str(error).splitlines()
-                    if line.startswith("full_key:")), "")
+        key = next(
+            (line.split(":", 1)[1].strip() for line in str(error).splitlines() if line.startswith("full_key:")), ""
+        )
         if isinstance(cause, (ValueError, TypeError)):
             return InputError(f"{key}: {cause}" if key else str(cause))
         return None
-    if isinstance(error, (ConfigCompositionException, MissingConfigException, OverrideParseException,
-                          OmegaConfBaseException)):
+    if isinstance(
+        error, (ConfigCompositionException, MissingConfigException, OverrideParseException, OmegaConfBaseException)
+    ):
         text = " ".join(str(error).split())
         cause = error.__cause__
         if cause is not None and str(cause) and str(cause) not in text:

@@ -55,9 +55,15 @@ def main() -> None:
     pl.seed_everything(0, verbose=False)
     pso = PSOSlackCallback(seed=3)
     trainer = pl.Trainer(
-        accelerator="cpu", devices=devices, strategy="ddp" if devices > 1 else "auto", max_epochs=max_epochs,
+        accelerator="cpu",
+        devices=devices,
+        strategy="ddp" if devices > 1 else "auto",
+        max_epochs=max_epochs,
         callbacks=[pso, DumpSwarm(pso, out), ModelCheckpoint(dirpath=out / "ckpt", save_last=True, save_top_k=0)],
-        logger=False, enable_progress_bar=False, enable_model_summary=False, default_root_dir=str(out),
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=str(out),
         use_distributed_sampler=not os.environ.get("PEPSO_IDENTITY"),  # the identity loader splits by rank itself
     )
     model = RecordingModel()

@@ -35,7 +35,7 @@ def test_slack_moves_between_epochs_within_bounds_and_velocity_clamp(model, tmp_
     pso = PSOSlackCallback(omega=0.5, omega_damp=0.5, lower=-2.0, upper=2.0, velocity_fraction=0.1, seed=0)
     make_trainer([pso], tmp_path, max_epochs=3).fit(model, loader(n=32))
     by_epoch = {}
-    for epoch, k, slack in model.seen_slack:
+    for epoch, _, slack in model.seen_slack:
         by_epoch.setdefault(epoch, []).append(slack)
     e0, e1, e2 = (torch.stack(by_epoch[e]) for e in range(3))
     assert not torch.equal(e0, e1) and not torch.equal(e1, e2)
@@ -49,7 +49,7 @@ def test_bests_are_the_true_step_losses(tmp_path):
     model = RecordingModel()
     pso = PSOSlackCallback(seed=0)
     make_trainer([pso], tmp_path, max_epochs=3).fit(model, loader(n=24))  # 6 particles
-    losses = torch.tensor([[l for e, k, l in model.step_losses if k == i] for i in range(6)])  # [6, 3]
+    losses = torch.tensor([[loss for _, k, loss in model.step_losses if k == i] for i in range(6)])  # [6, 3]
     assert torch.allclose(pso.swarm.best_fitness, losses.min(dim=1).values, rtol=1e-6)
     assert pso.swarm.global_best_fitness.item() == pytest.approx(losses.min().item(), rel=1e-6)
     history = pso.history()
@@ -61,7 +61,7 @@ def test_accumulate_grad_batches_is_undone(tmp_path):
     model = RecordingModel()
     pso = PSOSlackCallback(seed=0)
     make_trainer([pso], tmp_path, max_epochs=1, accumulate_grad_batches=3).fit(model, loader(n=24))
-    losses = torch.tensor([l for _, _, l in model.step_losses])
+    losses = torch.tensor([loss for _, _, loss in model.step_losses])
     assert torch.allclose(pso.history()["fitness"][0], losses, rtol=1e-6)
 
 
@@ -70,7 +70,7 @@ def test_fitness_keys_mean_is_eq5(tmp_path):
     model = RecordingModel()
     pso = PSOSlackCallback(fitness_keys=("loss", "loss_a", "loss_b"), seed=0)
     make_trainer([pso], tmp_path, max_epochs=1).fit(model, loader(n=16))
-    losses = torch.tensor([l for _, _, l in model.step_losses])
+    losses = torch.tensor([loss for _, _, loss in model.step_losses])
     # loss_a = 2 loss and mean(loss_b) = loss, so the mean of the three is 4/3 loss.
     assert torch.allclose(pso.history()["fitness"][0], losses * 4 / 3, rtol=1e-5)
 
@@ -98,7 +98,7 @@ def test_inertia_damping_logging_and_history_file(model, tmp_path):
     logger = CSVLogger(tmp_path, name="run")
     trainer = make_trainer([pso], tmp_path, max_epochs=4, logger=logger)
     trainer.fit(model, loader(n=20))
-    assert pso.swarm.omega == pytest.approx(0.4 * 0.5**4)
+    assert pso.swarm.inertia == pytest.approx(0.4 * 0.5**4)
     metrics = trainer.callback_metrics
     assert metrics["pso/omega"].item() == pytest.approx(0.4 * 0.5**3)  # the weight used in the last epoch
     assert metrics["pso/global_best_fitness"].item() == pytest.approx(pso.swarm.global_best_fitness.item())
@@ -208,7 +208,8 @@ def test_checkpoint_loads_with_weights_only_and_resume_is_exact(tmp_path):
 
     model, pso = fresh()
     make_trainer([pso], tmp_path / "resumed", max_epochs=4).fit(
-        model, loader(n=16), ckpt_path=str(tmp_path / "ckpt" / "last.ckpt"))
+        model, loader(n=16), ckpt_path=str(tmp_path / "ckpt" / "last.ckpt")
+    )
     resumed = pso.swarm.state_dict()
     for key, value in full_swarm.items():
         if isinstance(value, torch.Tensor):
@@ -220,8 +221,10 @@ def test_checkpoint_loads_with_weights_only_and_resume_is_exact(tmp_path):
 
 
 def test_state_key_names_the_callback_not_its_tuning():
-    assert PSOSlackCallback(omega=0.3).state_key == PSOSlackCallback(omega=0.2, lower=-20, seed=5,
-                                                                     fitness_keys=("a", "b")).state_key
+    assert (
+        PSOSlackCallback(omega=0.3).state_key
+        == PSOSlackCallback(omega=0.2, lower=-20, seed=5, fitness_keys=("a", "b")).state_key
+    )
     assert PSOSlackCallback().state_key != PSOSlackCallback(slack_key="other").state_key
     assert PSOSlackCallback().state_key == "PSOSlackCallback{'slack_key': 'pso_slack'}"
 
@@ -239,7 +242,7 @@ def test_change_of_batch_count_between_fits_is_a_warned_resize(model, tmp_path):
     assert positions.shape == (3, 6, 4)  # the loaded epoch, then two on the larger swarm
     assert torch.equal(positions[0][:4], state["history"]["positions"][0])
     assert torch.isnan(positions[0][4:]).all()
-    assert other.swarm.iteration == 3 and other.swarm.omega == pytest.approx(0.3 * 0.5**3)
+    assert other.swarm.iteration == 3 and other.swarm.inertia == pytest.approx(0.3 * 0.5**3)
 
 
 @pytest.mark.parametrize(
@@ -276,4 +279,4 @@ def test_adoption_example_trains_and_its_swarm_moves(tmp_path):
     assert history["positions"].shape == (3, 32, 8)
     assert not torch.equal(history["positions"][0], history["positions"][2])
     assert math.isfinite(pso.swarm.global_best_fitness.item())
-    assert pso.swarm.omega == pytest.approx(0.3 * 0.5**3)
+    assert pso.swarm.inertia == pytest.approx(0.3 * 0.5**3)

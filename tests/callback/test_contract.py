@@ -74,9 +74,11 @@ def test_slack_stays_float32_and_exact_beside_a_bfloat16_batch(tmp_path):
 def test_history_goes_beside_the_logs_and_nowhere_without_them(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     make_trainer([PSOSlackCallback()], tmp_path / "plain", max_epochs=1).fit(RecordingModel(), loader(n=8))
-    make_trainer([PSOSlackCallback()], tmp_path / "check", fast_dev_run=True,
-                 logger=CSVLogger(tmp_path / "check", name="logs")).fit(RecordingModel(), loader(n=8))
+    make_trainer(
+        [PSOSlackCallback()], tmp_path / "check", fast_dev_run=True, logger=CSVLogger(tmp_path / "check", name="logs")
+    ).fit(RecordingModel(), loader(n=8))
     assert list(tmp_path.rglob("pso_history.pt")) == []  # no logger, or a check run: nothing written
-    make_trainer([PSOSlackCallback()], tmp_path / "logged", max_epochs=1,
-                 logger=CSVLogger(tmp_path / "logged", name="logs")).fit(RecordingModel(), loader(n=8))
+    make_trainer(
+        [PSOSlackCallback()], tmp_path / "logged", max_epochs=1, logger=CSVLogger(tmp_path / "logged", name="logs")
+    ).fit(RecordingModel(), loader(n=8))
     assert list(tmp_path.rglob("pso_history.pt")) == [tmp_path / "logged" / "logs" / "version_0" / "pso_history.pt"]

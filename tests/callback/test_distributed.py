@@ -71,7 +71,9 @@ def test_ddp_checkpoint_resumes_on_one_or_two_processes(tmp_path, devices):
     assert after["position"].shape == before["position"].shape == (8, 4)
     assert after["iteration"] == 3 and after["global_best_fitness"] <= before["global_best_fitness"]
     if devices == 2:
-        assert_same_swarm(load(tmp_path / "resumed" / "rank0_epoch2.pt"), load(tmp_path / "resumed" / "rank1_epoch2.pt"))
+        assert_same_swarm(
+            load(tmp_path / "resumed" / "rank0_epoch2.pt"), load(tmp_path / "resumed" / "rank1_epoch2.pt")
+        )
 
 
 def test_batch_identities_stay_global_under_ddp(tmp_path):

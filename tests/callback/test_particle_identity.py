@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-from toys import DictData, RecordingModel, ShuffledFixedBatches, make_trainer
 from torch.utils.data import DataLoader
+from toys import DictData, RecordingModel, ShuffledFixedBatches, make_trainer
 
 from pepso_lightning import PSOSlackCallback
 from pepso_lightning.pso import Swarm
@@ -66,12 +66,15 @@ def test_particle_key_none_uses_the_batch_index(tmp_path):
         assert torch.equal(slack, history["positions"][epoch][k])
 
 
-@pytest.mark.parametrize(("value", "error", "message"), [
-    (torch.tensor([0, 0, 1, 1]), ValueError, r"names several particles \[0, 1\]"),
-    (7, IndexError, r"= 7 is not a particle of a swarm of 6"),
-    (torch.tensor([0.0] * BATCH), TypeError, "must be a Python int or a CPU integer tensor"),
-    ("2", TypeError, "must be a Python int"),
-])
+@pytest.mark.parametrize(
+    ("value", "error", "message"),
+    [
+        (torch.tensor([0, 0, 1, 1]), ValueError, r"names several particles \[0, 1\]"),
+        (7, IndexError, r"= 7 is not a particle of a swarm of 6"),
+        (torch.tensor([0.0] * BATCH), TypeError, "must be a Python int or a CPU integer tensor"),
+        ("2", TypeError, "must be a Python int"),
+    ],
+)
 def test_bad_identities_are_named(tmp_path, value, error, message):
     def collate(samples):
         batch = torch.utils.data.default_collate(samples)

@@ -18,7 +18,9 @@ def slack_of(model):
 def fit(root, callback, epochs=3, callbacks=(), ckpt_path=None, **kwargs):
     pl.seed_everything(0, verbose=False)
     model = RecordingModel()
-    make_trainer([callback, *callbacks], root, max_epochs=epochs, **kwargs).fit(model, loader(n=40), ckpt_path=ckpt_path)
+    make_trainer([callback, *callbacks], root, max_epochs=epochs, **kwargs).fit(
+        model, loader(n=40), ckpt_path=ckpt_path
+    )
     return model
 
 
@@ -56,8 +58,9 @@ def test_resume_draws_what_the_uninterrupted_run_drew(tmp_path):
     fit(tmp_path / "part", RandomSlackCallback(seed=3), epochs=2, callbacks=[ckpt], enable_checkpointing=True)
     raw = torch.load(tmp_path / "ckpt" / "last.ckpt", weights_only=True)
     assert RandomSlackCallback().state_key in raw["callbacks"]
-    resumed = slack_of(fit(tmp_path / "resumed", RandomSlackCallback(seed=3), epochs=4,
-                           ckpt_path=str(tmp_path / "ckpt" / "last.ckpt")))
+    resumed = slack_of(
+        fit(tmp_path / "resumed", RandomSlackCallback(seed=3), epochs=4, ckpt_path=str(tmp_path / "ckpt" / "last.ckpt"))
+    )
     assert torch.equal(resumed, full[20:])
 
 
@@ -69,10 +72,12 @@ def test_contract_and_arguments(tmp_path):
         make_trainer([RandomSlackCallback()], tmp_path, max_epochs=1).fit(Other(), loader(n=8))
     with pytest.raises(TypeError, match="training batches must be dicts"):
         make_trainer([RandomSlackCallback()], tmp_path, max_epochs=1).fit(RecordingModel(), loader(dataset=TupleData()))
-    for kwargs, message in (({"lower": 2, "upper": 1}, "`lower` must be < `upper`"),
-                            ({"upper": float("inf")}, "`upper` must be a finite number"),
-                            ({"slack_key": ""}, "`slack_key` must be a non-empty string"),
-                            ({"seed": "x"}, "`seed` must be an int or None")):
+    for kwargs, message in (
+        ({"lower": 2, "upper": 1}, "`lower` must be < `upper`"),
+        ({"upper": float("inf")}, "`upper` must be a finite number"),
+        ({"slack_key": ""}, "`slack_key` must be a non-empty string"),
+        ({"seed": "x"}, "`seed` must be an int or None"),
+    ):
         with pytest.raises(ValueError, match=message):
             RandomSlackCallback(**kwargs)
 

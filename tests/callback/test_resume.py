@@ -18,7 +18,8 @@ def checkpoint_after_two_epochs(tmp_path, **pso_kwargs):
     pso = PSOSlackCallback(seed=2, **pso_kwargs)
     ckpt = ModelCheckpoint(dirpath=tmp_path / "ckpt", save_last=True, save_top_k=0)
     make_trainer([pso, ckpt], tmp_path / "part", max_epochs=2, enable_checkpointing=True).fit(
-        RecordingModel(), loader(n=16))
+        RecordingModel(), loader(n=16)
+    )
     return tmp_path / "ckpt" / "last.ckpt", pso
 
 
@@ -86,8 +87,11 @@ def test_exact_resume_is_still_bit_identical_and_silent(tmp_path):
     pso, model, ours, lost = resume(path, tmp_path)
     assert ours == [] and lost == []
     for key, value in full.swarm.state_dict().items():
-        assert torch.equal(value, pso.swarm.state_dict()[key]) if isinstance(value, torch.Tensor) \
-            else value == pso.swarm.state_dict()[key], key
+        assert (
+            torch.equal(value, pso.swarm.state_dict()[key])
+            if isinstance(value, torch.Tensor)
+            else value == pso.swarm.state_dict()[key]
+        ), key
     assert torch.equal(model.net.weight, model_full.net.weight)
 
 
@@ -95,8 +99,10 @@ def test_a_checkpoint_keyed_by_the_old_hyperparameter_key_is_adopted(tmp_path):
     path, before = checkpoint_after_two_epochs(tmp_path)
     raw = torch.load(path, weights_only=True)
     state = raw["callbacks"].pop(PSOSlackCallback().state_key)
-    old_key = ("PSOSlackCallback{'omega': 0.3, 'omega_damp': 0.5, 'c1': 1.5, 'c2': 2.0, 'lower': -20.0, "
-               "'upper': 20.0, 'velocity_fraction': 0.1, 'fitness_keys': ('loss',), 'slack_key': 'pso_slack'}")
+    old_key = (
+        "PSOSlackCallback{'omega': 0.3, 'omega_damp': 0.5, 'c1': 1.5, 'c2': 2.0, 'lower': -20.0, "
+        "'upper': 20.0, 'velocity_fraction': 0.1, 'fitness_keys': ('loss',), 'slack_key': 'pso_slack'}"
+    )
     raw["callbacks"][old_key] = state
     torch.save(raw, tmp_path / "old.ckpt")
     pso, _, _, lost = resume(tmp_path / "old.ckpt", tmp_path)
@@ -133,8 +139,10 @@ def test_nonfinite_count_of_an_epoch_survives_a_mid_epoch_resume(tmp_path):
         # Lightning 2.6 skips on_train_epoch_start when it restarts mid-epoch; earlier releases (our
         # floor is 2.5.1) call it. The second pass calls it as they do, right after on_train_start.
         class EpochStartOnRestart(pl.Callback):
+            calls_epoch_start = lightning_calls_epoch_start_on_restart  # bound now, not when called
+
             def on_train_start(self, trainer, pl_module):
-                if lightning_calls_epoch_start_on_restart:
+                if self.calls_epoch_start:
                     pso_of(trainer).on_train_epoch_start(trainer, pl_module)
 
         def pso_of(trainer):

@@ -85,8 +85,15 @@ def test_wrong_type_is_named(capsys):
 
 
 def test_missing_data_folder_is_named(tmp_path, capsys):
-    code = cli.main(["fit", "-c", str(ROOT / "conf" / "soyuz_cpu.yaml"), "--trainer.fast_dev_run=true",
-                     f"--data.data_dir={tmp_path / 'no_such_folder'}"])
+    code = cli.main(
+        [
+            "fit",
+            "-c",
+            str(ROOT / "conf" / "soyuz_cpu.yaml"),
+            "--trainer.fast_dev_run=true",
+            f"--data.data_dir={tmp_path / 'no_such_folder'}",
+        ]
+    )
     assert code == 2
     assert f"{tmp_path / 'no_such_folder'}: not a directory; expected an URSO" in capsys.readouterr().err
 
@@ -94,8 +101,15 @@ def test_missing_data_folder_is_named(tmp_path, capsys):
 def test_folder_in_neither_format_is_named(tmp_path, capsys):
     (tmp_path / "notes").mkdir()
     (tmp_path / "notes" / "readme.txt").write_text("not a dataset")
-    code = cli.main(["fit", "-c", str(ROOT / "conf" / "soyuz_cpu.yaml"), "--trainer.fast_dev_run=true",
-                     f"--data.data_dir={tmp_path / 'notes'}"])
+    code = cli.main(
+        [
+            "fit",
+            "-c",
+            str(ROOT / "conf" / "soyuz_cpu.yaml"),
+            "--trainer.fast_dev_run=true",
+            f"--data.data_dir={tmp_path / 'notes'}",
+        ]
+    )
     assert code == 2
     err = capsys.readouterr().err
     assert "neither an URSO folder" in err and "gt.csv" in err
@@ -105,9 +119,16 @@ def test_folder_in_neither_format_is_named(tmp_path, capsys):
 @pytest.mark.slow
 def test_lightning_script_paper_config_fast_dev_run(tmp_path):
     env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
-    cmd = ["lightning", "fit", "-c", str(ROOT / "conf" / "soyuz.yaml"), "--trainer.fast_dev_run=true",
-           "--data.synthetic_n=24", "--trainer.accelerator=cpu",
-           "--model.weights=null"]  # the config's COCO weights would be downloaded: no network in tests
+    cmd = [
+        "lightning",
+        "fit",
+        "-c",
+        str(ROOT / "conf" / "soyuz.yaml"),
+        "--trainer.fast_dev_run=true",
+        "--data.synthetic_n=24",
+        "--trainer.accelerator=cpu",
+        "--model.weights=null",
+    ]  # the config's COCO weights would be downloaded: no network in tests
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, cwd=tmp_path, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
 
@@ -124,8 +145,10 @@ def test_predict_missing_checkpoint_is_one_line_and_exit_2(tmp_path, capsys):
     code = cli.main(["predict", "-c", "soyuz_cpu", "--ckpt_path", "nope.ckpt", *TINY])
     assert code == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]  # after Lightning's own INFO lines
-    assert err == ("pepso predict: error: --ckpt_path nope.ckpt: file not found; expected a checkpoint file "
-                   "(e.g. lightning_logs/version_0/checkpoints/last.ckpt)")
+    assert err == (
+        "pepso predict: error: --ckpt_path nope.ckpt: file not found; expected a checkpoint file "
+        "(e.g. lightning_logs/version_0/checkpoints/last.ckpt)"
+    )
     assert not (tmp_path / "lightning_logs").exists()
 
 
@@ -159,10 +182,27 @@ def test_lightning_uses_its_own_name(capsys):
 
 def test_fit_logs_csv_and_tensorboard_into_one_folder_without_warnings(tmp_path):
     env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache"), "PYTHONWARNINGS": "default"}
-    proc = subprocess.run([sys.executable, "-m", "pepso_lightning.cli", "fit", "-c", "soyuz_cpu", *TINY,
-                           "--trainer.max_epochs=1", "--trainer.limit_train_batches=2", "--trainer.limit_val_batches=1",
-                           "--trainer.log_every_n_steps=1", "--trainer.enable_progress_bar=false"],
-                          cwd=tmp_path, env=env, capture_output=True, text=True, timeout=600)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pepso_lightning.cli",
+            "fit",
+            "-c",
+            "soyuz_cpu",
+            *TINY,
+            "--trainer.max_epochs=1",
+            "--trainer.limit_train_batches=2",
+            "--trainer.limit_val_batches=1",
+            "--trainer.log_every_n_steps=1",
+            "--trainer.enable_progress_bar=false",
+        ],
+        cwd=tmp_path,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "args parameter is intended" not in proc.stderr
     (version,) = (tmp_path / "lightning_logs").iterdir()
@@ -179,8 +219,9 @@ def test_fit_logs_csv_and_tensorboard_into_one_folder_without_warnings(tmp_path)
 def test_fast_dev_run_leaves_no_checkpoint(tmp_path):
     config = tmp_path / "with_checkpoint.yaml"
     cpu = yaml.safe_load((ROOT / "conf" / "soyuz_cpu.yaml").read_text())
-    cpu["trainer"]["callbacks"].append({"class_path": "lightning.pytorch.callbacks.ModelCheckpoint",
-                                        "init_args": {"save_last": True}})
+    cpu["trainer"]["callbacks"].append(
+        {"class_path": "lightning.pytorch.callbacks.ModelCheckpoint", "init_args": {"save_last": True}}
+    )
     config.write_text(yaml.safe_dump(cpu))
     assert cli.main(["fit", "-c", str(config), "--trainer.fast_dev_run=true", *TINY]) == 0
     assert not list(tmp_path.rglob("*.ckpt"))

@@ -12,8 +12,24 @@ from pepso_lightning.demo import format_table
 
 def test_demo_runs_end_to_end_at_toy_size(tmp_path, capsys):
     out = tmp_path / "demo"
-    code = cli.main(["demo", "--n", "40", "--size", "64x48", "--epochs", "2", "--limit-train-batches", "3",
-                     "--out", str(out), "--cache-dir", str(tmp_path / "cache"), "--no-progress"])
+    code = cli.main(
+        [
+            "demo",
+            "--n",
+            "40",
+            "--size",
+            "64x48",
+            "--epochs",
+            "2",
+            "--limit-train-batches",
+            "3",
+            "--out",
+            str(out),
+            "--cache-dir",
+            str(tmp_path / "cache"),
+            "--no-progress",
+        ]
+    )
     assert code == 0
     printed = capsys.readouterr().out
     for row in ("| constant guess |", "| conventional |", "| pe-pso |"):
@@ -37,16 +53,20 @@ def test_demo_runs_end_to_end_at_toy_size(tmp_path, capsys):
         scores = sorted(float(r["esa_score"]) for r in rows)
         picks = results["runs"][name]["gallery"]
         assert [picks[k]["esa_score"] for k in ("best", "median", "worst")] == pytest.approx(
-            [scores[0], scores[(len(scores) - 1) // 2], scores[-1]], rel=1e-5)
+            [scores[0], scores[(len(scores) - 1) // 2], scores[-1]], rel=1e-5
+        )
         assert len(list((out / "gallery").glob(f"{name}_*.png"))) == 3
     assert (out / "gallery.png").stat().st_size > 0
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--n", "0"], "--n must be >= 1"),
-    (["--max-angle", "0"], "--max-angle must be in (0, 180]"),
-    (["--size", "64"], "expected WIDTHxHEIGHT"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--n", "0"], "--n must be >= 1"),
+        (["--max-angle", "0"], "--max-angle must be in (0, 180]"),
+        (["--size", "64"], "expected WIDTHxHEIGHT"),
+    ],
+)
 def test_demo_bad_arguments_are_named(args, message, capsys):
     with pytest.raises(SystemExit):
         cli.main(["demo", *args])

@@ -78,8 +78,10 @@ def test_every_config_runs_fast_dev_run(tmp_path, model, pso):
     cfg = compose("config", overrides=[f"model={model}", f"pso={pso}", "trainer.fast_dev_run=true", *TINY])
     sweep.run(cfg, out_dir=tmp_path / "run")
     assert (tmp_path / "run" / "config.yaml").is_file()
-    assert json.loads((tmp_path / "run" / "result.json").read_text())["name"] == (
-        {"on": "pe-pso", "off": "conventional", "random": "random-slack"}[pso])
+    assert (
+        json.loads((tmp_path / "run" / "result.json").read_text())["name"]
+        == ({"on": "pe-pso", "off": "conventional", "random": "random-slack"}[pso])
+    )
 
 
 @pytest.mark.slow
@@ -89,8 +91,16 @@ def test_resnet50_config_runs_fast_dev_run(tmp_path):
 
 
 def test_run_returns_the_monitored_metric(tmp_path):
-    cfg = compose("config", overrides=[*TINY, "trainer.limit_train_batches=2", "trainer.limit_val_batches=1",
-                                       "trainer.limit_test_batches=1", "monitor=test/position_error_m"])
+    cfg = compose(
+        "config",
+        overrides=[
+            *TINY,
+            "trainer.limit_train_batches=2",
+            "trainer.limit_val_batches=1",
+            "trainer.limit_test_batches=1",
+            "monitor=test/position_error_m",
+        ],
+    )
     value = sweep.run(cfg, out_dir=tmp_path / "run")
     result = json.loads((tmp_path / "run" / "result.json").read_text())
     assert value == pytest.approx(result["test"]["test/position_error_m"])
@@ -100,9 +110,18 @@ def test_run_returns_the_monitored_metric(tmp_path):
 @pytest.mark.slow
 def test_table1_multirun_each_case_in_its_own_folder(tmp_path):
     env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
-    cmd = [sys.executable, "-m", "pepso_lightning.sweep", "experiment=table1", f"hydra.sweep.dir={tmp_path / 'multi'}",
-           *TINY, "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "trainer.limit_test_batches=1",
-           "trainer.enable_progress_bar=false"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pepso_lightning.sweep",
+        "experiment=table1",
+        f"hydra.sweep.dir={tmp_path / 'multi'}",
+        *TINY,
+        "trainer.limit_train_batches=2",
+        "trainer.limit_val_batches=1",
+        "trainer.limit_test_batches=1",
+        "trainer.enable_progress_bar=false",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
     folders = sorted(p for p in (tmp_path / "multi").iterdir() if p.is_dir() and (p / "result.json").exists())
@@ -116,10 +135,20 @@ def test_table1_multirun_each_case_in_its_own_folder(tmp_path):
 def omega_sweep(tmp_path, *launcher_args: str) -> None:
     """``pso.omega=0.5,0.3`` at toy size through ``python -m pepso_lightning.sweep -m`` into tmp_path/multi."""
     env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
-    cmd = [sys.executable, "-m", "pepso_lightning.sweep", "-m", "pso.omega=0.5,0.3", *launcher_args,
-           f"hydra.sweep.dir={tmp_path / 'multi'}", *TINY,
-           "trainer.limit_train_batches=2", "trainer.limit_val_batches=1", "trainer.limit_test_batches=1",
-           "trainer.enable_progress_bar=false"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pepso_lightning.sweep",
+        "-m",
+        "pso.omega=0.5,0.3",
+        *launcher_args,
+        f"hydra.sweep.dir={tmp_path / 'multi'}",
+        *TINY,
+        "trainer.limit_train_batches=2",
+        "trainer.limit_val_batches=1",
+        "trainer.limit_test_batches=1",
+        "trainer.enable_progress_bar=false",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
     omegas = sorted(OmegaConf.load(p).pso.omega for p in (tmp_path / "multi").glob("*/config.yaml"))
@@ -129,15 +158,18 @@ def omega_sweep(tmp_path, *launcher_args: str) -> None:
 @pytest.mark.slow
 def test_omega_sweep_with_the_joblib_launcher(tmp_path):
     omega_sweep(tmp_path, "pso.omega_damp=0.5", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2")
-    assert all(json.loads(p.read_text())["monitor"] == "test/esa_score" for p in (tmp_path / "multi").glob("*/monitor.json"))
+    assert all(
+        json.loads(p.read_text())["monitor"] == "test/esa_score" for p in (tmp_path / "multi").glob("*/monitor.json")
+    )
 
 
 def test_data_dir_reads_a_folder(tmp_path):
     from pepso_lightning.data import render_dataset
 
     folder = render_dataset(tmp_path / "soyuz", n=12, size=(64, 48), progress=False, workers=1)
-    cfg = compose("config", overrides=[f"data.data_dir={folder}", "trainer.fast_dev_run=true",
-                                       "model.image_size=[64,48]"])
+    cfg = compose(
+        "config", overrides=[f"data.data_dir={folder}", "trainer.fast_dev_run=true", "model.image_size=[64,48]"]
+    )
     sweep.run(cfg, out_dir=tmp_path / "run")
     assert OmegaConf.load(tmp_path / "run" / "config.yaml").data.data_dir == str(folder)
     assert not (tmp_path / "cache").exists()  # nothing synthetic was rendered
@@ -170,21 +202,32 @@ def test_fast_dev_run_says_it_measured_nothing(tmp_path):
 
 def test_save_weights_writes_a_checkpoint_a_run_can_start_from(tmp_path):
     weights = tmp_path / "w" / "final.ckpt"
-    cfg = compose("config", overrides=[*TINY, "trainer.limit_train_batches=1", "trainer.limit_val_batches=1",
-                                       "trainer.limit_test_batches=1", f"save_weights={weights}"])
+    cfg = compose(
+        "config",
+        overrides=[
+            *TINY,
+            "trainer.limit_train_batches=1",
+            "trainer.limit_val_batches=1",
+            "trainer.limit_test_batches=1",
+            f"save_weights={weights}",
+        ],
+    )
     sweep.run(cfg, out_dir=tmp_path / "a")
     assert weights.is_file()
     cfg = compose("config", overrides=[*TINY, "trainer.fast_dev_run=true", f"model.weights={weights}"])
     sweep.run(cfg, out_dir=tmp_path / "b")
 
 
-@pytest.mark.parametrize("overrides, message", [
-    (["model.no_such_key=1"], "model.no_such_key"),
-    (["pso.omega=abc"], "pso: `omega` must be a finite number, got 'abc'"),
-    (["seed=abc"], "seed='abc': expected an integer"),
-    (["data.data_dir=/no/such/folder", "trainer.fast_dev_run=true"], "/no/such/folder: not a directory"),
-    (["model=no_such_group"], "no_such_group"),
-])
+@pytest.mark.parametrize(
+    "overrides, message",
+    [
+        (["model.no_such_key=1"], "model.no_such_key"),
+        (["pso.omega=abc"], "pso: `omega` must be a finite number, got 'abc'"),
+        (["seed=abc"], "seed='abc': expected an integer"),
+        (["data.data_dir=/no/such/folder", "trainer.fast_dev_run=true"], "/no/such/folder: not a directory"),
+        (["model=no_such_group"], "no_such_group"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(tmp_path, monkeypatch, capsys, overrides, message):
     from pepso_lightning import cli
 
@@ -202,9 +245,19 @@ def test_optuna_sweeper_two_trials_minimise_the_monitor(tmp_path):
     import yaml
 
     env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
-    cmd = [sys.executable, "-m", "pepso_lightning.sweep", "experiment=optuna_omega", "hydra.sweeper.n_trials=2",
-           f"hydra.sweep.dir={tmp_path / 'multi'}", *TINY, "trainer.limit_train_batches=2",
-           "trainer.limit_val_batches=1", "trainer.limit_test_batches=1", "trainer.enable_progress_bar=false"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "pepso_lightning.sweep",
+        "experiment=optuna_omega",
+        "hydra.sweeper.n_trials=2",
+        f"hydra.sweep.dir={tmp_path / 'multi'}",
+        *TINY,
+        "trainer.limit_train_batches=2",
+        "trainer.limit_val_batches=1",
+        "trainer.limit_test_batches=1",
+        "trainer.enable_progress_bar=false",
+    ]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
     trials = sorted((tmp_path / "multi").glob("*/monitor.json"))
@@ -237,8 +290,16 @@ def test_weights_download_without_network_is_one_line(tmp_path, monkeypatch, cap
 
     monkeypatch.setattr(api.WeightsEnum, "get_state_dict", offline)
     GlobalHydra.instance().clear()
-    code = cli.main(["sweep", "model=resnet50", "model.weights=IMAGENET1K_V2", "trainer.fast_dev_run=true", *TINY,
-                     f"hydra.run.dir={tmp_path / 'run'}"])
+    code = cli.main(
+        [
+            "sweep",
+            "model=resnet50",
+            "model.weights=IMAGENET1K_V2",
+            "trainer.fast_dev_run=true",
+            *TINY,
+            f"hydra.run.dir={tmp_path / 'run'}",
+        ]
+    )
     assert code == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("pepso sweep: error: could not download the model weights (no network)") and "\n" not in err
@@ -253,7 +314,8 @@ def test_rendering_inside_a_joblib_worker_does_not_hang(tmp_path):
         "    from pepso_lightning.data import render_dataset\n"
         f"    return render_dataset(r'{tmp_path}' + f'/set{{i}}', 16, size=(32, 24), workers=2, progress=False).name\n"
         "if __name__ == '__main__':\n"
-        "    print(Parallel(n_jobs=2, backend='loky')(delayed(job)(i) for i in range(2)))\n")
+        "    print(Parallel(n_jobs=2, backend='loky')(delayed(job)(i) for i in range(2)))\n"
+    )
     proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "['set0', 'set1']" in proc.stdout

@@ -38,8 +38,14 @@ def test_cases_differ_from_epoch_2_on():
     for omega in (0.5, 0.1):
         pl.seed_everything(0, verbose=False)
         callback = PSOSlackCallback(omega=omega, omega_damp=0.5)
-        trainer = pl.Trainer(max_epochs=3, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                             enable_model_summary=False, callbacks=[callback])
+        trainer = pl.Trainer(
+            max_epochs=3,
+            logger=False,
+            enable_checkpointing=False,
+            enable_progress_bar=False,
+            enable_model_summary=False,
+            callbacks=[callback],
+        )
         trainer.fit(_Linear(), DataLoader(_Sums(), batch_size=4))
         positions[omega] = callback.history()["positions"]
     a, b = positions[0.5], positions[0.1]

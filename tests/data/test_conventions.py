@@ -23,8 +23,11 @@ def test_matrix_quaternion_round_trip():
 def test_hamilton_product_composes_matrices():
     rng = np.random.default_rng(1)
     a, b = _random_q(rng), _random_q(rng)
-    assert np.allclose(cv.quaternion_to_matrix(cv.quaternion_multiply(a, b)),
-                       cv.quaternion_to_matrix(a) @ cv.quaternion_to_matrix(b), atol=1e-12)
+    assert np.allclose(
+        cv.quaternion_to_matrix(cv.quaternion_multiply(a, b)),
+        cv.quaternion_to_matrix(a) @ cv.quaternion_to_matrix(b),
+        atol=1e-12,
+    )
 
 
 def test_urso_conversion_by_hand():
@@ -54,7 +57,7 @@ def test_scaled_intrinsics_follow_cv2_resize():
     k = cv.camera_matrix(400.0, 380.0, 199.5, 149.5)
     img = np.zeros((300, 400), np.float32)
     u, v = 236, 121
-    img[v - 2:v + 2, u - 2:u + 2] = 1.0  # 4x4 block centred on (u - 0.5, v - 0.5)
+    img[v - 2 : v + 2, u - 2 : u + 2] = 1.0  # 4x4 block centred on (u - 0.5, v - 0.5)
     small = cv2.resize(img, (100, 75), interpolation=cv2.INTER_AREA)
     ys, xs = np.nonzero(small)
     w = small[ys, xs]

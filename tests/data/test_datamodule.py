@@ -43,8 +43,14 @@ class _TinyPoseModel(pl.LightningModule):
 
 
 def _trainer(**kw):
-    return pl.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                      enable_model_summary=False, **kw)
+    return pl.Trainer(
+        accelerator="cpu",
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        **kw,
+    )
 
 
 def test_fit_validate_test_predict(easy_dataset):
@@ -92,14 +98,15 @@ def test_shuffling_is_seeded_and_reproducible():
 
 def test_augmented_batches_are_reproducible_across_worker_counts(easy_dataset):
     def epoch(workers):
-        dm = SpacecraftDataModule(easy_dataset, image_size=(32, 24), augment=True, augment_p=1.0,
-                                  num_workers=workers, seed=5)
+        dm = SpacecraftDataModule(
+            easy_dataset, image_size=(32, 24), augment=True, augment_p=1.0, num_workers=workers, seed=5
+        )
         dm.setup("fit")
         return [b for b in dm.train_dataloader()]
 
     a, b = epoch(0), epoch(2)
     assert len(a) == len(b)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         assert x["sample_id"] == y["sample_id"]
         assert torch.equal(x["image"], y["image"]) and torch.equal(x["quaternion"], y["quaternion"])
     dm = SpacecraftDataModule(easy_dataset, image_size=(32, 24), augment=True, augment_p=1.0, seed=5)
@@ -180,17 +187,27 @@ def test_disk_cache_is_reused_and_keyed_by_files(easy_dataset, tmp_path, monkeyp
     val0 = dm.splits["val"][0].image_path
     val0.write_bytes(val0.read_bytes())  # same content, new mtime
     import os
+
     os.utime(val0, ns=(1, 1))
     list(SpacecraftDataModule(root, image_size=(32, 24), cache="disk", cache_dir=cache).val_dataloader())
     assert len(list(cache.iterdir())) == 3 and not [p for p in cache.iterdir() if ".tmp-" in p.name]
 
 
-@pytest.mark.parametrize("kwargs, needle", [
-    ({"batch_size": 0}, "batch_size"), ({"num_workers": -1}, "num_workers"), ({"split": "x"}, "split="),
-    ({"split_fractions": (0.5, 0.5, 0.5)}, "split_fractions"), ({"num_folds": 1}, "num_folds"),
-    ({"cache": "gpu"}, "cache="), ({"cache": "disk"}, "cache_dir"), ({"predict_split": ""}, "predict_split"), ({"speedplus_domain": "moon"}, "speedplus_domain"),
-    ({"image_size": (0, 3)}, "image_size"),
-])
+@pytest.mark.parametrize(
+    "kwargs, needle",
+    [
+        ({"batch_size": 0}, "batch_size"),
+        ({"num_workers": -1}, "num_workers"),
+        ({"split": "x"}, "split="),
+        ({"split_fractions": (0.5, 0.5, 0.5)}, "split_fractions"),
+        ({"num_folds": 1}, "num_folds"),
+        ({"cache": "gpu"}, "cache="),
+        ({"cache": "disk"}, "cache_dir"),
+        ({"predict_split": ""}, "predict_split"),
+        ({"speedplus_domain": "moon"}, "speedplus_domain"),
+        ({"image_size": (0, 3)}, "image_size"),
+    ],
+)
 def test_bad_arguments(tmp_path, kwargs, needle):
     with pytest.raises(ValueError, match=needle):
         SpacecraftDataModule(tmp_path, **kwargs)
@@ -219,8 +236,13 @@ def test_synthetic_set_in_the_cache_when_no_data_dir(tmp_path, monkeypatch):
     again.setup()  # same synthetic options: reused, not rendered again
     assert (folder / "gt.csv").stat().st_mtime_ns == stamp
     assert next(iter(again.train_dataloader()))["image"].shape[-2:] == (24, 32)
-    other = SpacecraftDataModule(image_size=(32, 24), synthetic_n=12, synthetic_size=(48, 36), synthetic_seed=3,
-                                 synthetic_root=tmp_path / "elsewhere")
+    other = SpacecraftDataModule(
+        image_size=(32, 24),
+        synthetic_n=12,
+        synthetic_size=(48, 36),
+        synthetic_seed=3,
+        synthetic_root=tmp_path / "elsewhere",
+    )
     other.setup()
     assert other.index.image_size == (48, 36) and other.index.root.parent == tmp_path / "elsewhere"
     assert next(iter(other.val_dataloader()))["image"].shape[-2:] == (24, 32)  # resized to image_size
@@ -228,17 +250,21 @@ def test_synthetic_set_in_the_cache_when_no_data_dir(tmp_path, monkeypatch):
 
     default = inspect.signature(SpacecraftDataModule).parameters["synthetic_depth_range"].default
     assert default == DEPTH_RANGE  # the literal default is the renderer's
-    near = SpacecraftDataModule(image_size=(32, 24), synthetic_n=12, synthetic_max_angle_deg=20.0,
-                                synthetic_depth_range=[6, 9])
+    near = SpacecraftDataModule(
+        image_size=(32, 24), synthetic_n=12, synthetic_max_angle_deg=20.0, synthetic_depth_range=[6, 9]
+    )
     near.setup()
     assert near.index.root.name == "soyuz_easy_n12_32x24_cap20_d6-9_seed0" and near.index.root.parent == folder.parent
     assert near.index.metadata["depth_range"] == [6.0, 9.0]
     assert near.hparams["synthetic_depth_range"] == (6.0, 9.0)
-    for kwargs, needle in (({"synthetic_n": 2}, "synthetic_n"), ({"synthetic_variant": "x"}, "synthetic_variant"),
-                           ({"synthetic_size": (4, 4)}, "synthetic_size"),
-                           ({"synthetic_max_angle_deg": 0.0}, "synthetic_max_angle_deg"),
-                           ({"synthetic_depth_range": (9, 6)}, "synthetic_depth_range"),
-                           ({"synthetic_depth_range": (0, 6)}, "synthetic_depth_range")):
+    for kwargs, needle in (
+        ({"synthetic_n": 2}, "synthetic_n"),
+        ({"synthetic_variant": "x"}, "synthetic_variant"),
+        ({"synthetic_size": (4, 4)}, "synthetic_size"),
+        ({"synthetic_max_angle_deg": 0.0}, "synthetic_max_angle_deg"),
+        ({"synthetic_depth_range": (9, 6)}, "synthetic_depth_range"),
+        ({"synthetic_depth_range": (0, 6)}, "synthetic_depth_range"),
+    ):
         with pytest.raises(ValueError, match=needle):
             SpacecraftDataModule(**kwargs)
 
@@ -246,7 +272,8 @@ def test_synthetic_set_in_the_cache_when_no_data_dir(tmp_path, monkeypatch):
 def test_hparams_hold_plain_tuples(tmp_path):
     from omegaconf import OmegaConf
 
-    dm = SpacecraftDataModule(tmp_path, image_size=OmegaConf.create([32, 24]),
-                              split_fractions=OmegaConf.create([0.6, 0.2, 0.2]))
+    dm = SpacecraftDataModule(
+        tmp_path, image_size=OmegaConf.create([32, 24]), split_fractions=OmegaConf.create([0.6, 0.2, 0.2])
+    )
     assert dm.hparams["image_size"] == (32, 24) and type(dm.hparams["image_size"]) is tuple
     assert dm.hparams["split_fractions"] == (0.6, 0.2, 0.2)

@@ -120,10 +120,13 @@ def test_identity_collate_refuses_mixed_batches():
         IdentityCollate()([{"x": torch.zeros(1), "pso_particle": 0}, {"x": torch.zeros(1), "pso_particle": 1}])
 
 
-@pytest.mark.parametrize("kwargs, needle", [
-    ({"train_batches": "fixd"}, r"train_batches='fixd': expected one of \('reshuffled', 'fixed'\)"),
-    ({"particle_key": ""}, r"particle_key='': expected a non-empty batch key"),
-])
+@pytest.mark.parametrize(
+    "kwargs, needle",
+    [
+        ({"train_batches": "fixd"}, r"train_batches='fixd': expected one of \('reshuffled', 'fixed'\)"),
+        ({"particle_key": ""}, r"particle_key='': expected a non-empty batch key"),
+    ],
+)
 def test_bad_arguments(easy_dataset, kwargs, needle):
     with pytest.raises(ValueError, match=needle):
         SpacecraftDataModule(easy_dataset, **kwargs)
@@ -138,8 +141,9 @@ class SlackRecorder(pl.LightningModule):
         self.steps: list[tuple[int, int, list[str], torch.Tensor]] = []
 
     def training_step(self, batch, batch_idx):
-        self.steps.append((self.current_epoch, batch["pso_particle"], list(batch["sample_id"]),
-                           batch["pso_slack"].clone()))
+        self.steps.append(
+            (self.current_epoch, batch["pso_particle"], list(batch["sample_id"]), batch["pso_slack"].clone())
+        )
         return (self.weight * batch["image"].mean(dim=(1, 2, 3)) * (1 + batch["pso_slack"] / 100)).mean() ** 2
 
     def configure_optimizers(self):
@@ -151,8 +155,16 @@ def test_with_the_callback_slack_element_i_always_meets_the_same_image(easy_data
     dm = module(easy_dataset)
     model = SlackRecorder()
     pso = PSOSlackCallback(seed=1, history_file=None)
-    pl.Trainer(max_epochs=3, callbacks=[pso], logger=False, enable_checkpointing=False, enable_progress_bar=False,
-               enable_model_summary=False, limit_val_batches=0, default_root_dir=tmp_path).fit(model, dm)
+    pl.Trainer(
+        max_epochs=3,
+        callbacks=[pso],
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        limit_val_batches=0,
+        default_root_dir=tmp_path,
+    ).fit(model, dm)
     assert pso.swarm is not None and pso.swarm.num_particles == dm.train_batches_per_epoch
     met: dict[tuple[int, int], str] = {}
     slack_of: dict[tuple[int, int], torch.Tensor] = {}
@@ -162,4 +174,4 @@ def test_with_the_callback_slack_element_i_always_meets_the_same_image(easy_data
         slack_of[(epoch, particle)] = slack
     assert len({e for e, _ in slack_of}) == 3
     # the slack moved between epochs, so each image met particle k's changing element, not a constant
-    assert not torch.equal(slack_of[(0, 0)], slack_of[(2, 0)][:len(slack_of[(0, 0)])])
+    assert not torch.equal(slack_of[(0, 0)], slack_of[(2, 0)][: len(slack_of[(0, 0)])])

@@ -55,11 +55,13 @@ def _esa_quat2dcm(q):
     """ESA's SPEED utilities, written out: the DCM of q_vbs2tango (scalar first)."""
     q = q / np.linalg.norm(q)
     q0, q1, q2, q3 = q
-    return np.array([
-        [2 * q0**2 - 1 + 2 * q1**2, 2 * q1 * q2 + 2 * q0 * q3, 2 * q1 * q3 - 2 * q0 * q2],
-        [2 * q1 * q2 - 2 * q0 * q3, 2 * q0**2 - 1 + 2 * q2**2, 2 * q2 * q3 + 2 * q0 * q1],
-        [2 * q1 * q3 + 2 * q0 * q2, 2 * q2 * q3 - 2 * q0 * q1, 2 * q0**2 - 1 + 2 * q3**2],
-    ])
+    return np.array(
+        [
+            [2 * q0**2 - 1 + 2 * q1**2, 2 * q1 * q2 + 2 * q0 * q3, 2 * q1 * q3 - 2 * q0 * q2],
+            [2 * q1 * q2 - 2 * q0 * q3, 2 * q0**2 - 1 + 2 * q2**2, 2 * q2 * q3 + 2 * q0 * q1],
+            [2 * q1 * q3 + 2 * q0 * q2, 2 * q2 * q3 - 2 * q0 * q1, 2 * q0**2 - 1 + 2 * q3**2],
+        ]
+    )
 
 
 def _esa_project(points, q, r, k):
@@ -70,8 +72,9 @@ def _esa_project(points, q, r, k):
 
 def _write_speed(root: Path, entries, k, size=(24, 16), json_name="train.json", images_sub="images/train"):
     root.mkdir(parents=True, exist_ok=True)
-    (root / "camera.json").write_text(json.dumps({"Nu": size[0], "Nv": size[1], "cameraMatrix": k.tolist(),
-                                                  "distCoeffs": [0, 0, 0, 0, 0]}))
+    (root / "camera.json").write_text(
+        json.dumps({"Nu": size[0], "Nv": size[1], "cameraMatrix": k.tolist(), "distCoeffs": [0, 0, 0, 0, 0]})
+    )
     (root / images_sub).mkdir(parents=True, exist_ok=True)
     for e in entries:
         cv2.imwrite(str(root / images_sub / e["filename"]), np.zeros((size[1], size[0], 3), np.uint8))
@@ -93,7 +96,7 @@ def test_speed_folder_converts_to_the_internal_convention(tmp_path):
     index = open_dataset(root)
     assert index.format == "speed" and list(index.splits) == ["train"] and index.image_size == (24, 16)
     assert [s.sample_id for s in index.samples] == [f"img{i:06d}" for i in range(6)]
-    for sample, expected in zip(index.samples, truth):
+    for sample, expected in zip(index.samples, truth, strict=True):
         assert sample.quaternion[3] >= 0
         ours = cv.project_points(MODEL_POINTS, sample.position, sample.quaternion, index.camera_matrix)
         assert np.allclose(ours, expected, atol=1e-9)
@@ -115,12 +118,14 @@ def test_speed_plus_validation_and_flat_images(tmp_path):
 def test_speed_v1_camera_from_pitch(tmp_path):
     root = tmp_path / "s1"
     root.mkdir()
-    (root / "camera.json").write_text(json.dumps({"Nu": 1920, "Nv": 1200, "fx": 0.0176, "fy": 0.0176,
-                                                  "ppx": 5.86e-6, "ppy": 5.86e-6}))
+    (root / "camera.json").write_text(
+        json.dumps({"Nu": 1920, "Nv": 1200, "fx": 0.0176, "fy": 0.0176, "ppx": 5.86e-6, "ppy": 5.86e-6})
+    )
     (root / "images" / "train").mkdir(parents=True)
     cv2.imwrite(str(root / "images" / "train" / "x.jpg"), np.zeros((4, 4, 3), np.uint8))
-    (root / "train.json").write_text(json.dumps([{"filename": "x.jpg", "q_vbs2tango": [1, 0, 0, 0],
-                                                  "r_Vo2To_vbs_true": [0, 0, 5]}]))
+    (root / "train.json").write_text(
+        json.dumps([{"filename": "x.jpg", "q_vbs2tango": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}])
+    )
     index = read_speed(root)
     assert np.isclose(index.camera_matrix[0, 0], 0.0176 / 5.86e-6) and index.camera_matrix[0, 2] == 960
 
@@ -134,6 +139,7 @@ def test_neither_format_lists_what_was_looked_for(tmp_path):
 
 
 # --- bad input ------------------------------------------------------------------------------
+
 
 def _errors(root: Path) -> str:
     with pytest.raises(DatasetFormatError) as info:
@@ -171,28 +177,37 @@ def test_image_of_wrong_size(tmp_path):
         SpacecraftPoseDataset(index.samples, index.camera_matrix, index.image_size)[0]
 
 
-@pytest.mark.parametrize("header, needle", [
-    ("x,y,z,q1,q2,q3", r"missing column\(s\) \['q4'\]"),
-    ("x,y,depth,q1,q2,q3,q4", r"missing column\(s\) \['z'\]"),
-    ("x,y,z,q1,q2,qq3,q4", r"missing column\(s\) \['q3'\] \(did you mean 'qq3' for 'q3'\?\)"),
-])
+@pytest.mark.parametrize(
+    "header, needle",
+    [
+        ("x,y,z,q1,q2,q3", r"missing column\(s\) \['q4'\]"),
+        ("x,y,depth,q1,q2,q3,q4", r"missing column\(s\) \['z'\]"),
+        ("x,y,z,q1,q2,qq3,q4", r"missing column\(s\) \['q3'\] \(did you mean 'qq3' for 'q3'\?\)"),
+    ],
+)
 def test_missing_or_misspelt_columns(tmp_path, header, needle):
     rows = ["0,0,10,0,0,0,1"] if header.count(",") == 6 else ["0,0,10,0,0,0"]
     msg = _errors(write_urso_folder(tmp_path / "u", rows, header=header))
     assert re.search(needle, msg) and "gt.csv line 1" in msg
 
 
-@pytest.mark.parametrize("row, needle", [
-    ("0,abc,10,0,0,0,1", r"line 3: y = 'abc' is not a number"),
-    ("0,0,10,nan,0,0,1", r"line 3: q1 = 'nan'; expected a finite real number"),
-    ("0,0,inf,0,0,0,1", r"line 3: z = 'inf'; expected a finite"),
-    ("0,0,10,0,0,0,0", r"line 3: the quaternion is zero"),
-    ("0,0,10,0,0,0,1.01", r"line 3: the quaternion has norm 1.01; expected a unit quaternion \(\|norm - 1\| <= 0.001"),
-    ("0,0,-5,0,0,0,1", r"line 3: z = -5; expected a depth > 0"),
-    ("0,0,0,0,0,0,1", r"line 3: z = 0; expected a depth > 0"),
-    ("0,0,10,0,0,1", r"line 3: 6 values; expected 7"),
-    ("", r"line 3: empty row"),
-])
+@pytest.mark.parametrize(
+    "row, needle",
+    [
+        ("0,abc,10,0,0,0,1", r"line 3: y = 'abc' is not a number"),
+        ("0,0,10,nan,0,0,1", r"line 3: q1 = 'nan'; expected a finite real number"),
+        ("0,0,inf,0,0,0,1", r"line 3: z = 'inf'; expected a finite"),
+        ("0,0,10,0,0,0,0", r"line 3: the quaternion is zero"),
+        (
+            "0,0,10,0,0,0,1.01",
+            r"line 3: the quaternion has norm 1.01; expected a unit quaternion \(\|norm - 1\| <= 0.001",
+        ),
+        ("0,0,-5,0,0,0,1", r"line 3: z = -5; expected a depth > 0"),
+        ("0,0,0,0,0,0,1", r"line 3: z = 0; expected a depth > 0"),
+        ("0,0,10,0,0,1", r"line 3: 6 values; expected 7"),
+        ("", r"line 3: empty row"),
+    ],
+)
 def test_bad_values_name_file_and_line(tmp_path, row, needle):
     root = write_urso_folder(tmp_path / "u", [GOOD_ROWS[0], row, GOOD_ROWS[1]])
     msg = _errors(root)
@@ -257,15 +272,36 @@ def test_bad_value_in_split_pose_file(tmp_path):
     assert re.search(r"val_poses_gt\.csv line 2: q4 = 'x' is not a number", _errors(root))
 
 
-@pytest.mark.parametrize("entry, needle", [
-    ({"filename": "a.png", "q_vbs2tango": [1, 0, 0, 0]}, r"entry 2: missing key\(s\) \['r_Vo2To_vbs_true'\]"),
-    ({"filename": "a.png", "q_vbs2tango": [1, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}, r"entry 2: q_vbs2tango = .*4 numbers"),
-    ({"filename": "a.png", "q_vbs2tango": [0, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}, r"entry 2: the quaternion is zero"),
-    ({"filename": "a.png", "q_vbs2tango": [2, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}, r"entry 2: the quaternion has norm 2"),
-    ({"filename": "a.png", "q_vbs2tango": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, -1]}, r"entry 2: r_Vo2To_vbs_true\[2\] = -1"),
-    ({"filename": "a.png", "q_vbs2tango": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, "z", 5]}, r"entry 2: r_Vo2To_vbs_true\[1\] = 'z' is not"),
-    ({"filename": "zz.png", "q_vbs2tango": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}, r"entry 2: image 'zz.png' not found"),
-])
+@pytest.mark.parametrize(
+    "entry, needle",
+    [
+        ({"filename": "a.png", "q_vbs2tango": [1, 0, 0, 0]}, r"entry 2: missing key\(s\) \['r_Vo2To_vbs_true'\]"),
+        (
+            {"filename": "a.png", "q_vbs2tango": [1, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]},
+            r"entry 2: q_vbs2tango = .*4 numbers",
+        ),
+        (
+            {"filename": "a.png", "q_vbs2tango": [0, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]},
+            r"entry 2: the quaternion is zero",
+        ),
+        (
+            {"filename": "a.png", "q_vbs2tango": [2, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]},
+            r"entry 2: the quaternion has norm 2",
+        ),
+        (
+            {"filename": "a.png", "q_vbs2tango": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, -1]},
+            r"entry 2: r_Vo2To_vbs_true\[2\] = -1",
+        ),
+        (
+            {"filename": "a.png", "q_vbs2tango": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, "z", 5]},
+            r"entry 2: r_Vo2To_vbs_true\[1\] = 'z' is not",
+        ),
+        (
+            {"filename": "zz.png", "q_vbs2tango": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]},
+            r"entry 2: image 'zz.png' not found",
+        ),
+    ],
+)
 def test_speed_bad_entries(tmp_path, entry, needle):
     k = np.array([[30.0, 0, 11.5], [0, 30.0, 7.5], [0, 0, 1]])
     good = {"filename": "a.png", "q_vbs2tango": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}
@@ -283,8 +319,9 @@ def test_speed_empty_split_and_missing_camera(tmp_path):
         read_speed(root)
     # Without camera.json, SPEED+ labels (q_vbs2tango_true) are refused: SPEED's fixed camera is not SPEED+'s.
     (root / "camera.json").unlink()
-    (root / "train.json").write_text(json.dumps([{"filename": "a.png", "q_vbs2tango_true": [1, 0, 0, 0],
-                                                  "r_Vo2To_vbs_true": [0, 0, 5]}]))
+    (root / "train.json").write_text(
+        json.dumps([{"filename": "a.png", "q_vbs2tango_true": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}])
+    )
     cv2.imwrite(str(root / "images" / "train" / "a.png"), np.zeros((4, 4, 3), np.uint8))
     with pytest.raises(DatasetFormatError, match=r"camera.json: file not found.*speedplus/camera.json"):
         read_speed(root)

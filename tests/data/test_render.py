@@ -22,7 +22,7 @@ def test_reader_loads_exactly_the_poses_written(request, which):
     index = open_dataset(root)
     rows = _csv_rows(root / "gt.csv")
     assert len(index) == len(rows) and index.format == "urso"
-    for i, (sample, row) in enumerate(zip(index.samples, rows)):
+    for i, (sample, row) in enumerate(zip(index.samples, rows, strict=True)):
         assert sample.sample_id == str(i) and sample.image_path.name == f"{i}_rgb.png"
         t, q = cv.urso_to_internal(row[:3], np.array(row[3:]) / np.linalg.norm(row[3:]))
         assert np.array_equal(sample.position, t) and np.allclose(sample.quaternion, q, atol=1e-15, rtol=0)
@@ -136,8 +136,10 @@ def test_max_angle_and_sun_options():
         assert render_mod.DEPTH_RANGE[0] <= t[2] <= render_mod.DEPTH_RANGE[1]
         s = render_mod.sample_sun(rng, t, "camera_side")
         assert np.dot(s, -t) > 0
-    angles = [cv.rotation_angle_deg(render_mod.sample_pose(np.random.default_rng(i), k, size, None, nominal)[1],
-                                    nominal) for i in range(200)]
+    angles = [
+        cv.rotation_angle_deg(render_mod.sample_pose(np.random.default_rng(i), k, size, None, nominal)[1], nominal)
+        for i in range(200)
+    ]
     assert max(angles) > 120  # uniform over SO(3) reaches far from the nominal attitude
 
 
@@ -145,8 +147,9 @@ def test_depth_range_option(tmp_path):
     size = (64, 48)
     k = cv.urso_camera_matrix(size)
     nominal = np.array(render_mod.NOMINAL_ATTITUDE)
-    depths = [render_mod.sample_pose(np.random.default_rng(i), k, size, 20.0, nominal, (5.0, 8.0))[0][2]
-              for i in range(50)]
+    depths = [
+        render_mod.sample_pose(np.random.default_rng(i), k, size, 20.0, nominal, (5.0, 8.0))[0][2] for i in range(50)
+    ]
     assert 5.0 <= min(depths) and max(depths) <= 8.0 and max(depths) - min(depths) > 2.0
     out = render_dataset(tmp_path / "near", 6, size=size, workers=1, progress=False, depth_range=(5, 8))
     index = open_dataset(out)
@@ -174,8 +177,12 @@ def test_images_look_lit_not_noise(easy_dataset, hard_dataset):
 
 
 def test_bad_options(tmp_path):
-    for kwargs, needle in (({"variant": "medium"}, "variant"), ({"size": (4, 4)}, "size"),
-                           ({"sun": "behind"}, "sun"), ({"max_angle_deg": 0}, "max_angle_deg")):
+    for kwargs, needle in (
+        ({"variant": "medium"}, "variant"),
+        ({"size": (4, 4)}, "size"),
+        ({"sun": "behind"}, "sun"),
+        ({"max_angle_deg": 0}, "max_angle_deg"),
+    ):
         with pytest.raises(ValueError, match=needle):
             render_dataset(tmp_path / "x", 2, progress=False, **kwargs)
     with pytest.raises(ValueError, match="n="):
@@ -214,12 +221,15 @@ def test_hard_variant_draws_its_own_poses_and_suns():
     k = cv.urso_camera_matrix((64, 48))
     for i in range(20):
         easy = render_mod.render_image(np.random.default_rng(render_mod.image_seed(0, i, "easy")), k, (64, 48))
-        hard = render_mod.render_image(np.random.default_rng(render_mod.image_seed(0, i, "hard")), k, (64, 48),
-                                       variant="hard")
+        hard = render_mod.render_image(
+            np.random.default_rng(render_mod.image_seed(0, i, "hard")), k, (64, 48), variant="hard"
+        )
         assert not np.allclose(easy.position, hard.position)
         assert cv.rotation_angle_deg(easy.quaternion, hard.quaternion) > 1e-3
     with pytest.raises(ValueError, match="variant="):
         render_mod.image_seed(0, 0, "medium")
     # Easy keeps renderer version 1's stream (the demo's and study's easy sets are unchanged).
-    assert render_mod.image_seed(5, 3, "easy").generate_state(4).tolist() == \
-        np.random.SeedSequence(5, spawn_key=(3,)).generate_state(4).tolist()
+    assert (
+        render_mod.image_seed(5, 3, "easy").generate_state(4).tolist()
+        == np.random.SeedSequence(5, spawn_key=(3,)).generate_state(4).tolist()
+    )

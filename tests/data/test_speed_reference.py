@@ -28,13 +28,19 @@ import pytest
 from pepso_lightning.data import DatasetFormatError, SpacecraftDataModule, open_dataset
 from pepso_lightning.data import conventions as cv
 from pepso_lightning.data.dataset import SpacecraftPoseDataset
-from pepso_lightning.data.augment import URSONetAugment
 from pepso_lightning.data.formats import read_speed, read_speedplus, write_speed_labels
 
 W, H = 1920, 1200
 # A camera.json of SPEED+'s form (keys as released; the numbers are of its magnitude, not its own).
 SPEEDPLUS_CAMERA = {
-    "Nu": W, "Nv": H, "ppx": 5.86e-06, "ppy": 5.86e-06, "fx": 0.01751, "fy": 0.01751, "ccx": 960, "ccy": 600,
+    "Nu": W,
+    "Nv": H,
+    "ppx": 5.86e-06,
+    "ppy": 5.86e-06,
+    "fx": 0.01751,
+    "fy": 0.01751,
+    "ccx": 960,
+    "ccy": 600,
     "cameraMatrix": [[2988.58, 0.0, 960.0], [0.0, 2988.34, 600.0], [0.0, 0.0, 1.0]],
     "distCoeffs": [-0.2238, 0.5141, -0.000665, -0.000214, -0.1312],
 }
@@ -42,13 +48,14 @@ SPEEDPLUS_CAMERA = {
 
 # --- the makers' formulas, re-typed --------------------------------------------------------------
 
+
 def ref_quat2dcm(q):
     q = np.asarray(q, float) / np.linalg.norm(q)
     q0, q1, q2, q3 = q
     dcm = np.zeros((3, 3))
-    dcm[0, 0] = 2 * q0 ** 2 - 1 + 2 * q1 ** 2
-    dcm[1, 1] = 2 * q0 ** 2 - 1 + 2 * q2 ** 2
-    dcm[2, 2] = 2 * q0 ** 2 - 1 + 2 * q3 ** 2
+    dcm[0, 0] = 2 * q0**2 - 1 + 2 * q1**2
+    dcm[1, 1] = 2 * q0**2 - 1 + 2 * q2**2
+    dcm[2, 2] = 2 * q0**2 - 1 + 2 * q3**2
     dcm[0, 1] = 2 * q1 * q2 + 2 * q0 * q3
     dcm[0, 2] = 2 * q1 * q3 - 2 * q0 * q2
     dcm[1, 0] = 2 * q1 * q2 - 2 * q0 * q3
@@ -74,6 +81,7 @@ def ref_speed_camera():
 
 
 # --- fixtures ------------------------------------------------------------------------------------
+
 
 def _labels(rng, n, prefix, q_key):
     out = []
@@ -101,8 +109,12 @@ def write_speed_release(root: Path, rng, n_train=6) -> Path:
     real = _labels(rng, 2, "img9", "q_vbs2tango")
     test = [{"filename": f"img5{i:05d}.jpg"} for i in range(2)]
     real_test = [{"filename": f"img8{i:05d}.jpg"} for i in range(2)]
-    for name, entries, sub in (("train", train, "train"), ("real", real, "real"), ("test", test, "test"),
-                               ("real_test", real_test, "real_test")):
+    for name, entries, sub in (
+        ("train", train, "train"),
+        ("real", real, "real"),
+        ("test", test, "test"),
+        ("real_test", real_test, "real_test"),
+    ):
         (root / f"{name}.json").write_text(json.dumps(entries))
         _gray_jpgs(root / "images" / sub, entries)
     return root
@@ -119,8 +131,11 @@ def write_speedplus_release(root: Path, rng, labelled_test=False) -> Path:
     (syn / "validation.json").write_text(json.dumps(val))
     _gray_jpgs(syn / "images", train + val)
     for domain in ("lightbox", "sunlamp"):
-        entries = _labels(rng, 2, "img", "q_vbs2tango_true") if labelled_test else \
-            [{"filename": f"img{i:06d}.jpg"} for i in range(2)]
+        entries = (
+            _labels(rng, 2, "img", "q_vbs2tango_true")
+            if labelled_test
+            else [{"filename": f"img{i:06d}.jpg"} for i in range(2)]
+        )
         (root / domain).mkdir()
         (root / domain / "test.json").write_text(json.dumps(entries))
         _gray_jpgs(root / domain / "images", entries)
@@ -128,6 +143,7 @@ def write_speedplus_release(root: Path, rng, labelled_test=False) -> Path:
 
 
 # --- SPEED ---------------------------------------------------------------------------------------
+
 
 def test_speed_release_reads_with_the_builtin_camera(tmp_path):
     rng = np.random.default_rng(0)
@@ -142,7 +158,7 @@ def test_speed_release_reads_with_the_builtin_camera(tmp_path):
     train = json.loads((root / "train.json").read_text())
     points = rng.uniform(-1, 1, (40, 3))
     diffs, wrong = [], []
-    for s, e in zip(index.splits["train"], train):
+    for s, e in zip(index.splits["train"], train, strict=True):
         ref = ref_project_keypoints(e["q_vbs2tango"], e["r_Vo2To_vbs_true"], ref_speed_camera(), [0] * 5, points)
         diffs.append(np.abs(cv.project_points(points, s.position, s.quaternion, index.camera_matrix) - ref).max())
         inverse = s.quaternion * [-1, -1, -1, 1]
@@ -157,8 +173,9 @@ def test_speed_grayscale_served_as_three_channels_and_unlabelled_lists_predict(t
     full = SpacecraftPoseDataset(index.splits["train"][:1], index.camera_matrix, index.image_size)[0]
     assert full["image"].shape == (3, H, W)
     assert torch_equal_channels(full["image"])
-    dm = SpacecraftDataModule(root, image_size=(240, 150), batch_size=2, predict_split="real_test.json",
-                              split_fractions=(0.5, 0.25, 0.25))
+    dm = SpacecraftDataModule(
+        root, image_size=(240, 150), batch_size=2, predict_split="real_test.json", split_fractions=(0.5, 0.25, 0.25)
+    )
     dm.setup()
     # SPEED has no validation list: a seeded random split of train.json's 6 (round(1.5) = 2 each).
     assert {k: len(v) for k, v in dm.splits.items()} == {"train": 2, "val": 2, "test": 2}
@@ -175,13 +192,21 @@ def torch_equal_channels(image) -> bool:
     return bool((image[0] == image[1]).all() and (image[1] == image[2]).all())
 
 
-@pytest.mark.parametrize("entry, needle", [
-    ({"filename": "img000000.jpg", "q_vbs2tango": [1, 0, 0, 0]}, r"entry 2: missing key\(s\) \['r_Vo2To_vbs_true'\]"),
-    ({"q_vbs2tango": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}, r"entry 2: missing key 'filename'"),
-    ({"filename": "img000000.jpg", "r_Vo2To_vbs_true": [0, 0, 5]}, r"entry 2: missing key\(s\) \['q_vbs2tango"),
-    ({"filename": "img000000.jpg", "q_vbs2tango": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, "a"]},
-     r"entry 2: r_Vo2To_vbs_true\[2\] = 'a' is not a number"),
-])
+@pytest.mark.parametrize(
+    "entry, needle",
+    [
+        (
+            {"filename": "img000000.jpg", "q_vbs2tango": [1, 0, 0, 0]},
+            r"entry 2: missing key\(s\) \['r_Vo2To_vbs_true'\]",
+        ),
+        ({"q_vbs2tango": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}, r"entry 2: missing key 'filename'"),
+        ({"filename": "img000000.jpg", "r_Vo2To_vbs_true": [0, 0, 5]}, r"entry 2: missing key\(s\) \['q_vbs2tango"),
+        (
+            {"filename": "img000000.jpg", "q_vbs2tango": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, "a"]},
+            r"entry 2: r_Vo2To_vbs_true\[2\] = 'a' is not a number",
+        ),
+    ],
+)
 def test_speed_release_bad_entries_name_file_entry_key(tmp_path, entry, needle):
     root = write_speed_release(tmp_path / "speed", np.random.default_rng(2), n_train=1)
     good = json.loads((root / "train.json").read_text())[0]
@@ -200,7 +225,7 @@ def test_speed_writer_is_what_esa_projection_reads(tmp_path):
     k = np.array(ref_speed_camera())
     for plus, key in ((False, "q_vbs2tango"), (True, "q_vbs2tango_true")):
         entries = json.loads(write_speed_labels(tmp_path / f"{key}.json", names, ts, qs, speedplus=plus).read_text())
-        for e, t, q in zip(entries, ts, qs):
+        for e, t, q in zip(entries, ts, qs, strict=True):
             assert set(e) == {"filename", key, "r_Vo2To_vbs_true"} and e[key][0] >= 0
             ref = ref_project_keypoints(e[key], e["r_Vo2To_vbs_true"], k, [0] * 5, points)
             assert np.abs(cv.project_points(points, t, q, k) - ref).max() < 1e-6
@@ -209,6 +234,7 @@ def test_speed_writer_is_what_esa_projection_reads(tmp_path):
 
 
 # --- SPEED+ --------------------------------------------------------------------------------------
+
 
 def test_speedplus_release_reads_with_distortion(tmp_path):
     rng = np.random.default_rng(4)
@@ -223,7 +249,7 @@ def test_speedplus_release_reads_with_distortion(tmp_path):
     k, dist = SPEEDPLUS_CAMERA["cameraMatrix"], SPEEDPLUS_CAMERA["distCoeffs"]
     points = rng.uniform(-0.5, 0.5, (11, 3))  # the size of Tango's 11 key points
     diffs, pinhole = [], []
-    for s, e in zip(index.splits["train"] + index.splits["val"], labels):
+    for s, e in zip(index.splits["train"] + index.splits["val"], labels, strict=True):
         ref = ref_project_keypoints(e["q_vbs2tango_true"], e["r_Vo2To_vbs_true"], k, dist, points)
         ours = cv.project_points(points, s.position, s.quaternion, index.camera_matrix, index.dist_coeffs)
         diffs.append(np.abs(ours - ref).max())
@@ -232,8 +258,10 @@ def test_speedplus_release_reads_with_distortion(tmp_path):
         rvec, _ = cv2.Rodrigues(cv.quaternion_to_matrix(s.quaternion))
         cv_uv, _ = cv2.projectPoints(points, rvec, s.position, np.array(k), np.array(dist))
         assert np.abs(cv_uv.reshape(-1, 2) - ours).max() < 1e-6
-    print(f"SPEED+ reader + project_points vs project_keypoints (with distCoeffs): max {max(diffs):.3g} px, "
-          f"mean {np.mean(diffs):.3g} px; the same without distortion is off by up to {max(pinhole):.1f} px")
+    print(
+        f"SPEED+ reader + project_points vs project_keypoints (with distCoeffs): max {max(diffs):.3g} px, "
+        f"mean {np.mean(diffs):.3g} px; the same without distortion is off by up to {max(pinhole):.1f} px"
+    )
     assert max(diffs) < 1e-6 and max(pinhole) > 1.0
 
 
@@ -249,8 +277,9 @@ def test_speedplus_domain_selects_the_test_list(tmp_path, labelled):
             assert list(index.unlabelled) == [f"{domain}/test.json"]
             assert "test" not in index.splits
     predict = "test" if labelled else "sunlamp/test.json"
-    dm = SpacecraftDataModule(root, image_size=(96, 60), batch_size=2, speedplus_domain="sunlamp",
-                              predict_split=predict)
+    dm = SpacecraftDataModule(
+        root, image_size=(96, 60), batch_size=2, speedplus_domain="sunlamp", predict_split=predict
+    )
     dm.setup()
     assert len(dm.dataset("train")) == 5 and len(dm.dataset("val")) == 2
     batch = next(iter(dm.predict_dataloader()))
@@ -272,17 +301,28 @@ def test_speedplus_augment_is_refused_under_distortion(tmp_path):
     assert dm.dataset("train").augment is not None
 
 
-@pytest.mark.parametrize("mutate, needle", [
-    (lambda root: (root / "synthetic" / "train.json").write_text(json.dumps(
-        [{"filename": "img000000.jpg", "q_vbs2tango_true": [1, 0, 0, 0]}])),
-     r"synthetic/train\.json entry 1: missing key\(s\) \['r_Vo2To_vbs_true'\]"),
-    (lambda root: (root / "camera.json").write_text(json.dumps(dict(SPEEDPLUS_CAMERA, distCoeffs=[0.1, 0.2]))),
-     r"camera\.json: distCoeffs = \[0\.1, 0\.2\]; expected a list of 4 or 5 numbers"),
-    (lambda root: (root / "camera.json").unlink(), r"camera\.json: file not found"),
-    (lambda root: (root / "synthetic" / "validation.json").write_text(json.dumps(
-        [{"filename": "nope.jpg", "q_vbs2tango_true": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}])),
-     r"validation\.json entry 1: image 'nope\.jpg' not found"),
-])
+@pytest.mark.parametrize(
+    "mutate, needle",
+    [
+        (
+            lambda root: (root / "synthetic" / "train.json").write_text(
+                json.dumps([{"filename": "img000000.jpg", "q_vbs2tango_true": [1, 0, 0, 0]}])
+            ),
+            r"synthetic/train\.json entry 1: missing key\(s\) \['r_Vo2To_vbs_true'\]",
+        ),
+        (
+            lambda root: (root / "camera.json").write_text(json.dumps(dict(SPEEDPLUS_CAMERA, distCoeffs=[0.1, 0.2]))),
+            r"camera\.json: distCoeffs = \[0\.1, 0\.2\]; expected a list of 4 or 5 numbers",
+        ),
+        (lambda root: (root / "camera.json").unlink(), r"camera\.json: file not found"),
+        (
+            lambda root: (root / "synthetic" / "validation.json").write_text(
+                json.dumps([{"filename": "nope.jpg", "q_vbs2tango_true": [1, 0, 0, 0], "r_Vo2To_vbs_true": [0, 0, 5]}])
+            ),
+            r"validation\.json entry 1: image 'nope\.jpg' not found",
+        ),
+    ],
+)
 def test_speedplus_bad_input(tmp_path, mutate, needle):
     root = write_speedplus_release(tmp_path / "speedplus", np.random.default_rng(7))
     mutate(root)
@@ -294,8 +334,9 @@ def test_project_points_distortion_by_hand():
     """One point worked by hand: x/z = 0.1, y/z = -0.05, k1 = 0.2 only: r2 = 0.0125, factor 1.0025,
     x_d = 0.10025, y_d = -0.050125; u = 1000 * 0.10025 + 50 = 150.25, v = 1000 * -0.050125 + 40 = -10.125."""
     k = cv.camera_matrix(1000.0, 1000.0, 50.0, 40.0)
-    uv = cv.project_points(np.array([[0.0, 0.0, 0.0]]), np.array([1.0, -0.5, 10.0]), np.array([0, 0, 0, 1.0]), k,
-                           [0.2, 0, 0, 0, 0])
+    uv = cv.project_points(
+        np.array([[0.0, 0.0, 0.0]]), np.array([1.0, -0.5, 10.0]), np.array([0, 0, 0, 1.0]), k, [0.2, 0, 0, 0, 0]
+    )
     assert np.allclose(uv, [[150.25, -10.125]], atol=1e-12)
 
 

@@ -1,20 +1,39 @@
 import shutil
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 
 from pepso_lightning import cli
-from pepso_lightning.data import open_dataset
 from pepso_lightning.data import conventions as cv
+from pepso_lightning.data import open_dataset
 from pepso_lightning.data.synth_cli import main as synth_main
 
 
 def test_pepso_synth_via_cli_dispatch(tmp_path, capsys):
     out = tmp_path / "hard"
-    rc = cli.main(["synth", "--out", str(out), "--n", "6", "--variant", "hard", "--size", "48x36", "--seed", "2",
-                   "--max-angle", "30", "--depth-range", "6,9", "--workers", "1", "--quiet"])
+    rc = cli.main(
+        [
+            "synth",
+            "--out",
+            str(out),
+            "--n",
+            "6",
+            "--variant",
+            "hard",
+            "--size",
+            "48x36",
+            "--seed",
+            "2",
+            "--max-angle",
+            "30",
+            "--depth-range",
+            "6,9",
+            "--workers",
+            "1",
+            "--quiet",
+        ]
+    )
     assert rc == 0
     assert "wrote 6 hard images (48x36)" in capsys.readouterr().out
     index = open_dataset(out)
@@ -30,8 +49,15 @@ def test_pepso_synth_refuses_bad_arguments(tmp_path, capsys):
     (out / "x").write_text("keep")
     assert synth_main(["--out", str(out), "--n", "2", "--quiet"]) == 2
     assert "not empty" in capsys.readouterr().err
-    for bad in (["--size", "320"], ["--n", "0"], ["--variant", "medium"], ["--nominal", "0,0,0,0"],
-                ["--depth-range", "15,5"], ["--depth-range", "5"], ["--depth-range", "0,5"]):
+    for bad in (
+        ["--size", "320"],
+        ["--n", "0"],
+        ["--variant", "medium"],
+        ["--nominal", "0,0,0,0"],
+        ["--depth-range", "15,5"],
+        ["--depth-range", "5"],
+        ["--depth-range", "0,5"],
+    ):
         with pytest.raises(SystemExit) as info:
             synth_main(["--out", str(tmp_path / "e"), *bad])
         assert info.value.code == 2
@@ -41,8 +67,26 @@ def test_pepso_synth_refuses_bad_arguments(tmp_path, capsys):
 @pytest.mark.skipif(shutil.which("pepso") is None, reason="the pepso console script is not installed")
 def test_installed_pepso_script(tmp_path):
     out = tmp_path / "easy"
-    proc = subprocess.run(["pepso", "synth", "--out", str(out), "--n", "4", "--size", "32x24", "--seed", "0",
-                           "--workers", "2", "--quiet"], capture_output=True, text=True, timeout=120)
+    proc = subprocess.run(
+        [
+            "pepso",
+            "synth",
+            "--out",
+            str(out),
+            "--n",
+            "4",
+            "--size",
+            "32x24",
+            "--seed",
+            "0",
+            "--workers",
+            "2",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     assert len(open_dataset(out)) == 4
     help_text = subprocess.run(["pepso", "synth", "--help"], capture_output=True, text=True, timeout=60).stdout

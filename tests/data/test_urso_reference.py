@@ -38,13 +38,16 @@ F = np.diag([1.0, -1.0, 1.0])
 
 # --- UrsoNet, re-typed ---------------------------------------------------------------------------
 
+
 def ref_quat2SO3(q):
     x, y, z, w = q
-    return np.array([
-        [1 - 2 * y * y - 2 * z * z, 2 * (x * y + z * w), 2 * (x * z - y * w)],
-        [2 * (x * y - z * w), 1 - 2 * x * x - 2 * z * z, 2 * (y * z + x * w)],
-        [2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * x * x - 2 * y * y],
-    ])
+    return np.array(
+        [
+            [1 - 2 * y * y - 2 * z * z, 2 * (x * y + z * w), 2 * (x * z - y * w)],
+            [2 * (x * y - z * w), 1 - 2 * x * x - 2 * z * z, 2 * (y * z + x * w)],
+            [2 * (x * z + y * w), 2 * (y * z - x * w), 1 - 2 * x * x - 2 * y * y],
+        ]
+    )
 
 
 def ref_SO32quat(r):
@@ -66,12 +69,14 @@ def ref_SO32quat(r):
 
 
 def ref_quat_mult(a, b):
-    c = np.array([
-        [a[3], a[2], -a[1], a[0]],
-        [-a[2], a[3], a[0], a[1]],
-        [a[1], -a[0], a[3], a[2]],
-        [-a[0], -a[1], -a[2], a[3]],
-    ])
+    c = np.array(
+        [
+            [a[3], a[2], -a[1], a[0]],
+            [-a[2], a[3], a[0], a[1]],
+            [a[1], -a[0], a[3], a[2]],
+            [-a[0], -a[1], -a[2], a[3]],
+        ]
+    )
     out = c @ np.asarray(b, float)
     return out / np.linalg.norm(out)
 
@@ -80,11 +85,13 @@ def ref_euler2SO3_left(pitch, yaw, roll):
     cp, sp = math.cos(math.radians(pitch)), math.sin(math.radians(pitch))
     cy, sy = math.cos(math.radians(yaw)), math.sin(math.radians(yaw))
     cr, sr = math.cos(math.radians(roll)), math.sin(math.radians(roll))
-    return np.array([
-        [cy * cr, sp * sy * cr - cp * sr, cp * sy * cr + sp * sr],
-        [cy * sr, sp * sy * sr + cp * cr, cp * sy * sr - sp * cr],
-        [-sy, sp * cy, cp * cy],
-    ])
+    return np.array(
+        [
+            [cy * cr, sp * sy * cr - cp * sr, cp * sy * cr + sp * sr],
+            [cy * sr, sp * sy * sr + cp * cr, cp * sy * sr - sp * cr],
+            [-sy, sp * cy, cp * cy],
+        ]
+    )
 
 
 def ref_camera(scale=1.0):
@@ -107,6 +114,7 @@ def ref_rotate_cam_pose(t, q, r_change):
 
 
 # --- helpers -------------------------------------------------------------------------------------
+
 
 def _file_poses(rng, n):
     """Random URSO file labels: q uniform on S^3 (either sign), the object 8-40 m in front."""
@@ -138,20 +146,24 @@ def test_reader_poses_project_where_ursonet_draws(tmp_path):
     rng = np.random.default_rng(12)
     t_file, q_file = _file_poses(rng, 400)
     path = tmp_path / "gt.csv"
-    path.write_text("x,y,z,q1,q2,q3,q4\n" + "".join(
-        ",".join(f"{v:.12g}" for v in (*t, *q)) + "\n" for t, q in zip(t_file, q_file)))
+    path.write_text(
+        "x,y,z,q1,q2,q3,q4\n"
+        + "".join(",".join(f"{v:.12g}" for v in (*t, *q)) + "\n" for t, q in zip(t_file, q_file, strict=True))
+    )
     poses = read_urso_poses(path)
     k_ref, k = ref_camera(), _ours_k()
     diffs, wrong = [], []
-    for (t, q, _), tf, qf in zip(poses, t_file, q_file):
+    for (t, q, _), tf, qf in zip(poses, t_file, q_file, strict=True):
         points = rng.uniform(-4, 4, (30, 3))
         ref = ref_project(points @ F, qf, tf, k_ref)
         diffs.append(np.abs(cv.project_points(points, t, q, k) - ref).max())
         # The reading before issue 12 (q taken as the Hamilton body -> camera rotation, y-mirrored).
         q_old = cv.canonical_quaternion(qf * [-1, 1, -1, 1])
         wrong.append(np.abs(cv.project_points(points, t, q_old, k) - ref).max())
-    print(f"URSO reader vs UrsoNet visualize_axes: max {max(diffs):.3g} px, mean {np.mean(diffs):.3g} px over "
-          f"{len(diffs)} poses x 30 points; the old reading: max {max(wrong):.0f} px, mean {np.mean(wrong):.0f} px")
+    print(
+        f"URSO reader vs UrsoNet visualize_axes: max {max(diffs):.3g} px, mean {np.mean(diffs):.3g} px over "
+        f"{len(diffs)} poses x 30 points; the old reading: max {max(wrong):.0f} px, mean {np.mean(wrong):.0f} px"
+    )
     assert max(diffs) < 1e-6
     assert np.mean(wrong) > 20  # the test would catch the old convention
 
@@ -162,14 +174,16 @@ def test_real_layout_folder_reads_in_ursonet_convention(tmp_path):
     t_file, q_file = _file_poses(rng, 3)
     root = tmp_path / "soyuz_easy"
     root.mkdir()
-    (root / "gt.csv").write_text("x,y,z,q1,q2,q3,q4\n" + "".join(
-        ",".join(f"{v:.9g}" for v in (*t, *q)) + "\n" for t, q in zip(t_file, q_file)))
+    (root / "gt.csv").write_text(
+        "x,y,z,q1,q2,q3,q4\n"
+        + "".join(",".join(f"{v:.9g}" for v in (*t, *q)) + "\n" for t, q in zip(t_file, q_file, strict=True))
+    )
     for i in range(3):
         cv2.imwrite(str(root / f"{i}_rgb.png"), np.zeros((960, 1280, 3), np.uint8))
     index = read_urso(root)
     assert index.image_size == (1280, 960)
     points = rng.uniform(-3, 3, (20, 3))
-    for s, tf, qf in zip(index.samples, t_file, q_file):
+    for s, tf, qf in zip(index.samples, t_file, q_file, strict=True):
         ours = cv.project_points(points, s.position, s.quaternion, index.camera_matrix)
         assert np.abs(ours - ref_project(points @ F, qf, tf, ref_camera())).max() < 1e-4
 
@@ -184,7 +198,7 @@ def test_writer_is_what_ursonet_reads(tmp_path):
         rows = list(csv.DictReader(f))
     assert list(rows[0]) == ["x", "y", "z", "q1", "q2", "q3", "q4"]
     points = rng.uniform(-3, 3, (20, 3))
-    for row, t, q in zip(rows, ts, qs):
+    for row, t, q in zip(rows, ts, qs, strict=True):
         tf = [float(row[c]) for c in "xyz"]
         qf = np.array([float(row[c]) for c in ("q1", "q2", "q3", "q4")])
         assert qf[3] >= 0
@@ -200,7 +214,7 @@ def test_augmentation_from_file_labels_matches_rotate_cam(kind):
     t_file, q_file = _file_poses(rng, 200)
     k_ref, k = ref_camera(), _ours_k()
     diffs, angles, old_angles = [], [], []
-    for tf, qf in zip(t_file, q_file):
+    for tf, qf in zip(t_file, q_file, strict=True):
         qf = qf if qf[3] >= 0 else -qf  # urso.py keeps q4 >= 0
         if kind == "roll":  # rotate_image: (rand - 0.5) * 170 about the optical axis
             r_change = ref_euler2SO3_left(0, 0, rng.uniform(-85, 85))
@@ -223,8 +237,10 @@ def test_augmentation_from_file_labels_matches_rotate_cam(kind):
         t_o, q_o = tf * [1, -1, 1], cv.canonical_quaternion(qf * [-1, 1, -1, 1])
         _, _, q_on, _ = rotate_camera(np.zeros((4, 4, 3), np.uint8), t_o, q_o, k, F @ r_change @ F)
         old_angles.append(cv.rotation_angle_deg(cv.canonical_quaternion(q_on * [-1, 1, -1, 1]), q_ref))
-    print(f"{kind}: our augmented labels vs UrsoNet's: max {max(diffs):.3g} px, mean {np.mean(diffs):.3g} px, "
-          f"max {max(angles):.2g} deg; the old reading was off by a mean of {np.mean(old_angles):.1f} deg")
+    print(
+        f"{kind}: our augmented labels vs UrsoNet's: max {max(diffs):.3g} px, mean {np.mean(diffs):.3g} px, "
+        f"max {max(angles):.2g} deg; the old reading was off by a mean of {np.mean(old_angles):.1f} deg"
+    )
     assert max(diffs) < 1e-6 and max(angles) < 1e-5
     assert np.mean(old_angles) > 5
 
@@ -245,19 +261,19 @@ def test_warped_dots_land_where_ursonet_projects_the_new_label():
     uv = ref_project(points @ F, qf, tf, k_ref) + shift
     img = np.zeros((size[1], size[0], 3), np.float32)
     for u, v in np.round(uv).astype(int):
-        img[v - 1:v + 2, u - 1:u + 2] = 1.0
+        img[v - 1 : v + 2, u - 1 : u + 2] = 1.0
     t, q = cv.urso_to_internal(tf, qf)
     warped, _, _, h = rotate_camera(img, t, q, k, F @ r_change @ F)
     t_ref, q_ref = ref_rotate_cam_pose(tf, qf, r_change)
     target = ref_project(points @ F, q_ref, t_ref, k_ref) + shift
     checked = 0
-    for p_old, p_new in zip(np.round(uv), target):
+    for p_old, p_new in zip(np.round(uv), target, strict=True):
         hp = h @ [p_old[0], p_old[1], 1.0]
         hp = hp[:2] / hp[2]
         if not (6 <= hp[0] < size[0] - 6 and 6 <= hp[1] < size[1] - 6):
             continue
         u0, v0 = np.round(hp).astype(int)
-        win = warped[v0 - 4:v0 + 5, u0 - 4:u0 + 5, 0]
+        win = warped[v0 - 4 : v0 + 5, u0 - 4 : u0 + 5, 0]
         ys, xs = np.nonzero(win > 0.05)
         w = win[ys, xs]
         centroid = np.array([(xs * w).sum() / w.sum() + u0 - 4, (ys * w).sum() / w.sum() + v0 - 4])
@@ -290,7 +306,9 @@ def test_renderer_writes_what_ursonet_draws_on_the_image(tmp_path):
                 cv2.fillConvexPoly(drawn, tri, 255, cv2.LINE_8, 4)
             drawn = drawn > 0
             store.append((drawn & mask).sum() / max(1, (drawn | mask).sum()))
-    print(f"renderer vs UrsoNet's projection of its gt.csv: silhouette IoU min {min(ious):.3f}; "
-          f"with the transposed rotation {np.mean(old_ious):.3f}")
+    print(
+        f"renderer vs UrsoNet's projection of its gt.csv: silhouette IoU min {min(ious):.3f}; "
+        f"with the transposed rotation {np.mean(old_ious):.3f}"
+    )
     assert min(ious) > 0.97
     assert np.mean(old_ious) < 0.9

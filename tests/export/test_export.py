@@ -22,10 +22,23 @@ def checkpoint(tmp_path_factory):
     root = tmp_path_factory.mktemp("export")
     data = render_dataset(root / "data", 12, size=(64, 48), seed=4, workers=1, progress=False)
     pl.seed_everything(0, verbose=False)
-    model = URSONet(backbone="resnet18_half", image_size=(64, 48), num_bins=4, head_width=16, bottleneck_width=8,
-                    bottleneck_batch_norm=True)
-    trainer = pl.Trainer(max_epochs=1, limit_train_batches=2, limit_val_batches=1, logger=False,
-                         enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False)
+    model = URSONet(
+        backbone="resnet18_half",
+        image_size=(64, 48),
+        num_bins=4,
+        head_width=16,
+        bottleneck_width=8,
+        bottleneck_batch_norm=True,
+    )
+    trainer = pl.Trainer(
+        max_epochs=1,
+        limit_train_batches=2,
+        limit_val_batches=1,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+    )
     trainer.fit(model, datamodule=SpacecraftDataModule(data, image_size=(64, 48), batch_size=4))
     path = root / "tiny.ckpt"
     trainer.save_checkpoint(path)
@@ -61,12 +74,15 @@ def test_export_report_and_opset(checkpoint, tmp_path):
     assert onnx.load(tmp_path / "m17.onnx").opset_import[0].version == 17
 
 
-@pytest.mark.parametrize("args, message", [
-    (["missing.ckpt", "--out", "m.onnx"], "missing.ckpt: file not found"),
-    (["{ckpt}", "--out", "m.onnx", "--opset", "7"], "--opset 7: expected an integer from 13 to 23"),
-    (["{ckpt}", "--out", "{tmp}"], "is a folder"),
-    (["{junk}", "--out", "m.onnx"], "not a readable checkpoint"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["missing.ckpt", "--out", "m.onnx"], "missing.ckpt: file not found"),
+        (["{ckpt}", "--out", "m.onnx", "--opset", "7"], "--opset 7: expected an integer from 13 to 23"),
+        (["{ckpt}", "--out", "{tmp}"], "is a folder"),
+        (["{junk}", "--out", "m.onnx"], "not a readable checkpoint"),
+    ],
+)
 def test_export_bad_input_is_one_line_and_exit_2(checkpoint, tmp_path, capsys, monkeypatch, args, message):
     monkeypatch.chdir(tmp_path)
     junk = tmp_path / "junk.ckpt"

@@ -19,25 +19,41 @@ TINY_SWEEP = ["data.synthetic_n=24", "data.synthetic_size=[64,48]", "model.image
 @pytest.mark.slow
 def test_wheel_runs_the_readme_commands_from_an_empty_folder(tmp_path):
     dist = tmp_path / "dist"
-    build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w", str(dist),
-                            str(ROOT)], capture_output=True, text=True, timeout=600)
+    build = subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-w", str(dist), str(ROOT)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert build.returncode == 0, build.stderr[-3000:]
     (wheel,) = dist.glob("pepso_lightning-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
-    for packaged in ("pepso_lightning/configs/soyuz.yaml", "pepso_lightning/configs/soyuz_cpu.yaml",
-                     "pepso_lightning/conf/config.yaml", "pepso_lightning/conf/experiment/optuna_omega.yaml"):
+    for packaged in (
+        "pepso_lightning/configs/soyuz.yaml",
+        "pepso_lightning/configs/soyuz_cpu.yaml",
+        "pepso_lightning/conf/config.yaml",
+        "pepso_lightning/conf/experiment/optuna_omega.yaml",
+    ):
         assert packaged in names, packaged
     venv = tmp_path / "venv"
     # The machine's torch, Lightning ... serve the new environment; only the wheel is installed into it.
     subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", str(venv)], check=True, timeout=300)
     python = venv / "bin" / "python"
-    install = subprocess.run([str(python), "-m", "pip", "install", "--no-deps", "--no-index", str(wheel)],
-                             capture_output=True, text=True, timeout=600)
+    install = subprocess.run(
+        [str(python), "-m", "pip", "install", "--no-deps", "--no-index", str(wheel)],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert install.returncode == 0, install.stderr[-3000:]
     empty = tmp_path / "empty"
     empty.mkdir()
-    env = {**os.environ, "PATH": f"{venv / 'bin'}{os.pathsep}{os.environ['PATH']}",
-           "PEPSO_CACHE": str(tmp_path / "cache"), "PYTHONPATH": ""}
+    env = {
+        **os.environ,
+        "PATH": f"{venv / 'bin'}{os.pathsep}{os.environ['PATH']}",
+        "PEPSO_CACHE": str(tmp_path / "cache"),
+        "PYTHONPATH": "",
+    }
 
     def run(*command: str) -> str:
         proc = subprocess.run(list(command), cwd=empty, env=env, capture_output=True, text=True, timeout=900)
@@ -50,15 +66,45 @@ def test_wheel_runs_the_readme_commands_from_an_empty_folder(tmp_path):
     assert "backbone: resnet18_half" in run("pepso", "config", "soyuz_cpu")
     # No network here: the paper config's COCO weights would be downloaded, so start from random ones.
     run("lightning", "fit", "-c", "soyuz", "--trainer.fast_dev_run=true", "--model.weights=null", *TINY_FIT)
-    run("pepso", "fit", "-c", "soyuz_cpu", "--trainer.max_epochs=1", "--trainer.limit_train_batches=2",
-        "--trainer.limit_val_batches=1", "--trainer.enable_progress_bar=false", *TINY_FIT)
+    run(
+        "pepso",
+        "fit",
+        "-c",
+        "soyuz_cpu",
+        "--trainer.max_epochs=1",
+        "--trainer.limit_train_batches=2",
+        "--trainer.limit_val_batches=1",
+        "--trainer.enable_progress_bar=false",
+        *TINY_FIT,
+    )
     (ckpt,) = (empty / "lightning_logs").glob("version_0/checkpoints/*.ckpt")
-    out = run("pepso", "predict", "-c", "soyuz_cpu", f"--ckpt_path={ckpt}", "--predictions.overlays=1",
-              "--trainer.enable_progress_bar=false", *TINY_FIT)
+    out = run(
+        "pepso",
+        "predict",
+        "-c",
+        "soyuz_cpu",
+        f"--ckpt_path={ckpt}",
+        "--predictions.overlays=1",
+        "--trainer.enable_progress_bar=false",
+        *TINY_FIT,
+    )
     assert "predictions.csv" in out
     run("pepso", "sweep", "trainer.fast_dev_run=true", *TINY_SWEEP)
-    run("pepso", "demo", "--n", "40", "--size", "64x48", "--epochs", "1", "--limit-train-batches", "2",
-        "--out", "demo", "--no-progress")
+    run(
+        "pepso",
+        "demo",
+        "--n",
+        "40",
+        "--size",
+        "64x48",
+        "--epochs",
+        "1",
+        "--limit-train-batches",
+        "2",
+        "--out",
+        "demo",
+        "--no-progress",
+    )
     assert (empty / "demo" / "gallery.png").is_file()
     run("pepso", "export", str(empty / "demo" / "pe-pso" / "final.ckpt"), "--out", "model.onnx")
     assert (empty / "model.onnx").is_file()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import pytest
 import torch
 from torch.utils.data import Dataset
@@ -85,5 +84,3 @@ def pose_batch(batch_size: int = 4, width: int = 64, height: int = 48, seed: int
 @pytest.fixture
 def batch_factory():
     return pose_batch
-
-

@@ -104,10 +104,35 @@ def test_collection_names_and_reset():
     metrics = pose_metric_collection("test/")
     metrics.update(position_pred=T_PRED_1, position_true=T_TRUE_1, quaternion_pred=Q_PRED_1, quaternion_true=Q_TRUE_1)
     values = metrics.compute()
-    assert set(values) == {"test/position_error_m", "test/orientation_error_deg", "test/esa_score",
-                           "test/paper_orientation_error", "test/paper_total_error"}
+    assert set(values) == {
+        "test/position_error_m",
+        "test/orientation_error_deg",
+        "test/esa_score",
+        "test/paper_orientation_error",
+        "test/paper_total_error",
+    }
     assert values["test/position_error_m"].item() == pytest.approx(3.0)
     assert values["test/orientation_error_deg"].item() == pytest.approx(45.0, abs=1e-4)
     metrics.reset()
     metrics.update(position_pred=T_PRED_2, position_true=T_TRUE_2, quaternion_pred=Q_PRED_2, quaternion_true=Q_TRUE_2)
     assert metrics.compute()["test/position_error_m"].item() == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize(
+    "metric, args",
+    [
+        (PositionError(), (torch.zeros(4, 1, 3), torch.zeros(4, 3))),  # would broadcast to [4, 4] without the check
+        (PositionError(), (torch.zeros(4, 3), torch.zeros(3, 3))),
+        (OrientationError(), (torch.zeros(2, 3), torch.zeros(2, 3))),  # quaternions have 4 values
+        (ESAScore(), (torch.zeros(2, 3), torch.zeros(2, 3), torch.zeros(2, 1, 4), torch.zeros(2, 4))),
+    ],
+)
+def test_update_refuses_shapes_that_would_broadcast(metric, args):
+    with pytest.raises(ValueError, match=r"must both have shape \[B, [34]\], got \(.*\) and \(.*\)"):
+        metric.update(*args)
+
+
+def test_update_refuses_positions_and_quaternions_of_different_batches():
+    q = torch.tensor([[0.0, 0.0, 0.0, 1.0]])
+    with pytest.raises(ValueError, match="same batch size, got 2 and 1"):
+        ESAScore().update(torch.ones(2, 3), torch.ones(2, 3), q, q)

@@ -15,8 +15,14 @@ def _model(**kwargs) -> URSONet:
 
 
 def _trainer(**kwargs) -> pl.Trainer:
-    defaults = dict(logger=False, enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
-                    accelerator="cpu", max_steps=1)
+    defaults = dict(
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        accelerator="cpu",
+        max_steps=1,
+    )
     return pl.Trainer(**{**defaults, **kwargs})
 
 
@@ -114,8 +120,9 @@ def test_loss_weight_mode_is_the_hand_computed_weighted_mean(batch_factory):
     with torch.no_grad():
         position, logits = model(batch["image"])
     per_position = relative_position_loss(position, batch["position"])
-    per_orientation = soft_classification_loss(model.coder.log_probabilities(logits),
-                                               model.coder.encode_kept(batch["quaternion"]))
+    per_orientation = soft_classification_loss(
+        model.coder.log_probabilities(logits), model.coder.encode_kept(batch["quaternion"])
+    )
     weights = torch.softmax(slack / 10.0, dim=0) * 4
     losses = model.compute_losses(batch, slack)[0]
     assert torch.allclose(losses["loss_position"], (weights * per_position).sum() / weights.sum())
@@ -231,7 +238,9 @@ def test_gradient_clipping_happens_once(batch_factory, module_clip, trainer_clip
     model = _model(position_weight=1e4, gradient_clip_val=module_clip)
     model.train()
     probe = _GradNorm()
-    _trainer(callbacks=[probe], gradient_clip_val=trainer_clip).fit(model, DataLoader([batch_factory()], batch_size=None))
+    _trainer(callbacks=[probe], gradient_clip_val=trainer_clip).fit(
+        model, DataLoader([batch_factory()], batch_size=None)
+    )
     if bound is None:
         assert probe.norms[0] > 50.0  # the unclipped gradient is far above 5: the bound can fail
     else:
@@ -257,8 +266,16 @@ def test_metrics_and_losses_are_logged_for_every_stage(blob_dataset_factory):
     trainer.test(model, loader, verbose=False)
     names |= set(trainer.logged_metrics)
     for stage in ("train", "val", "test"):
-        for name in ("loss", "loss_position", "loss_orientation", "position_error_m", "orientation_error_deg",
-                     "esa_score", "paper_orientation_error", "paper_total_error"):
+        for name in (
+            "loss",
+            "loss_position",
+            "loss_orientation",
+            "position_error_m",
+            "orientation_error_deg",
+            "esa_score",
+            "paper_orientation_error",
+            "paper_total_error",
+        ):
             assert f"{stage}/{name}" in names, f"{stage}/{name}"
 
 
@@ -271,8 +288,14 @@ def test_lightning_cli_builds_the_module_from_plain_arguments():
         run=False,
         save_config_callback=None,
         trainer_defaults={"logger": False, "enable_checkpointing": False, "accelerator": "cpu"},
-        args=["--model.backbone=resnet18_half", "--model.image_size=[64, 48]", "--model.num_bins=6",
-              "--model.slack_mode=loss_weight", "--model.head_width=16", "--model.freeze_bn=true"],
+        args=[
+            "--model.backbone=resnet18_half",
+            "--model.image_size=[64, 48]",
+            "--model.num_bins=6",
+            "--model.slack_mode=loss_weight",
+            "--model.head_width=16",
+            "--model.freeze_bn=true",
+        ],
     )
     assert isinstance(cli.model, URSONet)
     assert cli.model.net.image_size == (64, 48) and cli.model.hparams.slack_mode == "loss_weight"

@@ -44,8 +44,9 @@ def test_normalisation_happens_inside_the_network():
 
 
 def test_bottleneck_width_stride_and_optional_batch_norm():
-    net = PoseNet("resnet18", image_size=(160, 128), bottleneck_width=48, bottleneck_batch_norm=True,
-                  orientation_outputs=4)
+    net = PoseNet(
+        "resnet18", image_size=(160, 128), bottleneck_width=48, bottleneck_batch_norm=True, orientation_outputs=4
+    )
     conv = net.bottleneck[0]
     assert (conv.kernel_size, conv.stride, conv.out_channels) == ((3, 3), (2, 2), 48)
     assert isinstance(net.bottleneck[1], torch.nn.BatchNorm2d)
@@ -65,7 +66,9 @@ def test_heads_are_fc_relu_fc():
 
 def test_slack_input_changes_outputs_and_none_means_zero():
     torch.manual_seed(0)
-    net = PoseNet("resnet18_half", image_size=(64, 48), orientation_outputs=4, slack_input=True, slack_scale=0.05).eval()
+    net = PoseNet(
+        "resnet18_half", image_size=(64, 48), orientation_outputs=4, slack_input=True, slack_scale=0.05
+    ).eval()
     assert net.position_head[0].in_features == net.feature_size + 1
     image = torch.rand(2, 3, 48, 64)
     with torch.no_grad():

@@ -32,8 +32,11 @@ def _rot(axis: str, angle: float) -> torch.Tensor:
 @pytest.mark.parametrize("angles", [(0.3, -0.7, 1.9), (-2.5, 1.2, -0.4), (3.0, -1.5, 0.1)])
 def test_euler_is_the_aerospace_sequence_rz_ry_rx(angles):
     yaw, pitch, roll = angles
-    q = quaternion_from_euler(torch.tensor(yaw, dtype=torch.float64), torch.tensor(pitch, dtype=torch.float64),
-                              torch.tensor(roll, dtype=torch.float64))
+    q = quaternion_from_euler(
+        torch.tensor(yaw, dtype=torch.float64),
+        torch.tensor(pitch, dtype=torch.float64),
+        torch.tensor(roll, dtype=torch.float64),
+    )
     expected = _rot("z", yaw) @ _rot("y", pitch) @ _rot("x", roll)
     assert torch.allclose(quaternion_to_matrix(q), expected, atol=1e-12)
     assert q[3] >= 0

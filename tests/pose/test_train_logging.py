@@ -30,8 +30,15 @@ class Recording(URSONet):
         self._in_step = True
         try:
             losses, position, _ = self.compute_losses(batch, self.batch_slack(batch, "train"))
-            self.steps.append((self.current_epoch, len(batch["image"]), {k: v.item() for k, v in losses.items()},
-                               position, batch["position"]))
+            self.steps.append(
+                (
+                    self.current_epoch,
+                    len(batch["image"]),
+                    {k: v.item() for k, v in losses.items()},
+                    position,
+                    batch["position"],
+                )
+            )
             return super().training_step(batch, batch_idx)
         finally:
             self._in_step = False
@@ -42,9 +49,16 @@ def test_epoch_means_are_batch_weighted_and_nothing_is_logged_per_step(blob_data
     model = Recording(**SMALL)
     model.eval()  # BatchNorm in eval: compute_losses twice per step gives the same numbers
     model.train = lambda mode=True: model  # keep it so under the Trainer too
-    trainer = pl.Trainer(accelerator="cpu", max_epochs=2, logger=CSVLogger(tmp_path, name="run"),
-                         enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False,
-                         limit_val_batches=0, num_sanity_val_steps=0)
+    trainer = pl.Trainer(
+        accelerator="cpu",
+        max_epochs=2,
+        logger=CSVLogger(tmp_path, name="run"),
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        limit_val_batches=0,
+        num_sanity_val_steps=0,
+    )
     trainer.fit(model, DataLoader(blob_dataset_factory(8), batch_size=3))  # batches of 3, 3, 2
     assert model.logs_in_steps == 0
     with open(tmp_path / "run" / "version_0" / "metrics.csv") as f:

@@ -25,8 +25,9 @@ def _errors(model: URSONet, data) -> tuple[float, float]:
 def _fit(blob_dataset_factory, callbacks=(), slack_mode="input", steps=40):
     pl.seed_everything(0, verbose=False)
     data = blob_dataset_factory(64, seed=0)
-    model = URSONet(backbone="resnet18_half", image_size=(64, 48), num_bins=10, head_width=256, lr=0.01,
-                    slack_mode=slack_mode)
+    model = URSONet(
+        backbone="resnet18_half", image_size=(64, 48), num_bins=10, head_width=256, lr=0.01, slack_mode=slack_mode
+    )
     before = _errors(model, data)
     seen_slack = []
 
@@ -34,9 +35,16 @@ def _fit(blob_dataset_factory, callbacks=(), slack_mode="input", steps=40):
         def on_train_batch_end(self, trainer, module, outputs, batch, batch_idx):
             seen_slack.append(batch.get("pso_slack"))
 
-    trainer = pl.Trainer(max_steps=steps, logger=False, enable_checkpointing=False, enable_progress_bar=False,
-                         enable_model_summary=False, accelerator="cpu", deterministic=True,
-                         callbacks=[*callbacks, Spy()])
+    trainer = pl.Trainer(
+        max_steps=steps,
+        logger=False,
+        enable_checkpointing=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        accelerator="cpu",
+        deterministic=True,
+        callbacks=[*callbacks, Spy()],
+    )
     loader = DataLoader(data, batch_size=16, shuffle=True, generator=torch.Generator().manual_seed(0))
     trainer.fit(model, loader)
     return before, _errors(model, data), seen_slack, model
@@ -60,8 +68,9 @@ def test_training_is_deterministic(blob_dataset_factory):
 def test_training_with_pso_slack_callback(blob_dataset_factory, slack_mode):
     from pepso_lightning.callback import PSOSlackCallback
 
-    callback = PSOSlackCallback(omega=0.3, omega_damp=0.5, fitness_keys=("loss", "loss_position", "loss_orientation"),
-                                seed=0, history_file=None)
+    callback = PSOSlackCallback(
+        omega=0.3, omega_damp=0.5, fitness_keys=("loss", "loss_position", "loss_orientation"), seed=0, history_file=None
+    )
     (pos0, ori0), (pos1, ori1), seen, model = _fit(blob_dataset_factory, [callback], slack_mode)
     assert all(isinstance(s, torch.Tensor) and s.shape == (16,) and s.dtype == torch.float32 for s in seen)
     assert all((s.abs() <= 20.0).all() for s in seen)

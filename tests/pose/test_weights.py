@@ -27,8 +27,10 @@ def test_loads_the_backbone_from_a_lightning_checkpoint_with_prefixed_keys(tmp_p
     path = tmp_path / "run.ckpt"
     torch.save({"state_dict": source.state_dict(), "epoch": 3, "hyper_parameters": dict(source.hparams)}, path)
     target = URSONet(backbone="resnet18_half", weights=str(path), image_size=(96, 64), head_width=8)
-    _assert_backbone_equals(target.net.backbone, {k[len("net.backbone."):]: v for k, v in source.state_dict().items()
-                                                  if k.startswith("net.backbone.")})
+    _assert_backbone_equals(
+        target.net.backbone,
+        {k[len("net.backbone.") :]: v for k, v in source.state_dict().items() if k.startswith("net.backbone.")},
+    )
     # Only the backbone: the heads keep their own (different) initialisation and shapes.
     assert target.net.position_head[0].weight.shape != source.net.position_head[0].weight.shape
 
@@ -119,7 +121,7 @@ def _coco_detector_state(seed: int):
 
 
 def _assert_coco_backbone(backbone, state):
-    body = {k[len("backbone.body."):]: v for k, v in state.items() if k.startswith("backbone.body.")}
+    body = {k[len("backbone.body.") :]: v for k, v in state.items() if k.startswith("backbone.body.")}
     for key, value in backbone.state_dict().items():
         if key.endswith("num_batches_tracked"):
             continue
@@ -158,4 +160,5 @@ def test_coco_weight_name_errors():
     with pytest.raises(ValueError, match=r"MaskRCNN_ResNet50_FPN_Weights.COCO_V1"):
         resolve_torchvision_weights("COCO_V1", "resnet50")
     assert resolve_torchvision_weights("MaskRCNN_ResNet50_FPN_Weights.COCO_V1", "resnet50").url.endswith(
-        "maskrcnn_resnet50_fpn_coco-bf2d0c1e.pth")
+        "maskrcnn_resnet50_fpn_coco-bf2d0c1e.pth"
+    )

@@ -26,32 +26,44 @@ YES = T(True)
 def test_eq7_by_hand_with_unequal_coefficients_and_draws():
     # 0.3*[0.5, 1] + 1.5*[0.2, 0.6]*[2, 2] + 2.0*[0.7, 0.1]*[-2, 4]
     # = [0.15, 0.3] + [0.6, 1.8] + [-2.8, 0.8] = [-2.05, 2.9]
-    v = velocity_update(X, V, PBEST, GBEST, R1, R2, omega=0.3, c1=1.5, c2=2.0, max_velocity=10.0,
-                        has_global_best=YES)
+    v = velocity_update(X, V, PBEST, GBEST, R1, R2, omega=0.3, c1=1.5, c2=2.0, max_velocity=10.0, has_global_best=YES)
     assert torch.allclose(v, T([[-2.05, 2.9]]), atol=1e-6)
 
 
 def test_eq8_clamp_by_hand_on_both_sides():
     # The same step clamped at 2.5 keeps -2.05 and cuts 2.9; at 1.0 it cuts both signs.
-    v = velocity_update(X, V, PBEST, GBEST, R1, R2, omega=0.3, c1=1.5, c2=2.0, max_velocity=2.5,
-                        has_global_best=YES)
+    v = velocity_update(X, V, PBEST, GBEST, R1, R2, omega=0.3, c1=1.5, c2=2.0, max_velocity=2.5, has_global_best=YES)
     assert torch.allclose(v, T([[-2.05, 2.5]]), atol=1e-6)
-    v = velocity_update(X, V, PBEST, GBEST, R1, R2, omega=0.3, c1=1.5, c2=2.0, max_velocity=1.0,
-                        has_global_best=YES)
+    v = velocity_update(X, V, PBEST, GBEST, R1, R2, omega=0.3, c1=1.5, c2=2.0, max_velocity=1.0, has_global_best=YES)
     assert torch.allclose(v, T([[-1.0, 1.0]]), atol=1e-6)
 
 
 def test_social_term_dropped_without_a_finite_global_best():
     # 0.3*[0.5, 1] + [0.6, 1.8] = [0.75, 2.1]
-    v = velocity_update(X, V, PBEST, GBEST, R1, R2, omega=0.3, c1=1.5, c2=2.0, max_velocity=10.0,
-                        has_global_best=T(False))
+    v = velocity_update(
+        X, V, PBEST, GBEST, R1, R2, omega=0.3, c1=1.5, c2=2.0, max_velocity=10.0, has_global_best=T(False)
+    )
     assert torch.allclose(v, T([[0.75, 2.1]]), atol=1e-6)
 
 
 def test_move_by_hand_clamped_velocity_then_position():
     # v' = [-2.05, 2.5] (clamp 2.5); x' = [1 - 2.05, -2 + 2.5] = [-1.05, 0.5], inside [-5, 5].
-    x, v = move(X, V, PBEST, GBEST, R1, R2, T([True]), omega=0.3, c1=1.5, c2=2.0, max_velocity=2.5,
-                lower=-5.0, upper=5.0, has_global_best=YES)
+    x, v = move(
+        X,
+        V,
+        PBEST,
+        GBEST,
+        R1,
+        R2,
+        T([True]),
+        omega=0.3,
+        c1=1.5,
+        c2=2.0,
+        max_velocity=2.5,
+        lower=-5.0,
+        upper=5.0,
+        has_global_best=YES,
+    )
     assert torch.allclose(x, T([[-1.05, 0.5]]), atol=1e-6)
     assert torch.allclose(v, T([[-2.05, 2.5]]), atol=1e-6)
 
@@ -60,8 +72,23 @@ def test_move_by_hand_clamped_velocity_then_position():
 def test_velocity_mirror_by_hand(mirror, expected_velocity):
     # Bounds [-0.5, 0.25]: x' = [-1.05, 0.5] leaves both sides; both positions are clipped, and
     # with the mirror both velocity components are reversed.
-    x, v = move(X, V, PBEST, GBEST, R1, R2, T([True]), omega=0.3, c1=1.5, c2=2.0, max_velocity=2.5,
-                lower=-0.5, upper=0.25, has_global_best=YES, velocity_mirror=mirror)
+    x, v = move(
+        X,
+        V,
+        PBEST,
+        GBEST,
+        R1,
+        R2,
+        T([True]),
+        omega=0.3,
+        c1=1.5,
+        c2=2.0,
+        max_velocity=2.5,
+        lower=-0.5,
+        upper=0.25,
+        has_global_best=YES,
+        velocity_mirror=mirror,
+    )
     assert torch.allclose(x, T([[-0.5, 0.25]]), atol=1e-6)
     assert torch.allclose(v, T(expected_velocity), atol=1e-6)
 
@@ -71,16 +98,44 @@ def test_mirror_leaves_components_inside_or_exactly_on_a_bound():
     # x' < LB or x' > UB, so the first three keep their velocity; the fourth is outside and bounces.
     x0, v0 = T([[17.0, -17.0, 0.0, 19.0]]), T([[3.0, -3.0, 1.0, 4.0]])
     zero = torch.zeros(1, 4)
-    x, v = move(x0, v0, x0, x0, zero, zero, T([True]), omega=1.0, c1=0.0, c2=0.0, max_velocity=4.0,
-                lower=-20.0, upper=20.0, has_global_best=YES)
+    x, v = move(
+        x0,
+        v0,
+        x0,
+        x0,
+        zero,
+        zero,
+        T([True]),
+        omega=1.0,
+        c1=0.0,
+        c2=0.0,
+        max_velocity=4.0,
+        lower=-20.0,
+        upper=20.0,
+        has_global_best=YES,
+    )
     assert torch.equal(x, T([[20.0, -20.0, 1.0, 20.0]]))
     assert torch.equal(v, T([[3.0, -3.0, 1.0, -4.0]]))
 
 
 def test_unevaluated_particles_keep_position_and_velocity():
     x0, v0 = T([[1.0, 2.0], [3.0, 4.0]]), T([[0.5, 0.5], [1.0, 1.0]])
-    x, v = move(x0, v0, x0 + 1, x0 - 1, torch.ones(2, 2), torch.ones(2, 2), T([False, True]), omega=0.5,
-                c1=1.5, c2=2.0, max_velocity=10.0, lower=-10.0, upper=10.0, has_global_best=YES)
+    x, v = move(
+        x0,
+        v0,
+        x0 + 1,
+        x0 - 1,
+        torch.ones(2, 2),
+        torch.ones(2, 2),
+        T([False, True]),
+        omega=0.5,
+        c1=1.5,
+        c2=2.0,
+        max_velocity=10.0,
+        lower=-10.0,
+        upper=10.0,
+        has_global_best=YES,
+    )
     assert torch.equal(x[0], x0[0]) and torch.equal(v[0], v0[0])
     # second: 0.5*1 + 1.5*1*1 + 2*1*(-1) = 0 per component: it stays, with velocity 0
     assert torch.equal(x[1], x0[1]) and torch.equal(v[1], torch.zeros(2))
@@ -89,8 +144,9 @@ def test_unevaluated_particles_keep_position_and_velocity():
 def test_personal_best_strict_improvement_by_hand():
     fitness = T([1.0, 2.0, 3.0, float("-inf")])
     position = T([[10.0], [20.0], [30.0], [40.0]])
-    best_f, best_x, improved = personal_best_update(fitness, position, T([2.0, 2.0, 2.0, 2.0]),
-                                                    T([[1.0], [2.0], [3.0], [4.0]]))
+    best_f, best_x, improved = personal_best_update(
+        fitness, position, T([2.0, 2.0, 2.0, 2.0]), T([[1.0], [2.0], [3.0], [4.0]])
+    )
     assert improved.tolist() == [True, False, False, False]  # equal (2 vs 2) is no improvement
     assert best_f.tolist() == [1.0, 2.0, 2.0, 2.0]
     assert best_x.flatten().tolist() == [10.0, 2.0, 3.0, 4.0]
@@ -148,14 +204,25 @@ def test_swarm_eq7_end_to_end_against_its_own_random_draws():
     replay.set_state(swarm.generator.get_state())
     r = torch.rand((2, 1, 2), generator=replay)
     r1, r2 = r[0, 0], r[1, 0]
-    expected_v = [max(-4.0, min(4.0, 0.4 * v[j].item() + 1.5 * r1[j].item() * (pbest[j] - x[j]).item()
-                               + 2.0 * r2[j].item() * (gbest[j] - x[j]).item())) for j in range(2)]
+    expected_v = [
+        max(
+            -4.0,
+            min(
+                4.0,
+                0.4 * v[j].item()
+                + 1.5 * r1[j].item() * (pbest[j] - x[j]).item()
+                + 2.0 * r2[j].item() * (gbest[j] - x[j]).item(),
+            ),
+        )
+        for j in range(2)
+    ]
     expected_x = [max(-20.0, min(20.0, x[j].item() + expected_v[j])) for j in range(2)]
     got = swarm.ask(2)
     assert got.tolist() == pytest.approx(expected_x, abs=1e-5)
     inside = [-20.0 < x[j].item() + expected_v[j] < 20.0 for j in range(2)]
-    assert swarm.velocity[2].tolist() == pytest.approx([ev if ok else -ev for ev, ok in zip(expected_v, inside)],
-                                                       abs=1e-5)
+    assert swarm.velocity[2].tolist() == pytest.approx(
+        [ev if ok else -ev for ev, ok in zip(expected_v, inside, strict=True)], abs=1e-5
+    )
 
 
 @pytest.mark.parametrize("mirror", [True, False])

@@ -41,7 +41,14 @@ def test_rastrigin_2d():
 def test_default_config_is_the_callback_default():
     cfg = SwarmConfig()
     assert (cfg.omega, cfg.omega_damp, cfg.c1, cfg.c2, cfg.lower, cfg.upper, cfg.velocity_fraction) == (
-        0.3, 0.5, 1.5, 2.0, -20.0, 20.0, 0.1)
+        0.3,
+        0.5,
+        1.5,
+        2.0,
+        -20.0,
+        20.0,
+        0.1,
+    )
 
 
 def test_initial_state():
@@ -129,7 +136,7 @@ def test_inertia_weight_damping():
     swarm = Swarm(2, 2, SwarmConfig(omega=0.3, omega_damp=0.5))
     for t in range(1, 8):
         swarm.end_epoch()
-        assert swarm.omega == pytest.approx(0.3 * 0.5**t, rel=1e-12)
+        assert swarm.inertia == pytest.approx(0.3 * 0.5**t, rel=1e-12)
         assert swarm.iteration == t
 
 
@@ -149,10 +156,17 @@ def test_state_dict_round_trip_continues_identically(tmp_path):
     b = Swarm.from_state_dict(torch.load(path, weights_only=True))
     optimise(sphere, a, 10)
     optimise(sphere, b, 10)
-    for name in ("position", "velocity", "best_position", "best_fitness", "global_best_position",
-                 "global_best_fitness", "evaluated"):
+    for name in (
+        "position",
+        "velocity",
+        "best_position",
+        "best_fitness",
+        "global_best_position",
+        "global_best_fitness",
+        "evaluated",
+    ):
         assert torch.equal(getattr(a, name), getattr(b, name)), name
-    assert a.omega == b.omega and a.config == b.config
+    assert a.inertia == b.inertia and a.config == b.config
 
 
 def test_ask_tell_with_index_tensor_and_slice_agree():
@@ -201,3 +215,34 @@ def test_bad_indices_and_fitness_shapes():
         swarm.ask(torch.tensor([True, False, True]))
     with pytest.raises(ValueError, match="2 values for 3 selected"):
         swarm.tell(torch.zeros(2))
+
+
+def test_omega_is_a_deprecated_name_of_the_current_inertia():
+    swarm = Swarm(2, 1, SwarmConfig(omega=0.4, omega_damp=0.5), seed=0)
+    swarm.end_epoch()
+    assert swarm.inertia == pytest.approx(0.2) and swarm.config.omega == 0.4  # current vs initial
+    with pytest.warns(DeprecationWarning, match="Swarm.inertia"):
+        assert swarm.omega == swarm.inertia
+
+
+def test_merge_takes_each_particle_row_and_the_best_global_best():
+    from pepso_lightning.pso.swarm import PARTICLE_FIELDS
+
+    a = Swarm(3, 2, seed=0)
+    a.tell(torch.tensor([3.0, 2.0, 1.0]))
+    b = Swarm(3, 2, seed=1)  # never told: bests inf, nothing evaluated
+    owner, rows = torch.tensor([1, 0, 1]), torch.arange(3)  # particles 0 and 2 from b, particle 1 from a
+    expected_position = torch.stack([a.position, b.position])[owner, rows]
+    others = iter([getattr(b, n).to(torch.uint8) if n == "evaluated" else getattr(b, n) for n in PARTICLE_FIELDS])
+    a.merge(
+        lambda field: torch.stack([field, next(others)])[owner, rows],
+        (torch.tensor([5.0, 0.5]), torch.tensor([[1.0, 1.0], [-1.0, 2.0]])),
+    )
+    assert torch.equal(a.position, expected_position) and not torch.equal(
+        a.position[0], Swarm(3, 2, seed=0).position[0]
+    )
+    assert a.best_fitness.tolist() == [float("inf"), 2.0, float("inf")]
+    assert a.evaluated.dtype == torch.bool and a.evaluated.tolist() == [False, True, False]
+    assert a.global_best_fitness.item() == 0.5 and a.global_best_position.tolist() == [-1.0, 2.0]
+    with pytest.raises(ValueError, match="changed the shape of position"):
+        a.merge(lambda field: field[:1])

@@ -93,8 +93,13 @@ def test_lightnings_default_writer_stages_in_the_system_temp_folder(tmp_path, mo
 def test_trainer_with_atomic_io_resumes_from_its_last_checkpoint(tmp_path):
     torch.manual_seed(0)
     ckpt = ModelCheckpoint(dirpath=tmp_path / "ckpt", every_n_train_steps=2, save_last=True)
-    trainer = make_trainer([PSOSlackCallback(seed=0), ckpt], tmp_path, max_epochs=2, enable_checkpointing=True,
-                           plugins=[AtomicCheckpointIO()])
+    trainer = make_trainer(
+        [PSOSlackCallback(seed=0), ckpt],
+        tmp_path,
+        max_epochs=2,
+        enable_checkpointing=True,
+        plugins=[AtomicCheckpointIO()],
+    )
     trainer.fit(RecordingModel(), loader(n=16))
     assert not list((tmp_path / "ckpt").glob(".*"))
     last = torch.load(tmp_path / "ckpt" / "last.ckpt", weights_only=True)
@@ -112,21 +117,31 @@ class ProbeIO(Callback):
 def test_the_run_layer_writes_checkpoints_atomically(tmp_path):
     probe = ProbeIO()
     dm = pl.LightningDataModule.from_datasets(train_dataset=DictData(16), batch_size=4)
-    fit_and_test(RecordingModel, dm, out_dir=tmp_path, callbacks=[probe, PSOSlackCallback(seed=0)], test=False,
-                 trainer_kwargs=dict(max_epochs=1, accelerator="cpu", enable_progress_bar=False,
-                                     enable_model_summary=False))
+    fit_and_test(
+        RecordingModel,
+        dm,
+        out_dir=tmp_path,
+        callbacks=[probe, PSOSlackCallback(seed=0)],
+        test=False,
+        trainer_kwargs=dict(max_epochs=1, accelerator="cpu", enable_progress_bar=False, enable_model_summary=False),
+    )
     assert isinstance(probe.io, AtomicCheckpointIO)
     (checkpoint,) = (tmp_path / "logs" / "checkpoints").glob("*.ckpt")
     assert torch.load(checkpoint, weights_only=True)["global_step"] == 4
     own = TorchCheckpointIO()  # a CheckpointIO the caller passes is kept
-    fit_and_test(RecordingModel, dm, out_dir=tmp_path / "own", callbacks=[probe, PSOSlackCallback(seed=0)], test=False,
-                 trainer_kwargs=dict(max_epochs=1, accelerator="cpu", enable_progress_bar=False, plugins=[own]))
+    fit_and_test(
+        RecordingModel,
+        dm,
+        out_dir=tmp_path / "own",
+        callbacks=[probe, PSOSlackCallback(seed=0)],
+        test=False,
+        trainer_kwargs=dict(max_epochs=1, accelerator="cpu", enable_progress_bar=False, plugins=[own]),
+    )
     assert probe.io is own
 
 
 def test_atomic_writes_get_the_mode_of_a_plain_write(tmp_path):
     """mkstemp makes 0o600 files; the atomic writers give results the usual 0o666 & ~umask."""
-    import os
 
     from pepso_lightning.checkpoint import atomic_torch_save
     from pepso_lightning.experiment import write_text_atomic

@@ -22,8 +22,9 @@ pytestmark = [pytest.mark.slow, pytest.mark.distributed]
 
 def run(out: Path, data: Path, *args: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, str(SCRIPT), str(out), str(data), *args], capture_output=True, text=True,
-                          timeout=600, env=env)
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), str(out), str(data), *args], capture_output=True, text=True, timeout=600, env=env
+    )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-4000:]
     return proc
 
@@ -59,7 +60,8 @@ def test_urso_net_ddp_swarm_resume_on_one_and_two_processes_and_metrics(tmp_path
     one = tmp_path / "resumed_on_1"
     proc = run(one, tiny_dataset, "--devices", "1", "--epochs", "3", "--from", str(checkpoint))
     assert "the swarm has 6 particles x 4 values but this run has 5 batches per epoch (all ranks) x batch size 4" in (
-        proc.stdout + proc.stderr)
+        proc.stdout + proc.stderr
+    )
     resized = swarm(one, 0, 2)
     assert resized["position"].shape == (5, 4) and resized["iteration"] == 3
     assert torch.isfinite(resized["best_fitness"]).all()
@@ -70,8 +72,9 @@ def test_urso_net_ddp_swarm_resume_on_one_and_two_processes_and_metrics(tmp_path
     model = train_run.make_model()
     model.load_state_dict(torch.load(two / "final.pt", weights_only=True)["model"])
     dm = SpacecraftDataModule(tiny_dataset, image_size=(64, 48), batch_size=4, seed=0)
-    trainer = pl.Trainer(accelerator="cpu", devices=1, logger=False, enable_progress_bar=False,
-                         enable_model_summary=False)
+    trainer = pl.Trainer(
+        accelerator="cpu", devices=1, logger=False, enable_progress_bar=False, enable_model_summary=False
+    )
     (single,) = trainer.validate(model, datamodule=dm, verbose=False)
     assert len(dm.dataset("val")) == 2  # one sample per rank under DDP, both in one batch here
     for name in ("val/position_error_m", "val/orientation_error_deg", "val/esa_score", "val/loss"):

@@ -75,8 +75,11 @@ def test_on_nonfinite_raise_stops_at_the_first_with_where_and_what(tmp_path):
     torch.manual_seed(0)
     pso = PSOSlackCallback(fitness_keys=("loss", "loss_a"), seed=1, on_nonfinite="raise")
     trainer = make_trainer([pso], tmp_path, max_epochs=3)
-    with pytest.raises(FloatingPointError, match=r"non-finite fitness nan at epoch 0, batch 2 \(particle 2\); "
-                                                 r"fitness_keys \['loss', 'loss_a'\]"):
+    with pytest.raises(
+        FloatingPointError,
+        match=r"non-finite fitness nan at epoch 0, batch 2 \(particle 2\); "
+        r"fitness_keys \['loss', 'loss_a'\]",
+    ):
         trainer.fit(InjectingModel(), loader(n=16))
     assert not pso.swarm.evaluated[2] and pso.swarm.nonfinite_count == 0  # the swarm was not touched
 
@@ -93,8 +96,11 @@ class NaNLossURSONet(URSONet):
     def training_step(self, batch, batch_idx):
         out = super().training_step(batch, batch_idx)
         if self.trainer.global_step in BAD:
-            out = dict(out, loss=out["loss"] * torch.tensor(BAD[self.trainer.global_step]),
-                       loss_position=torch.tensor(BAD[self.trainer.global_step]))
+            out = dict(
+                out,
+                loss=out["loss"] * torch.tensor(BAD[self.trainer.global_step]),
+                loss_position=torch.tensor(BAD[self.trainer.global_step]),
+            )
         return out
 
     def on_before_optimizer_step(self, optimizer):
@@ -105,8 +111,16 @@ class NaNLossURSONet(URSONet):
 
 def test_urso_net_with_nonfinite_losses_trains_on_and_logs_the_count(tiny_dataset, tmp_path):
     pl.seed_everything(0, verbose=False)
-    model = NaNLossURSONet(backbone="mobilenet_v3_small", image_size=(64, 48), num_bins=6, head_width=32,
-                           bottleneck_width=8, lr=0.01, log_train_metrics=False, gradient_clip_val=None)
+    model = NaNLossURSONet(
+        backbone="mobilenet_v3_small",
+        image_size=(64, 48),
+        num_bins=6,
+        head_width=32,
+        bottleneck_width=8,
+        lr=0.01,
+        log_train_metrics=False,
+        gradient_clip_val=None,
+    )
     dm = SpacecraftDataModule(tiny_dataset, image_size=(64, 48), batch_size=4, seed=0)
     pso = PSOSlackCallback(fitness_keys=("loss", "loss_position", "loss_orientation"), seed=0, history_file=None)
     checker, metrics = BestsStayFinite(pso), EpochMetrics()
@@ -168,8 +182,7 @@ def test_resume_with_another_batch_size_warns_twice_and_finishes(tmp_path):
 
     def trainer_for(*extra):
         ckpt = ModelCheckpoint(dirpath=tmp_path / "ckpt", every_n_train_steps=3, save_last=True)
-        return make_trainer([PSOSlackCallback(seed=1), ckpt, *extra], tmp_path, max_epochs=3,
-                            enable_checkpointing=True)
+        return make_trainer([PSOSlackCallback(seed=1), ckpt, *extra], tmp_path, max_epochs=3, enable_checkpointing=True)
 
     torch.manual_seed(0)
     with pytest.raises(KeyError, match="stop"):
@@ -177,12 +190,16 @@ def test_resume_with_another_batch_size_warns_twice_and_finishes(tmp_path):
     assert torch.load(tmp_path / "ckpt" / "last.ckpt", weights_only=True)["global_step"] == 6  # mid-epoch 1
     trainer = trainer_for()
     with pytest.warns(UserWarning) as record:
-        trainer.fit(RecordingModel(), ResumableDataLoader(DictData(20), batch_size=2),
-                    ckpt_path=str(tmp_path / "ckpt" / "last.ckpt"))
+        trainer.fit(
+            RecordingModel(),
+            ResumableDataLoader(DictData(20), batch_size=2),
+            ckpt_path=str(tmp_path / "ckpt" / "last.ckpt"),
+        )
     messages = " | ".join(str(w.message) for w in record)
     assert "had 5 batches per epoch, this one has 10; the interrupted epoch restarts from its first batch" in messages
     assert "the swarm has 5 particles x 4 values but this run has 10 batches per epoch (all ranks) x batch size 2" in (
-        messages)
+        messages
+    )
     assert trainer.current_epoch == 3
     (pso,) = [c for c in trainer.callbacks if isinstance(c, PSOSlackCallback)]
     assert tuple(pso.swarm.position.shape) == (10, 2) and torch.isfinite(pso.swarm.best_fitness).all()

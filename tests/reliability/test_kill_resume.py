@@ -29,23 +29,25 @@ def load_script():
     spec.loader.exec_module(module)
     return module
 
+
 # (kill point, global step of the last.ckpt the next run resumes from). With validation once per
 # epoch, Lightning writes the epoch-end checkpoint in on_train_epoch_end, after every other callback.
 KILLS = [
-    ("batch_end:4", 3),     # mid-epoch 0: step 4 done, its checkpoint not written -> back to step 3
-    ("epoch_end:0", 3),     # at the epoch boundary: PSO epoch end done, epoch checkpoint not yet written
-    ("batch_start:5", 5),   # first batch of epoch 1 fetched, swarm moved: back to the epoch-0 end checkpoint
-    ("batch_start:7", 6),   # mid-epoch 1, before the optimiser step of the 8th batch
-    ("validation:10", 9),   # during epoch 1's validation, before its epoch-end checkpoint
-    ("save:12", 10),        # half-way through writing last.ckpt at step 12: the epoch-1 one stays
-    ("batch_end:14", 12),   # mid-epoch 2, one step before the end
+    ("batch_end:4", 3),  # mid-epoch 0: step 4 done, its checkpoint not written -> back to step 3
+    ("epoch_end:0", 3),  # at the epoch boundary: PSO epoch end done, epoch checkpoint not yet written
+    ("batch_start:5", 5),  # first batch of epoch 1 fetched, swarm moved: back to the epoch-0 end checkpoint
+    ("batch_start:7", 6),  # mid-epoch 1, before the optimiser step of the 8th batch
+    ("validation:10", 9),  # during epoch 1's validation, before its epoch-end checkpoint
+    ("save:12", 10),  # half-way through writing last.ckpt at step 12: the epoch-1 one stays
+    ("batch_end:14", 12),  # mid-epoch 2, one step before the end
 ]
 
 
 def run(out: Path, data: Path, *args: str, expect_kill: bool = False) -> None:
     env = {**os.environ, "PYTHONWARNINGS": "ignore", "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, str(SCRIPT), str(out), str(data), *args], capture_output=True, text=True,
-                          timeout=600, env=env)
+    proc = subprocess.run(
+        [sys.executable, str(SCRIPT), str(out), str(data), *args], capture_output=True, text=True, timeout=600, env=env
+    )
     if expect_kill:
         assert proc.returncode == -signal.SIGKILL, f"rc={proc.returncode}\n{proc.stdout[-2000:]}{proc.stderr[-3000:]}"
     else:

@@ -36,7 +36,7 @@ def epoch_batches(loader, epoch: int, stop: int | None = None) -> list[dict]:
 
 def assert_same_batches(a: list[dict], b: list[dict]) -> None:
     assert len(a) == len(b)
-    for x, y in zip(a, b):
+    for x, y in zip(a, b, strict=True):
         assert x["sample_id"] == y["sample_id"]
         for key in ("image", "position", "quaternion", "camera_matrix"):
             assert torch.equal(x[key], y[key]), key
@@ -67,8 +67,9 @@ def test_under_lightnings_distributed_sampler_wrapper_the_served_batches_are_dro
     train = datamodule(tiny_dataset).dataset("train")
 
     def rank_loader(rank: int) -> ResumableDataLoader:
-        sampler = DistributedSamplerWrapper(SeededEpochSampler(len(train), seed=0), num_replicas=2, rank=rank,
-                                            shuffle=False)
+        sampler = DistributedSamplerWrapper(
+            SeededEpochSampler(len(train), seed=0), num_replicas=2, rank=rank, shuffle=False
+        )
         return ResumableDataLoader(train, batch_size=2, sampler=sampler)
 
     for rank in (0, 1):
@@ -113,13 +114,16 @@ def test_a_datamodule_with_path_arguments_writes_checkpoints_that_load_with_weig
     # Lightning stores these as `datamodule_hyper_parameters`; fit(ckpt_path=...) loads with weights_only=True.
     torch.save({"datamodule_hyper_parameters": dict(dm.hparams)}, tmp_path / "x.ckpt")
     assert torch.load(tmp_path / "x.ckpt", weights_only=True)["datamodule_hyper_parameters"]["data_dir"] == str(
-        tiny_dataset)
+        tiny_dataset
+    )
 
 
 def test_a_model_with_a_path_weights_argument_keeps_a_str_in_its_hparams(tmp_path):
     backbone = tmp_path / "backbone.pt"
-    torch.save(URSONet(backbone="resnet18_half", image_size=(64, 48), num_bins=4, head_width=8).net.backbone
-               .state_dict(), backbone)
+    torch.save(
+        URSONet(backbone="resnet18_half", image_size=(64, 48), num_bins=4, head_width=8).net.backbone.state_dict(),
+        backbone,
+    )
     model = URSONet(backbone="resnet18_half", image_size=(64, 48), num_bins=4, head_width=8, weights=backbone)
     assert model.hparams.weights == str(backbone)
     torch.save({"hyper_parameters": dict(model.hparams)}, tmp_path / "x.ckpt")
@@ -150,24 +154,43 @@ class Trace(Callback):
 
 def fit(root: Path, out: Path, *, crash_at: int | None = None, resume: bool = False, plain_loader: bool = False):
     pl.seed_everything(0, workers=True, verbose=False)
-    model = URSONet(backbone="mobilenet_v3_small", image_size=(64, 48), num_bins=6, head_width=32,
-                    bottleneck_width=8, lr=0.01, log_train_metrics=False)
+    model = URSONet(
+        backbone="mobilenet_v3_small",
+        image_size=(64, 48),
+        num_bins=6,
+        head_width=32,
+        bottleneck_width=8,
+        lr=0.01,
+        log_train_metrics=False,
+    )
     dm = datamodule(root)
     if plain_loader:  # the same batches from a plain DataLoader: what Lightning cannot resume
+
         def plain() -> DataLoader:
             train = dm.dataset("train")
             return DataLoader(train, batch_size=4, sampler=SeededEpochSampler(len(train), seed=0))
 
         dm.train_dataloader = plain
-    pso = PSOSlackCallback(omega=0.5, fitness_keys=("loss", "loss_position", "loss_orientation"), seed=3,
-                           history_file=None)
+    pso = PSOSlackCallback(
+        omega=0.5, fitness_keys=("loss", "loss_position", "loss_orientation"), seed=3, history_file=None
+    )
     trace = Trace()
     trainer = pl.Trainer(
-        accelerator="cpu", max_epochs=2, deterministic=True, logger=False, enable_progress_bar=False,
-        enable_model_summary=False, limit_val_batches=0, default_root_dir=str(out),
+        accelerator="cpu",
+        max_epochs=2,
+        deterministic=True,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        limit_val_batches=0,
+        default_root_dir=str(out),
         plugins=[AtomicCheckpointIO(fsync=False)],
-        callbacks=[pso, trace, CrashAt(crash_at),
-                   ModelCheckpoint(dirpath=out / "ckpt", every_n_train_steps=3, save_top_k=-1, save_last=True)],
+        callbacks=[
+            pso,
+            trace,
+            CrashAt(crash_at),
+            ModelCheckpoint(dirpath=out / "ckpt", every_n_train_steps=3, save_top_k=-1, save_last=True),
+        ],
     )
     try:
         trainer.fit(model, datamodule=dm, ckpt_path=str(out / "ckpt" / "last.ckpt") if resume else None)

@@ -71,8 +71,15 @@ class StepLog(Callback):
         self.path = path
 
     def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
-        line = json.dumps({"step": trainer.global_step, "epoch": trainer.current_epoch, "batch_idx": batch_idx,
-                           "ids": list(batch["sample_id"]), "slack": float(batch["pso_slack"].double().sum())})
+        line = json.dumps(
+            {
+                "step": trainer.global_step,
+                "epoch": trainer.current_epoch,
+                "batch_idx": batch_idx,
+                "ids": list(batch["sample_id"]),
+                "slack": float(batch["pso_slack"].double().sum()),
+            }
+        )
         fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT)
         try:
             os.write(fd, (line + "\n").encode())  # one write: a kill never leaves half a line
@@ -122,23 +129,31 @@ class KillingCheckpointIO(AtomicCheckpointIO):
 def assert_equal_tree(a, b, path="") -> None:
     if isinstance(a, torch.Tensor):
         assert isinstance(b, torch.Tensor) and a.shape == b.shape and a.dtype == b.dtype, path
-        assert torch.equal(a, b) or (a.is_floating_point() and torch.equal(a.isnan(), b.isnan())
-                                     and torch.equal(a.nan_to_num(), b.nan_to_num())), path
+        assert torch.equal(a, b) or (
+            a.is_floating_point() and torch.equal(a.isnan(), b.isnan()) and torch.equal(a.nan_to_num(), b.nan_to_num())
+        ), path
     elif isinstance(a, dict):
         assert set(a) == set(b), f"{path}: keys {sorted(map(str, a))} != {sorted(map(str, b))}"
         for key in a:
             assert_equal_tree(a[key], b[key], f"{path}/{key}")
     elif isinstance(a, (list, tuple)):
         assert len(a) == len(b), path
-        for i, (x, y) in enumerate(zip(a, b)):
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
             assert_equal_tree(x, y, f"{path}[{i}]")
     else:
         assert a == b, f"{path}: {a!r} != {b!r}"
 
 
 def make_model() -> URSONet:
-    return URSONet(backbone="mobilenet_v3_small", image_size=(64, 48), num_bins=6, head_width=32,
-                   bottleneck_width=8, lr=0.01, log_train_metrics=False)
+    return URSONet(
+        backbone="mobilenet_v3_small",
+        image_size=(64, 48),
+        num_bins=6,
+        head_width=32,
+        bottleneck_width=8,
+        lr=0.01,
+        log_train_metrics=False,
+    )
 
 
 def main() -> None:
@@ -165,20 +180,44 @@ def main() -> None:
     pl.seed_everything(0, workers=True, verbose=False)
     model = make_model()
     data = SpacecraftDataModule(args.data, image_size=(64, 48), batch_size=4, augment=True, seed=0, cache="memory")
-    pso = PSOSlackCallback(omega=0.5, omega_damp=0.5, fitness_keys=("loss", "loss_position", "loss_orientation"),
-                           seed=3, history_file=None)
+    pso = PSOSlackCallback(
+        omega=0.5, omega_damp=0.5, fitness_keys=("loss", "loss_position", "loss_orientation"), seed=3, history_file=None
+    )
     trainer = pl.Trainer(
-        accelerator="cpu", devices=args.devices, strategy="ddp" if args.devices > 1 else "auto",
-        max_epochs=args.epochs, deterministic=True, limit_val_batches=1, num_sanity_val_steps=0,
-        logger=False, enable_progress_bar=False, enable_model_summary=False, default_root_dir=str(out),
+        accelerator="cpu",
+        devices=args.devices,
+        strategy="ddp" if args.devices > 1 else "auto",
+        max_epochs=args.epochs,
+        deterministic=True,
+        limit_val_batches=1,
+        num_sanity_val_steps=0,
+        logger=False,
+        enable_progress_bar=False,
+        enable_model_summary=False,
+        default_root_dir=str(out),
         plugins=[KillingCheckpointIO(at if hook == "save" else None)],
         callbacks=[
-            pso, DumpSwarm(pso, out), StepLog(out / "steps.jsonl"), Killer(hook, at),
+            pso,
+            DumpSwarm(pso, out),
+            StepLog(out / "steps.jsonl"),
+            Killer(hook, at),
             # Both write last.ckpt (no "-v1" versions): it is always the newest checkpoint.
-            ModelCheckpoint(dirpath=ckpt_dir, filename="{step}", every_n_train_steps=3, save_top_k=-1,
-                            save_last=True, enable_version_counter=False),
-            ModelCheckpoint(dirpath=ckpt_dir, filename="{epoch}", every_n_epochs=1, save_top_k=-1,
-                            save_last=True, enable_version_counter=False),
+            ModelCheckpoint(
+                dirpath=ckpt_dir,
+                filename="{step}",
+                every_n_train_steps=3,
+                save_top_k=-1,
+                save_last=True,
+                enable_version_counter=False,
+            ),
+            ModelCheckpoint(
+                dirpath=ckpt_dir,
+                filename="{epoch}",
+                every_n_epochs=1,
+                save_top_k=-1,
+                save_last=True,
+                enable_version_counter=False,
+            ),
         ],
     )
     ckpt_path = args.from_ckpt or (str(ckpt_dir / "last.ckpt") if args.resume else None)
@@ -187,8 +226,15 @@ def main() -> None:
         (metrics,) = trainer.validate(model, datamodule=data, verbose=False)
         torch.save({k: float(v) for k, v in metrics.items()}, out / f"val_rank{trainer.global_rank}.pt")
     if trainer.is_global_zero:
-        torch.save({"model": model.state_dict(), "optimizer": trainer.optimizers[0].state_dict(),
-                    "pso": pso.state_dict(), "global_step": trainer.global_step}, out / "final.pt")
+        torch.save(
+            {
+                "model": model.state_dict(),
+                "optimizer": trainer.optimizers[0].state_dict(),
+                "pso": pso.state_dict(),
+                "global_step": trainer.global_step,
+            },
+            out / "final.pt",
+        )
 
 
 if __name__ == "__main__":

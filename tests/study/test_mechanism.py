@@ -40,8 +40,8 @@ def test_plan_pairs_every_arm_by_seed_in_seed_major_order(tmp_path):
     assert preset.arms == DEFAULT_ARMS and len(preset.seeds) == 8 and preset.epochs == 16
     runs = plan_mechanism_runs(preset, tmp_path)
     assert len(runs) == len(DEFAULT_ARMS) * 8
-    assert [r.seed for r in runs[:len(DEFAULT_ARMS)]] == [0] * len(DEFAULT_ARMS)  # seed 0 complete first
-    assert [r.case for r in runs[:len(DEFAULT_ARMS)]] == list(DEFAULT_ARMS)
+    assert [r.seed for r in runs[: len(DEFAULT_ARMS)]] == [0] * len(DEFAULT_ARMS)  # seed 0 complete first
+    assert [r.case for r in runs[: len(DEFAULT_ARMS)]] == list(DEFAULT_ARMS)
     for run in runs:
         assert f"seed={run.seed}" in run.overrides and "data.seed=${seed}" in run.overrides
         assert "trainer.max_epochs=16" in run.overrides and "trainer.limit_train_batches=null" in run.overrides
@@ -53,16 +53,19 @@ def test_plan_pairs_every_arm_by_seed_in_seed_major_order(tmp_path):
         assert set(run.overrides) - common <= set(ARMS[run.case].overrides)
 
 
-@pytest.mark.parametrize("arm, callback, slack_mode, train_batches, particle_key", [
-    ("conventional", None, "input", "fixed", None),
-    ("pso_pixel", PSOSlackCallback, "pixel_offset", "fixed", "pso_particle"),
-    ("pso_pixel_unbound", PSOSlackCallback, "pixel_offset", "fixed", None),
-    ("random_pixel", RandomSlackCallback, "pixel_offset", "fixed", None),
-    ("pso_input", PSOSlackCallback, "input", "fixed", "pso_particle"),
-    ("pso_loss_weight", PSOSlackCallback, "loss_weight", "fixed", "pso_particle"),
-    ("conventional_reshuffled", None, "input", "reshuffled", None),
-    ("pso_pixel_reshuffled", PSOSlackCallback, "pixel_offset", "reshuffled", "pso_particle"),
-])
+@pytest.mark.parametrize(
+    "arm, callback, slack_mode, train_batches, particle_key",
+    [
+        ("conventional", None, "input", "fixed", None),
+        ("pso_pixel", PSOSlackCallback, "pixel_offset", "fixed", "pso_particle"),
+        ("pso_pixel_unbound", PSOSlackCallback, "pixel_offset", "fixed", None),
+        ("random_pixel", RandomSlackCallback, "pixel_offset", "fixed", None),
+        ("pso_input", PSOSlackCallback, "input", "fixed", "pso_particle"),
+        ("pso_loss_weight", PSOSlackCallback, "loss_weight", "fixed", "pso_particle"),
+        ("conventional_reshuffled", None, "input", "reshuffled", None),
+        ("pso_pixel_reshuffled", PSOSlackCallback, "pixel_offset", "reshuffled", "pso_particle"),
+    ],
+)
 def test_each_arm_composes_to_what_it_says(tmp_path, arm, callback, slack_mode, train_batches, particle_key):
     preset = get_mechanism_preset("mechanism").replace(arms=tuple(ARMS), seeds=(3,))
     spec = next(r for r in plan_mechanism_runs(preset, tmp_path) if r.case == arm)
@@ -94,11 +97,25 @@ def test_overrides_the_arms_set_are_refused(tmp_path, capsys):
 
 def test_verdict_counts_comparisons_and_states_power():
     preset = get_mechanism_preset("mechanism-tiny")
-    row = dict(metric="test/esa_score", n=8, treatment="pso_pixel", control="conventional", question="q?",
-               mean_difference=0.02, relative_change=0.0625, ci_low=0.01, ci_high=0.03, p_value=0.0078, mde=0.012,
-               mde_relative=0.0375)
-    lines = "\n".join(mechanism_verdict(preset, {"paired": [row, {**row, "treatment": "pso_input", "ci_low": -0.01,
-                                                                   "mde_relative": 0.02}]}))
+    row = dict(
+        metric="test/esa_score",
+        n=8,
+        treatment="pso_pixel",
+        control="conventional",
+        question="q?",
+        mean_difference=0.02,
+        relative_change=0.0625,
+        ci_low=0.01,
+        ci_high=0.03,
+        p_value=0.0078,
+        mde=0.012,
+        mde_relative=0.0375,
+    )
+    lines = "\n".join(
+        mechanism_verdict(
+            preset, {"paired": [row, {**row, "treatment": "pso_input", "ci_low": -0.01, "mde_relative": 0.02}]}
+        )
+    )
     assert "2 comparisons" in lines and "p < 0.025" in lines and "cannot go below p = 0.00781" in lines
     assert "pso_pixel worse than conventional" in lines and "includes zero" in lines
     assert "3.8% of its control's score; the design aimed at 3%: not met" in lines
@@ -106,8 +123,18 @@ def test_verdict_counts_comparisons_and_states_power():
 
 def test_tiny_mechanism_study_end_to_end(tmp_path):
     study, cache = tmp_path / "study", tmp_path / "cache"
-    argv = ["--preset", "mechanism-tiny", "--out", str(study), "--cache-dir", str(cache),
-            "--arms", "conventional", "pso_pixel", "random_pixel"]
+    argv = [
+        "--preset",
+        "mechanism-tiny",
+        "--out",
+        str(study),
+        "--cache-dir",
+        str(cache),
+        "--arms",
+        "conventional",
+        "pso_pixel",
+        "random_pixel",
+    ]
     assert main(argv) == 0
     for arm in ("conventional", "pso_pixel", "random_pixel"):
         for seed in (0, 1):

@@ -5,8 +5,10 @@ import pytest
 from pepso_lightning.study.stats import paired_summary, sign_flip_test, t_cdf, t_quantile
 
 
-@pytest.mark.parametrize("df, expected", [(1, 12.706204736), (2, 4.302652730), (3, 3.182446305), (5, 2.570581836),
-                                          (10, 2.228138852), (30, 2.042272456)])
+@pytest.mark.parametrize(
+    "df, expected",
+    [(1, 12.706204736), (2, 4.302652730), (3, 3.182446305), (5, 2.570581836), (10, 2.228138852), (30, 2.042272456)],
+)
 def test_t_quantile_matches_tables(df, expected):
     assert t_quantile(0.975, df) == pytest.approx(expected, abs=1e-7)
 
@@ -28,8 +30,8 @@ def test_t_arguments_checked():
 
 
 def test_sign_flip_hand_computed():
-    assert sign_flip_test([1.0, 2.0, 3.0]) == 0.25                  # 2 of 8 patterns reach |sum| = 6
-    assert sign_flip_test([1.0, -1.0]) == 1.0                       # observed sum 0: every pattern reaches it
+    assert sign_flip_test([1.0, 2.0, 3.0]) == 0.25  # 2 of 8 patterns reach |sum| = 6
+    assert sign_flip_test([1.0, -1.0]) == 1.0  # observed sum 0: every pattern reaches it
     # observed 1 - 2 + 4 = 3; the 8 patterns give +-7, +-5, +-3, +-1: |sum| >= 3 for 6 of 8
     assert sign_flip_test([1.0, -2.0, 4.0]) == 0.75
     assert sign_flip_test([3.0, 3.0, 3.0, 3.0]) == 2 / 16

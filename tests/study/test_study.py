@@ -57,11 +57,17 @@ def test_cpu_preset_follows_the_demo_config():
     assert paper.trainer.max_epochs == 100 and paper.trainer.limit_train_batches == 1000
 
 
-@pytest.mark.parametrize("changes, message", [
-    (dict(cases=("c2", "c3")), "c1"), (dict(cases=("c1", "c9")), "cases must be among"),
-    (dict(inits=("coco",)), "inits"), (dict(seeds=(1, 1)), "seeds"), (dict(kfold_folds=1), "kfold_folds"),
-    (dict(epochs=0), "epochs must be >= 1"),
-])
+@pytest.mark.parametrize(
+    "changes, message",
+    [
+        (dict(cases=("c2", "c3")), "c1"),
+        (dict(cases=("c1", "c9")), "cases must be among"),
+        (dict(inits=("coco",)), "inits"),
+        (dict(seeds=(1, 1)), "seeds"),
+        (dict(kfold_folds=1), "kfold_folds"),
+        (dict(epochs=0), "epochs must be >= 1"),
+    ],
+)
 def test_preset_validation(changes, message):
     with pytest.raises(ValueError, match=message):
         StudyPreset(name="x", **changes)
@@ -70,10 +76,12 @@ def test_preset_validation(changes, message):
 
 
 def test_cli_rejects_bad_arguments(tmp_path, capsys):
-    for argv in (["--preset", "tiny", "--out", str(tmp_path), "--cases", "c3"],
-                 ["--preset", "tiny", "--out", str(tmp_path), "--jobs", "0"],
-                 ["--preset", "tiny", "--out", str(tmp_path), "--seeds", "1", "1"],
-                 ["--preset", "nope", "--out", str(tmp_path)]):
+    for argv in (
+        ["--preset", "tiny", "--out", str(tmp_path), "--cases", "c3"],
+        ["--preset", "tiny", "--out", str(tmp_path), "--jobs", "0"],
+        ["--preset", "tiny", "--out", str(tmp_path), "--seeds", "1", "1"],
+        ["--preset", "nope", "--out", str(tmp_path)],
+    ):
         with pytest.raises(SystemExit) as exit_info:
             main(argv)
         assert exit_info.value.code == 2
@@ -93,8 +101,16 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     for name in ("fig3_first_epoch_losses.png", "fig4_losses_per_epoch.png", "fig5_slack.png"):
         assert (study / "figures" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     report = (study / "report.md").read_text()
-    for heading in ("Table 2 analogue", "Table 3 analogue", "Table 5 analogue", "Table 6 analogue", "Table 7 analogue",
-                    "Table 9 analogue", "Paired statistics", "Constant guess"):
+    for heading in (
+        "Table 2 analogue",
+        "Table 3 analogue",
+        "Table 5 analogue",
+        "Table 6 analogue",
+        "Table 7 analogue",
+        "Table 9 analogue",
+        "Paired statistics",
+        "Constant guess",
+    ):
         assert heading in report
     summary = json.loads((study / "summary.json").read_text())["summary"]
     assert summary["missing"] == []
@@ -103,7 +119,7 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     assert test_pair["n"] == 2 and test_pair["paired_by"] == "seed"
     c1 = [json.loads((study / "runs" / "user" / "c1" / f"seed{s}" / "result.json").read_text())["test"] for s in (0, 1)]
     c3 = [json.loads((study / "runs" / "user" / "c3" / f"seed{s}" / "result.json").read_text())["test"] for s in (0, 1)]
-    expected = sum(b["test/position_error_m"] - a["test/position_error_m"] for a, b in zip(c1, c3)) / 2
+    expected = sum(b["test/position_error_m"] - a["test/position_error_m"] for a, b in zip(c1, c3, strict=True)) / 2
     assert test_pair["mean_difference"] == pytest.approx(expected)
     assert paired[("K-fold", "val/esa_score")]["n"] == 2
     # first-epoch per-batch losses: one record per training batch
@@ -115,8 +131,22 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
     recorded = json.loads((study / "summary.json").read_text())
     # report-only keeps what the invocation that made the runs recorded, and publishes the page
     page = tmp_path / "docs" / "RESULTS.md"
-    assert main(["--preset", "tiny", "--out", str(study), "--cache-dir", str(cache), "--report-only",
-                 "--publish", str(page)]) == 0
+    assert (
+        main(
+            [
+                "--preset",
+                "tiny",
+                "--out",
+                str(study),
+                "--cache-dir",
+                str(cache),
+                "--report-only",
+                "--publish",
+                str(page),
+            ]
+        )
+        == 0
+    )
     rebuilt = (study / "report.md").read_text()
     assert f"Wall time of the last invocation that made runs: {recorded['wall_time_s']:.0f} s" in rebuilt
     assert recorded["machine"].endswith("(load average at the start of the runs)") and recorded["machine"] in rebuilt
@@ -145,8 +175,7 @@ def test_tiny_study_end_to_end_and_resume(tmp_path):
 
 @pytest.mark.slow
 def test_two_worker_processes(tmp_path):
-    run_study("tiny", tmp_path / "study", cache_dir=tmp_path / "cache", jobs=2, seeds=[0, 1],
-              log=lambda line: None)
+    run_study("tiny", tmp_path / "study", cache_dir=tmp_path / "cache", jobs=2, seeds=[0, 1], log=lambda line: None)
     summary = json.loads((tmp_path / "study" / "summary.json").read_text())["summary"]
     assert summary["missing"] == []
 
@@ -163,7 +192,7 @@ def test_print_commands_lists_every_run_as_a_sweep_command(tmp_path, capsys):
     # Two phases: the runs that load hard_pretrained.ckpt come after a comment that says to wait, and
     # the pretraining run (in phase 1) is the one that writes it.
     marker = next(i for i, line in enumerate(printed) if line.startswith("# phase 2 of 2"))
-    before, after = printed[:marker], printed[marker + 1:]
+    before, after = printed[:marker], printed[marker + 1 :]
     assert all("/runs/hard/" in line for line in after if not line.startswith("#"))
     assert not any("/runs/hard/" in line for line in before)
     (pretrain,) = [line for line in before if "pretrain_hard" in line and not line.startswith("#")]
@@ -176,11 +205,22 @@ def test_print_commands_lists_every_run_as_a_sweep_command(tmp_path, capsys):
 def test_verdicts_read_the_interval():
     from pepso_lightning.study.report import verdicts
 
-    base = dict(study="user init", case="c3", metric="test/esa_score", n=3, mean_difference=-0.1,
-                relative_change=-0.1, p_value=0.25)
-    rows = [dict(base, ci_low=-0.2, ci_high=-0.01), dict(base, ci_low=0.01, ci_high=0.2),
-            dict(base, ci_low=-0.2, ci_high=0.1), dict(base, ci_low=float("nan"), ci_high=float("nan"), n=1),
-            dict(base, metric="test/position_error_m", ci_low=-1.0, ci_high=-0.5)]
+    base = dict(
+        study="user init",
+        case="c3",
+        metric="test/esa_score",
+        n=3,
+        mean_difference=-0.1,
+        relative_change=-0.1,
+        p_value=0.25,
+    )
+    rows = [
+        dict(base, ci_low=-0.2, ci_high=-0.01),
+        dict(base, ci_low=0.01, ci_high=0.2),
+        dict(base, ci_low=-0.2, ci_high=0.1),
+        dict(base, ci_low=float("nan"), ci_high=float("nan"), n=1),
+        dict(base, metric="test/position_error_m", ci_low=-1.0, ci_high=-0.5),
+    ]
     lines = verdicts(rows)
     assert len(lines) == 4  # only ESA-score rows
     assert "lower error" in lines[0] and "higher error" in lines[1]
@@ -190,15 +230,28 @@ def test_verdicts_read_the_interval():
 def test_overall_verdict_counts_intervals_and_states_the_limits():
     from pepso_lightning.study.report import overall_verdict
 
-    base = dict(study="user init", case="c3", metric="test/esa_score", n=3, mean_difference=0.0, mean_control=0.5,
-                relative_change=0.0, p_value=0.5)
+    base = dict(
+        study="user init",
+        case="c3",
+        metric="test/esa_score",
+        n=3,
+        mean_difference=0.0,
+        mean_control=0.5,
+        relative_change=0.0,
+        p_value=0.5,
+    )
     none = overall_verdict([dict(base, ci_low=-0.02, ci_high=0.03), dict(base, ci_low=-0.01, ci_high=0.01, n=5)])
     assert "did not detectably change" in none and "all 2 95% intervals include zero" in none
     assert "still allows is 4.0%" in none and "cannot go below p = 0.25" in none
     assert "with 5 pairs it cannot go below p = 0.0625" in none  # the K-fold limit beside the seeds'
     assert "about 0.1 of 2 would still exclude zero by chance" in none and "p < 0.025" in none
-    some = overall_verdict([dict(base, ci_low=-0.1, ci_high=-0.05), dict(base, ci_low=0.01, ci_high=0.02),
-                            dict(base, metric="test/position_error_m", ci_low=-1.0, ci_high=-0.5)])
+    some = overall_verdict(
+        [
+            dict(base, ci_low=-0.1, ci_high=-0.05),
+            dict(base, ci_low=0.01, ci_high=0.02),
+            dict(base, metric="test/position_error_m", ci_low=-1.0, ci_high=-0.5),
+        ]
+    )
     assert "Of 2 95% intervals, 1 exclude zero on the side of PE-PSO" in some and "1 on the side of the conv" in some
     assert "still allows is 20.0%" in some
     assert "no conclusion" in overall_verdict([dict(base, n=1, ci_low=float("nan"), ci_high=float("nan"))])
@@ -207,17 +260,22 @@ def test_overall_verdict_counts_intervals_and_states_the_limits():
 def test_metric_by_metric_names_the_intervals_that_exclude_zero():
     from pepso_lightning.study.report import metric_by_metric
 
-    base = dict(study="hard init", case="c4", n=3, mean_difference=0.0, mean_control=1.0, relative_change=0.0,
-                p_value=0.25)
-    lines = metric_by_metric([
-        dict(base, metric="test/position_error_m", label="position error (m)", ci_low=0.005, ci_high=0.05),
-        dict(base, case="c2", metric="test/position_error_m", label="position error (m)", ci_low=-0.1, ci_high=0.1),
-        dict(base, metric="test/esa_score", label="ESA score", ci_low=-0.02, ci_high=0.03),
-        dict(base, metric="test/esa_score", label="ESA score", n=1, ci_low=float("nan"), ci_high=float("nan"))])
+    base = dict(
+        study="hard init", case="c4", n=3, mean_difference=0.0, mean_control=1.0, relative_change=0.0, p_value=0.25
+    )
+    lines = metric_by_metric(
+        [
+            dict(base, metric="test/position_error_m", label="position error (m)", ci_low=0.005, ci_high=0.05),
+            dict(base, case="c2", metric="test/position_error_m", label="position error (m)", ci_low=-0.1, ci_high=0.1),
+            dict(base, metric="test/esa_score", label="ESA score", ci_low=-0.02, ci_high=0.03),
+            dict(base, metric="test/esa_score", label="ESA score", n=1, ci_low=float("nan"), ci_high=float("nan")),
+        ]
+    )
     assert lines == [
         "- position error (m): 2 intervals; 0 exclude zero with a lower value for the treatment, 1 with a higher "
         "value (hard init, 4: PE-PSO w=0.2, w_damp=0.5); the rest include zero.",
-        "- ESA score: 1 interval; all include zero."]
+        "- ESA score: 1 interval; all include zero.",
+    ]
 
 
 def test_publish_replaces_its_own_section_and_keeps_the_others(tmp_path):
@@ -261,16 +319,31 @@ def test_extra_overrides_reach_every_run(tmp_path, capsys):
 
 
 def test_user_overrides_win_over_the_preset_budget(tmp_path, capsys):
-    assert main(["--preset", "tiny", "--out", str(tmp_path), "--print-commands", "--",
-                 "trainer.max_epochs=1", "trainer.limit_train_batches=3"]) == 0
-    runs = plan_runs(configured_preset("tiny", overrides=["trainer.max_epochs=1", "trainer.limit_train_batches=3"]),
-                     tmp_path)
+    assert (
+        main(
+            [
+                "--preset",
+                "tiny",
+                "--out",
+                str(tmp_path),
+                "--print-commands",
+                "--",
+                "trainer.max_epochs=1",
+                "trainer.limit_train_batches=3",
+            ]
+        )
+        == 0
+    )
+    runs = plan_runs(
+        configured_preset("tiny", overrides=["trainer.max_epochs=1", "trainer.limit_train_batches=3"]), tmp_path
+    )
     for spec in (runs[0], runs[-1]):
         cfg = compose_run_config(spec.overrides)
         assert cfg.trainer.max_epochs == 1 and cfg.trainer.limit_train_batches == 3
     # model.weights is the "user" initialisation: the hard-init runs still start from the pretraining.
-    hard = [s for s in plan_runs(configured_preset("tiny", overrides=["model.weights=/w.pt"]), tmp_path)
-            if s.needs_pretrain]
+    hard = [
+        s for s in plan_runs(configured_preset("tiny", overrides=["model.weights=/w.pt"]), tmp_path) if s.needs_pretrain
+    ]
     assert "hard_pretrained.ckpt" in str(compose_run_config(hard[0].overrides).model.weights)
 
 
@@ -286,8 +359,10 @@ def test_overrides_of_what_the_study_varies_are_refused(tmp_path, override, caps
 def test_study_bad_input_is_one_line_and_exit_2(tmp_path, capsys):
     from pepso_lightning import cli
 
-    assert cli.main(["study", "--preset", "tiny", "--out", str(tmp_path), "--print-commands", "--",
-                     "model.no_such_key=1"]) == 2
+    assert (
+        cli.main(["study", "--preset", "tiny", "--out", str(tmp_path), "--print-commands", "--", "model.no_such_key=1"])
+        == 2
+    )
     err = capsys.readouterr().err.strip()
     assert err.startswith("pepso study: error: ") and "model.no_such_key" in err and "\n" not in err
     (tmp_path / "file").write_text("")
@@ -306,14 +381,20 @@ def test_printed_commands_run_in_their_order_and_report(tmp_path):
     out = tmp_path / "study"
     env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
     args = ["--preset", "tiny", "--out", str(out), "--seeds", "0", "--cases", "c1", "c3"]
-    printed = subprocess.run([sys.executable, "-m", "pepso_lightning.study", *args, "--print-commands"],
-                             capture_output=True, text=True, env=env, check=True).stdout
+    printed = subprocess.run(
+        [sys.executable, "-m", "pepso_lightning.study", *args, "--print-commands"],
+        capture_output=True,
+        text=True,
+        env=env,
+        check=True,
+    ).stdout
     script = "set -e\n" + printed.replace("python -m", f"{sys.executable} -m")
     proc = subprocess.run(["bash", "-c", script], capture_output=True, text=True, env=env, timeout=1500)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert (out / "runs" / "pretrain_hard" / "hard_pretrained.ckpt").is_file()
     assert json.loads((out / "runs" / "hard" / "c3" / "seed0" / "result.json").read_text())["test"]
-    report = subprocess.run([sys.executable, "-m", "pepso_lightning.study", *args, "--report-only"],
-                            capture_output=True, text=True, env=env)
+    report = subprocess.run(
+        [sys.executable, "-m", "pepso_lightning.study", *args, "--report-only"], capture_output=True, text=True, env=env
+    )
     assert report.returncode == 0, report.stderr[-3000:]
     assert json.loads((out / "summary.json").read_text())["summary"]["missing"] == []

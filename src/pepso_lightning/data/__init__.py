@@ -39,17 +39,43 @@ if TYPE_CHECKING:
     from .dataset import SeededEpochSampler, SpacecraftPoseDataset
 
 _LAZY = {
-    "SpacecraftDataModule": "datamodule", "UrsoDataModule": "datamodule",
-    "SpacecraftPoseDataset": "dataset", "SeededEpochSampler": "dataset",
+    "SpacecraftDataModule": "datamodule",
+    "UrsoDataModule": "datamodule",
+    "SpacecraftPoseDataset": "dataset",
+    "SeededEpochSampler": "dataset",
 }
 
 __all__ = [
-    "DatasetFormatError", "DatasetIndex", "NOMINAL_ATTITUDE", "PoseSample", "SeededEpochSampler",
-    "SpacecraftDataModule", "SpacecraftPoseDataset", "TriangleMesh", "URSONetAugment", "UrsoDataModule",
-    "canonical_quaternion", "distort_normalized", "ensure_dataset", "open_dataset", "project_points",
-    "quaternion_to_matrix", "read_speed", "read_speedplus", "read_urso", "render_dataset", "render_image",
-    "rotate_camera", "scale_camera_matrix", "soyuz_mesh", "speed_camera_matrix", "speed_label_entries",
-    "urso_camera_matrix", "urso_pose_rows", "write_speed_labels", "write_urso_poses",
+    "DatasetFormatError",
+    "DatasetIndex",
+    "NOMINAL_ATTITUDE",
+    "PoseSample",
+    "SeededEpochSampler",
+    "SpacecraftDataModule",
+    "SpacecraftPoseDataset",
+    "TriangleMesh",
+    "URSONetAugment",
+    "UrsoDataModule",
+    "canonical_quaternion",
+    "distort_normalized",
+    "ensure_dataset",
+    "open_dataset",
+    "project_points",
+    "quaternion_to_matrix",
+    "read_speed",
+    "read_speedplus",
+    "read_urso",
+    "render_dataset",
+    "render_image",
+    "rotate_camera",
+    "scale_camera_matrix",
+    "soyuz_mesh",
+    "speed_camera_matrix",
+    "speed_label_entries",
+    "urso_camera_matrix",
+    "urso_pose_rows",
+    "write_speed_labels",
+    "write_urso_poses",
 ]
 
 

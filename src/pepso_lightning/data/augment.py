@@ -32,18 +32,21 @@ def _axis_rotation(axis: int, angle_rad: float) -> np.ndarray:
     return m
 
 
-def rotate_camera(image: np.ndarray, position: np.ndarray, quaternion: np.ndarray, k: np.ndarray,
-                  r_delta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def rotate_camera(
+    image: np.ndarray, position: np.ndarray, quaternion: np.ndarray, k: np.ndarray, r_delta: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Warp ``image`` (H x W x C) for the camera rotation ``r_delta``; returns (image, t, q, H)."""
     h = k @ r_delta @ np.linalg.inv(k)
     height, width = image.shape[:2]
-    warped = cv2.warpPerspective(image, h, (width, height), flags=cv2.INTER_LINEAR,
-                                 borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    warped = cv2.warpPerspective(
+        image, h, (width, height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0
+    )
     if warped.ndim < image.ndim:  # cv2 drops a trailing channel axis of size 1
         warped = warped[..., None]
     t_new = r_delta @ np.asarray(position, np.float64)
-    q_new = cv.canonical_quaternion(cv.quaternion_multiply(cv.matrix_to_quaternion(r_delta),
-                                                           np.asarray(quaternion, np.float64)))
+    q_new = cv.canonical_quaternion(
+        cv.quaternion_multiply(cv.matrix_to_quaternion(r_delta), np.asarray(quaternion, np.float64))
+    )
     return warped, t_new, q_new, h
 
 
@@ -69,8 +72,9 @@ class URSONetAugment:
             return _axis_rotation(2, a[2]) @ _axis_rotation(1, a[1]) @ _axis_rotation(0, a[0])
         return _axis_rotation(2, math.radians(rng.uniform(-self.max_roll_deg, self.max_roll_deg)))
 
-    def __call__(self, image: np.ndarray, position: np.ndarray, quaternion: np.ndarray, k: np.ndarray,
-                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def __call__(
+        self, image: np.ndarray, position: np.ndarray, quaternion: np.ndarray, k: np.ndarray, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         r_delta = self.draw_rotation(rng)
         if r_delta is None:
             return image, np.asarray(position, np.float64), np.asarray(quaternion, np.float64)
@@ -78,5 +82,4 @@ class URSONetAugment:
         return warped, t, q
 
     def __repr__(self) -> str:
-        return (f"URSONetAugment(p={self.p}, max_rotation_deg={self.max_rotation_deg}, "
-                f"max_roll_deg={self.max_roll_deg})")
+        return f"URSONetAugment(p={self.p}, max_rotation_deg={self.max_rotation_deg}, max_roll_deg={self.max_roll_deg})"

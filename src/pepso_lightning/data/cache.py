@@ -11,9 +11,16 @@ def default_cache_dir() -> Path:
     return Path(os.environ.get("PEPSO_CACHE") or Path.home() / ".cache" / "pepso_lightning")
 
 
-def synthetic_dataset(n: int = 1200, variant: str = "easy", size: tuple[int, int] = (320, 240),
-                      max_angle_deg: float | None = None, seed: int = 0, root: str | Path | None = None,
-                      progress: bool = True, depth_range: tuple[float, float] | None = None) -> Path:
+def synthetic_dataset(
+    n: int = 1200,
+    variant: str = "easy",
+    size: tuple[int, int] = (320, 240),
+    max_angle_deg: float | None = None,
+    seed: int = 0,
+    root: str | Path | None = None,
+    progress: bool = True,
+    depth_range: tuple[float, float] | None = None,
+) -> Path:
     """The folder of a synthetic Soyuz set with these options, rendered on first use.
 
     The folder name carries the options, and :func:`~pepso_lightning.data.ensure_dataset` checks the
@@ -28,5 +35,13 @@ def synthetic_dataset(n: int = 1200, variant: str = "easy", size: tuple[int, int
     near = "" if depth == DEPTH_RANGE else f"_d{depth[0]:g}-{depth[1]:g}"
     name = f"soyuz_{variant}_n{int(n)}_{width}x{height}_{cap}{near}_seed{int(seed)}"
     folder = (Path(root) if root is not None else default_cache_dir()) / name
-    return ensure_dataset(folder, int(n), variant=variant, size=(width, height), max_angle_deg=max_angle_deg,
-                          seed=int(seed), progress=progress, depth_range=depth)
+    return ensure_dataset(
+        folder,
+        int(n),
+        variant=variant,
+        size=(width, height),
+        max_angle_deg=max_angle_deg,
+        seed=int(seed),
+        progress=progress,
+        depth_range=depth,
+    )

@@ -86,9 +86,15 @@ def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:
     x, y, z, w = np.moveaxis(q, -1, 0)
     m = np.stack(
         [
-            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - z * w),
+            2 * (x * z + y * w),
+            2 * (x * y + z * w),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - x * w),
+            2 * (x * z - y * w),
+            2 * (y * z + x * w),
+            1 - 2 * (x * x + y * y),
         ],
         axis=-1,
     )
@@ -132,12 +138,14 @@ def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a * b of scalar-last quaternions (R(a*b) = R(a) @ R(b))."""
     ax, ay, az, aw = a
     bx, by, bz, bw = b
-    return np.array([
-        aw * bx + ax * bw + ay * bz - az * by,
-        aw * by - ax * bz + ay * bw + az * bx,
-        aw * bz + ax * by - ay * bx + az * bw,
-        aw * bw - ax * bx - ay * by - az * bz,
-    ])
+    return np.array(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ]
+    )
 
 
 def rotation_angle_deg(q_a: np.ndarray, q_b: np.ndarray) -> float:
@@ -147,6 +155,7 @@ def rotation_angle_deg(q_a: np.ndarray, q_b: np.ndarray) -> float:
 
 
 # --- URSO <-> internal -------------------------------------------------------------------------
+
 
 def urso_to_internal(position: np.ndarray, quaternion_xyzw: np.ndarray, y_up: bool = True):
     """URSO file pose (position, the file's q1..q4 with q4 the scalar) -> internal (position, quaternion).
@@ -172,6 +181,7 @@ def internal_to_urso(position: np.ndarray, quaternion_xyzw: np.ndarray, y_up: bo
 
 # --- SPEED <-> internal ------------------------------------------------------------------------
 
+
 def speed_to_internal(r_vo2to_vbs: np.ndarray, q_vbs2tango_wxyz: np.ndarray):
     """SPEED pose (r_Vo2To_vbs_true, q_vbs2tango scalar-first) -> internal (module docstring)."""
     q = np.asarray(q_vbs2tango_wxyz, dtype=np.float64)
@@ -185,6 +195,7 @@ def internal_to_speed(position: np.ndarray, quaternion_xyzw: np.ndarray):
 
 
 # --- camera ------------------------------------------------------------------------------------
+
 
 def camera_matrix(fx: float, fy: float, cx: float, cy: float) -> np.ndarray:
     return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
@@ -211,7 +222,7 @@ def urso_camera_matrix(size: tuple[int, int] = (URSO_WIDTH, URSO_HEIGHT)) -> np.
     k = camera_matrix(URSO_FX, URSO_FY, URSO_CX, URSO_CY)
     if tuple(size) == (URSO_WIDTH, URSO_HEIGHT):
         return k
-    return scale_camera_matrix(k, (URSO_WIDTH, URSO_HEIGHT), tuple(size))
+    return scale_camera_matrix(k, (URSO_WIDTH, URSO_HEIGHT), (int(size[0]), int(size[1])))
 
 
 def distort_normalized(xy: np.ndarray, dist_coeffs) -> np.ndarray:
@@ -241,8 +252,9 @@ def speed_camera_matrix() -> np.ndarray:
     return camera_matrix(SPEED_FX, SPEED_FY, SPEED_CX, SPEED_CY)
 
 
-def project_points(points_body: np.ndarray, position: np.ndarray, quaternion_xyzw: np.ndarray,
-                   k: np.ndarray, dist_coeffs=None) -> np.ndarray:
+def project_points(
+    points_body: np.ndarray, position: np.ndarray, quaternion_xyzw: np.ndarray, k: np.ndarray, dist_coeffs=None
+) -> np.ndarray:
     """Pixel coordinates [N, 2] of body-frame points [N, 3] under the internal convention.
 
     ``p_cam = R(q) p_body + position``; then OpenCV's distortion model with ``dist_coeffs`` (the

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import lightning.pytorch as pl
 import numpy as np
@@ -59,18 +60,39 @@ class SpacecraftDataModule(pl.LightningDataModule):
             seed, (min, max) distance along the optical axis in metres.
     """
 
-    def __init__(self, data_dir: str | Path | None = None, image_size: tuple[int, int] | None = None, batch_size: int = 4,
-                 num_workers: int = 0, pin_memory: bool = False, seed: int = 0, split: str = "auto",
-                 split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1), num_folds: int | None = None,
-                 fold: int = 0, augment: bool = False, augment_p: float = 0.5, max_rotation_deg: float = 10.0,
-                 max_roll_deg: float = 85.0, cache: str = "memory", cache_dir: str | Path | None = None,
-                 predict_split: str = "test", drop_last: bool = False, persistent_workers: bool | None = None,
-                 urso_y_up: bool = True, synthetic_n: int = 1200, synthetic_variant: str = "easy",
-                 synthetic_size: tuple[int, int] | None = None, synthetic_max_angle_deg: float | None = 30.0,
-                 synthetic_seed: int = 0, synthetic_root: str | Path | None = None,
-                 synthetic_depth_range: tuple[float, float] = (10.0, 40.0),
-                 speedplus_domain: str = "synthetic", train_batches: str = "reshuffled",
-                 particle_key: str = "pso_particle") -> None:
+    def __init__(
+        self,
+        data_dir: str | Path | None = None,
+        image_size: tuple[int, int] | None = None,
+        batch_size: int = 4,
+        num_workers: int = 0,
+        pin_memory: bool = False,
+        seed: int = 0,
+        split: str = "auto",
+        split_fractions: tuple[float, float, float] = (0.8, 0.1, 0.1),
+        num_folds: int | None = None,
+        fold: int = 0,
+        augment: bool = False,
+        augment_p: float = 0.5,
+        max_rotation_deg: float = 10.0,
+        max_roll_deg: float = 85.0,
+        cache: str = "memory",
+        cache_dir: str | Path | None = None,
+        predict_split: str = "test",
+        drop_last: bool = False,
+        persistent_workers: bool | None = None,
+        urso_y_up: bool = True,
+        synthetic_n: int = 1200,
+        synthetic_variant: str = "easy",
+        synthetic_size: tuple[int, int] | None = None,
+        synthetic_max_angle_deg: float | None = 30.0,
+        synthetic_seed: int = 0,
+        synthetic_root: str | Path | None = None,
+        synthetic_depth_range: tuple[float, float] = (10.0, 40.0),
+        speedplus_domain: str = "synthetic",
+        train_batches: str = "reshuffled",
+        particle_key: str = "pso_particle",
+    ) -> None:
         super().__init__()
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size={batch_size!r}: expected a positive integer")
@@ -80,8 +102,10 @@ class SpacecraftDataModule(pl.LightningDataModule):
             raise ValueError(f"split={split!r}: expected one of {SPLIT_MODES}")
         fr = tuple(float(f) for f in split_fractions)
         if len(fr) != 3 or min(fr) < 0 or abs(sum(fr) - 1.0) > 1e-6 or fr[0] == 0:
-            raise ValueError(f"split_fractions={split_fractions!r}: expected 3 non-negative fractions "
-                             "(train, val, test) summing to 1, train > 0")
+            raise ValueError(
+                f"split_fractions={split_fractions!r}: expected 3 non-negative fractions "
+                "(train, val, test) summing to 1, train > 0"
+            )
         if num_folds is not None and (not isinstance(num_folds, int) or num_folds < 2):
             raise ValueError(f"num_folds={num_folds!r}: expected None or an integer >= 2")
         if num_folds is not None and not (isinstance(fold, int) and 0 <= fold < num_folds):
@@ -95,8 +119,10 @@ class SpacecraftDataModule(pl.LightningDataModule):
         if cache == "disk" and cache_dir is None:
             raise ValueError("cache='disk' needs cache_dir")
         if not isinstance(predict_split, str) or not predict_split:
-            raise ValueError(f"predict_split={predict_split!r}: expected a split name ({', '.join(SPLITS)}, ...) "
-                             "or an unlabelled list of the folder (e.g. 'real_test.json')")
+            raise ValueError(
+                f"predict_split={predict_split!r}: expected a split name ({', '.join(SPLITS)}, ...) "
+                "or an unlabelled list of the folder (e.g. 'real_test.json')"
+            )
         from .formats import SPEEDPLUS_DOMAINS
 
         if speedplus_domain not in SPEEDPLUS_DOMAINS:
@@ -119,7 +145,7 @@ class SpacecraftDataModule(pl.LightningDataModule):
         # would differ from the model's tuple image_size, and Lightning refuses differing hparams.
         image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         synthetic_size = None if synthetic_size is None else (int(synthetic_size[0]), int(synthetic_size[1]))
-        synthetic_depth_range = tuple(float(v) for v in synthetic_depth_range)
+        synthetic_depth_range = (float(synthetic_depth_range[0]), float(synthetic_depth_range[1]))
         split_fractions = fr
         # Paths as str: checkpoints keep these hparams, and `fit(ckpt_path=...)` loads with
         # weights_only=True, which refuses pathlib objects (a resume would fail to load).
@@ -129,9 +155,15 @@ class SpacecraftDataModule(pl.LightningDataModule):
         self.save_hyperparameters()
         self.data_dir = None if data_dir is None else Path(data_dir)
         size = synthetic_size if synthetic_size is not None else (image_size or (320, 240))
-        self.synthetic = dict(n=synthetic_n, variant=synthetic_variant, size=size,  # ints already
-                              max_angle_deg=None if synthetic_max_angle_deg is None else float(synthetic_max_angle_deg),
-                              seed=int(synthetic_seed), root=synthetic_root, depth_range=synthetic_depth_range)
+        self.synthetic: dict[str, Any] = dict(
+            n=synthetic_n,
+            variant=synthetic_variant,
+            size=size,  # ints already
+            max_angle_deg=None if synthetic_max_angle_deg is None else float(synthetic_max_angle_deg),
+            seed=int(synthetic_seed),
+            root=synthetic_root,
+            depth_range=synthetic_depth_range,
+        )
         self.image_size = image_size
         self.batch_size, self.num_workers, self.pin_memory = batch_size, num_workers, pin_memory
         self.seed, self.split, self.split_fractions = int(seed), split, fr
@@ -170,14 +202,18 @@ class SpacecraftDataModule(pl.LightningDataModule):
             n_train = n - n_val - n_test
             if n_train < 1:
                 raise ValueError(f"{index.root}: {n} samples are too few for split_fractions={fr}")
-            parts = {"train": order[:n_train], "val": order[n_train:n_train + n_val], "test": order[n_train + n_val:]}
+            parts = {
+                "train": order[:n_train],
+                "val": order[n_train : n_train + n_val],
+                "test": order[n_train + n_val :],
+            }
             splits = {k: [index.samples[i] for i in sorted(v)] for k, v in parts.items() if v}
         if self.num_folds is not None:
             pool = splits.get("train", []) + splits.get("val", [])
             if len(pool) < self.num_folds:
                 raise ValueError(f"num_folds={self.num_folds}: only {len(pool)} train+val samples to deal into folds")
-            order = torch.randperm(len(pool), generator=self._generator(2)).numpy()
-            folds = np.array_split(order, self.num_folds)
+            fold_order = torch.randperm(len(pool), generator=self._generator(2)).numpy()
+            folds = np.array_split(fold_order, self.num_folds)
             val_ids = set(folds[self.fold].tolist())
             splits["val"] = [pool[i] for i in sorted(val_ids)]
             splits["train"] = [pool[i] for i in range(len(pool)) if i not in val_ids]
@@ -209,13 +245,22 @@ class SpacecraftDataModule(pl.LightningDataModule):
             samples = self.splits.get(split) or self.index.splits.get(split) or self.index.unlabelled.get(split)
             if not samples:
                 available = sorted(set(self.splits) | set(self.index.splits))
-                raise DatasetFormatError(f"{self.index.root}: no {split!r} split (available: {available}; "
-                                         f"unlabelled lists: {sorted(self.index.unlabelled)})")
+                raise DatasetFormatError(
+                    f"{self.index.root}: no {split!r} split (available: {available}; "
+                    f"unlabelled lists: {sorted(self.index.unlabelled)})"
+                )
             self._datasets[split] = SpacecraftPoseDataset(
-                samples, self.index.camera_matrix, self.index.image_size, self.image_size,
-                augment=self.augmentation if split == "train" else None, seed=self.seed, cache=self.cache,
-                cache_dir=None if self.cache_dir is None else Path(self.cache_dir), name=split.replace("/", "_"),
-                dist_coeffs=self.index.dist_coeffs)
+                samples,
+                self.index.camera_matrix,
+                self.index.image_size,
+                self.image_size,
+                augment=self.augmentation if split == "train" else None,
+                seed=self.seed,
+                cache=self.cache,
+                cache_dir=None if self.cache_dir is None else Path(self.cache_dir),
+                name=split.replace("/", "_"),
+                dist_coeffs=self.index.dist_coeffs,
+            )
         return self._datasets[split]
 
     @property
@@ -257,9 +302,15 @@ class SpacecraftDataModule(pl.LightningDataModule):
         batches = compose_batches(len(ds), self.batch_size, self.seed, num_batches=count, full_only=full)
         ds.identity_key = self.particle_key
         sampler = FixedBatchSampler(batches, seed=self.seed, num_replicas=world, rank=rank)
-        return ResumableDataLoader(ds, batch_size=self.batch_size, sampler=sampler, num_workers=self.num_workers,
-                                   pin_memory=self.pin_memory, collate_fn=IdentityCollate(self.particle_key),
-                                   persistent_workers=self.persistent_workers and self.num_workers > 0)
+        return ResumableDataLoader(
+            ds,
+            batch_size=self.batch_size,
+            sampler=sampler,
+            num_workers=self.num_workers,
+            pin_memory=self.pin_memory,
+            collate_fn=IdentityCollate(self.particle_key),
+            persistent_workers=self.persistent_workers and self.num_workers > 0,
+        )
 
     def _loader(self, split: str, train: bool) -> DataLoader:
         ds = self.dataset(split)
@@ -267,9 +318,11 @@ class SpacecraftDataModule(pl.LightningDataModule):
             return self._fixed_batch_loader(ds)
         # The training loader is resumable mid-epoch: Lightning saves and restores its position.
         return (ResumableDataLoader if train else DataLoader)(
-            ds, batch_size=self.batch_size,
+            ds,
+            batch_size=self.batch_size,
             sampler=SeededEpochSampler(len(ds), seed=self.seed, shuffle=train),
-            num_workers=self.num_workers, pin_memory=self.pin_memory,
+            num_workers=self.num_workers,
+            pin_memory=self.pin_memory,
             drop_last=self.drop_last if train else False,
             persistent_workers=self.persistent_workers and self.num_workers > 0,
         )

@@ -14,6 +14,7 @@ import os
 import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -73,10 +74,19 @@ class SpacecraftPoseDataset(Dataset):
             refused.
     """
 
-    def __init__(self, samples: Sequence[PoseSample], camera_matrix: np.ndarray, source_size: tuple[int, int],
-                 image_size: tuple[int, int] | None = None, augment: URSONetAugment | None = None,
-                 seed: int = 0, cache: str = "memory", cache_dir: str | Path | None = None,
-                 name: str = "split", dist_coeffs=None) -> None:
+    def __init__(
+        self,
+        samples: Sequence[PoseSample],
+        camera_matrix: np.ndarray,
+        source_size: tuple[int, int],
+        image_size: tuple[int, int] | None = None,
+        augment: URSONetAugment | None = None,
+        seed: int = 0,
+        cache: str = "memory",
+        cache_dir: str | Path | None = None,
+        name: str = "split",
+        dist_coeffs=None,
+    ) -> None:
         if cache not in CACHE_MODES:
             raise ValueError(f"cache={cache!r}: expected one of {CACHE_MODES}")
         if cache == "disk" and cache_dir is None:
@@ -89,7 +99,8 @@ class SpacecraftPoseDataset(Dataset):
                 f"{name}: augment with a distorted camera (distCoeffs={np.asarray(dist_coeffs).tolist()}): the "
                 "camera-rotation warp K R K^-1 is exact only for a pinhole camera, and warping distorted images "
                 "with it would write labels that do not match the pixels; train without augment, or undistort "
-                "the images first (cv2.undistort) and drop distCoeffs")
+                "the images first (cv2.undistort) and drop distCoeffs"
+            )
         if augment is not None and not all(s.labelled for s in self.samples):
             raise ValueError(f"{name}: augment needs labelled samples; this split has images without poses")
         self.dist_coeffs = None if dist_coeffs is None else np.asarray(dist_coeffs, np.float64)
@@ -106,6 +117,8 @@ class SpacecraftPoseDataset(Dataset):
         self._disk: np.ndarray | None = None
         self.cache_path: Path | None = None
         if cache == "disk":
+            if cache_dir is None:
+                raise ValueError("cache='disk' needs cache_dir")
             self.cache_path = self._build_disk_cache(Path(cache_dir))
 
     def __len__(self) -> int:
@@ -134,6 +147,7 @@ class SpacecraftPoseDataset(Dataset):
         """The decoded, resized RGB image [H, W, 3] (before augmentation)."""
         if self.cache == "disk":
             if self._disk is None:  # opened lazily so that each worker process maps it itself
+                assert self.cache_path is not None
                 self._disk = np.load(self.cache_path, mmap_mode="r")
             return np.array(self._disk[index])  # a writable copy of the mapped page
         if self.cache == "memory":
@@ -160,10 +174,11 @@ class SpacecraftPoseDataset(Dataset):
         image = self.image_uint8(index)
         position, quaternion = sample.position, sample.quaternion
         if self.augment is not None:
+            assert position is not None and quaternion is not None  # only the training split is augmented
             rng = np.random.default_rng([self.seed, index] if aug_seed is None else [aug_seed])
             image, position, quaternion = self.augment(image, position, quaternion, self.camera_matrix, rng)
         tensor = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div_(255.0)
-        out = {"image": tensor}
+        out: dict[str, Any] = {"image": tensor}
         if sample.labelled:
             out["position"] = torch.as_tensor(position, dtype=torch.float32)
             out["quaternion"] = torch.as_tensor(quaternion, dtype=torch.float32)
@@ -208,4 +223,4 @@ class SeededEpochSampler(Sampler):
         seeds = torch.randint(0, 2**62, (self.num_samples,), generator=g)
         self.epoch += 1
         skip, self._skip = self._skip, 0
-        return iter(list(zip(order.tolist(), seeds.tolist()))[skip:])
+        return iter(list(zip(order.tolist(), seeds.tolist(), strict=True))[skip:])

@@ -31,8 +31,9 @@ __all__ = ["FixedBatchSampler", "IdentityCollate", "TRAIN_BATCH_MODES", "compose
 TRAIN_BATCH_MODES = ("reshuffled", "fixed")
 
 
-def compose_batches(num_samples: int, batch_size: int, seed: int, *, num_batches: int | None = None,
-                    full_only: bool = False) -> list[list[int]]:
+def compose_batches(
+    num_samples: int, batch_size: int, seed: int, *, num_batches: int | None = None, full_only: bool = False
+) -> list[list[int]]:
     """The run's batches: a seeded permutation of the sample indices cut into ``batch_size`` slots.
 
     The last batch is shorter when ``batch_size`` does not divide ``num_samples`` (left out when
@@ -48,11 +49,11 @@ def compose_batches(num_samples: int, batch_size: int, seed: int, *, num_batches
     g = torch.Generator()
     g.manual_seed((int(seed) * 1_000_033 + 17) % (2**63))
     order = torch.randperm(num_samples, generator=g).tolist()
-    batches = [order[i:i + batch_size] for i in range(0, num_samples, batch_size)]
+    batches = [order[i : i + batch_size] for i in range(0, num_samples, batch_size)]
     if full_only:
         batches = [b for b in batches if len(b) == batch_size]
     if num_batches is not None:
-        batches = batches[:max(0, int(num_batches))]
+        batches = batches[: max(0, int(num_batches))]
     if not batches:
         raise ValueError(f"{num_samples} samples give no {'full ' if full_only else ''}batch of {batch_size}")
     return batches
@@ -83,8 +84,10 @@ class FixedBatchSampler(DistributedSampler):
         if any(s != sizes[0] for s in sizes[:-1]) or sizes[-1] > sizes[0]:
             raise ValueError(f"batches: all but the last must have the same size, got sizes {sorted(set(sizes))}")
         if num_replicas > 1 and (len(batches) % num_replicas or sizes[-1] != sizes[0]):
-            raise ValueError(f"{len(batches)} batches of sizes {sorted(set(sizes))} over {num_replicas} ranks: under "
-                             "DDP compose full batches, a multiple of the number of ranks (compose_batches(full_only=True))")
+            raise ValueError(
+                f"{len(batches)} batches of sizes {sorted(set(sizes))} over {num_replicas} ranks: under "
+                "DDP compose full batches, a multiple of the number of ranks (compose_batches(full_only=True))"
+            )
         self.batches = [list(map(int, b)) for b in batches]
         self.seed, self.num_replicas, self.rank = int(seed), int(num_replicas), int(rank)
         self.shuffle, self.drop_last = True, False
@@ -111,7 +114,7 @@ class FixedBatchSampler(DistributedSampler):
         g.manual_seed((self.seed * 1_000_003 + int(epoch)) % (2**63))
         full = len(self.batches) - (len(self.batches[-1]) < len(self.batches[0]))
         order = torch.randperm(full, generator=g).tolist() + list(range(full, len(self.batches)))
-        return order[self.rank::self.num_replicas]
+        return order[self.rank :: self.num_replicas]
 
     def __len__(self) -> int:
         return sum(len(self.batches[k]) for k in self.epoch_order(self.epoch))
@@ -144,8 +147,10 @@ class IdentityCollate:
         identities = {s.pop(self.key) for s in samples if self.key in s}
         batch = default_collate(samples)
         if len(identities) > 1:
-            raise ValueError(f"one batch holds samples of batches {sorted(identities)}: the loader's batch_size must "
-                             "equal the one the fixed batches were composed with")
+            raise ValueError(
+                f"one batch holds samples of batches {sorted(identities)}: the loader's batch_size must "
+                "equal the one the fixed batches were composed with"
+            )
         if identities:
             batch[self.key] = identities.pop()
         return batch

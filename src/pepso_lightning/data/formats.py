@@ -27,15 +27,26 @@ from . import conventions as cv
 
 SPLITS = ("train", "val", "test")
 POSE_COLUMNS = ("x", "y", "z", "q1", "q2", "q3", "q4")
+#: Poses as the writers take them: a sequence of vectors or an [N, 3] / [N, 4] array.
+Poses = Sequence[Any] | np.ndarray
 # The ICRA paper names the scalar q0 and lists it last: x,y,z,q1,q2,q3,q0.
 POSE_COLUMNS_Q0 = ("x", "y", "z", "q1", "q2", "q3", "q0")
 #: SPEED (2019) label lists in its root, and the split each becomes (images in images/<stem>/).
-SPEED_LISTS = {"train.json": "train", "val.json": "val", "validation.json": "val", "test.json": "test",
-               "real.json": "real", "real_test.json": "real_test"}
+SPEED_LISTS = {
+    "train.json": "train",
+    "val.json": "val",
+    "validation.json": "val",
+    "test.json": "test",
+    "real.json": "real",
+    "real_test.json": "real_test",
+}
 #: SPEED+ (2021): domain folders under the speedplus/ root; synthetic holds the training lists.
 SPEEDPLUS_DOMAINS = ("synthetic", "lightbox", "sunlamp")
-SPEEDPLUS_LISTS = {"synthetic": {"train.json": "train", "validation.json": "val"},
-                   "lightbox": {"test.json": "test"}, "sunlamp": {"test.json": "test"}}
+SPEEDPLUS_LISTS = {
+    "synthetic": {"train.json": "train", "validation.json": "val"},
+    "lightbox": {"test.json": "test"},
+    "sunlamp": {"test.json": "test"},
+}
 #: Pose keys of a SPEED entry: SPEED writes q_vbs2tango, SPEED+ q_vbs2tango_true; both r_Vo2To_vbs_true.
 SPEED_QUATERNION_KEYS = ("q_vbs2tango", "q_vbs2tango_true")
 SPEED_POSITION_KEY = "r_Vo2To_vbs_true"
@@ -83,6 +94,7 @@ class DatasetIndex:
 
 # --- shared checks -----------------------------------------------------------------------------
 
+
 def _where(path: Path, line: int | None = None) -> str:
     return f"{path}" if line is None else f"{path} line {line}"
 
@@ -108,7 +120,9 @@ def _check_pose(t: np.ndarray, q: np.ndarray, where: str, depth_name: str) -> np
             f"(|norm - 1| <= {cv.UNIT_NORM_TOLERANCE:g}; closer ones are renormalised)"
         )
     if not t[2] > 0:
-        raise DatasetFormatError(f"{where}: {depth_name} = {t[2]:g}; expected a depth > 0 (object in front of the camera)")
+        raise DatasetFormatError(
+            f"{where}: {depth_name} = {t[2]:g}; expected a depth > 0 (object in front of the camera)"
+        )
     return q / norm
 
 
@@ -162,7 +176,9 @@ def _read_dist_coeffs(path: Path) -> np.ndarray | None:
     raw = data["distCoeffs"]
     flat = np.asarray(raw, dtype=object).ravel().tolist() if isinstance(raw, list) else None
     if flat is None or len(flat) not in (4, 5):
-        raise DatasetFormatError(f"{path}: distCoeffs = {raw!r}; expected a list of 4 or 5 numbers (k1, k2, p1, p2[, k3])")
+        raise DatasetFormatError(
+            f"{path}: distCoeffs = {raw!r}; expected a list of 4 or 5 numbers (k1, k2, p1, p2[, k3])"
+        )
     return np.array([_number(v, path, str(path), f"distCoeffs[{i}]") for i, v in enumerate(flat)])
 
 
@@ -175,6 +191,7 @@ def _read_metadata(root: Path) -> dict[str, Any]:
 
 
 # --- URSO --------------------------------------------------------------------------------------
+
 
 def _pose_columns(header: list[str], path: Path) -> tuple[str, ...]:
     names = [h.strip() for h in header]
@@ -200,8 +217,9 @@ def read_urso_poses(path: Path, y_up: bool = True) -> list[tuple[np.ndarray, np.
     try:
         handle = path.open(newline="")
     except FileNotFoundError:
-        raise DatasetFormatError(f"{path}: file not found; expected an URSO pose CSV with header "
-                                 f"{','.join(POSE_COLUMNS)}") from None
+        raise DatasetFormatError(
+            f"{path}: file not found; expected an URSO pose CSV with header {','.join(POSE_COLUMNS)}"
+        ) from None
     out = []
     with handle:
         reader = csv.reader(handle)
@@ -220,7 +238,7 @@ def read_urso_poses(path: Path, y_up: bool = True) -> list[tuple[np.ndarray, np.
                     f"{_where(path, line)}: {len(row)} values; expected {len(names)} (one per header column)"
                 )
             where = _where(path, line)
-            values = [_number(row[i], path, where, c) for i, c in zip(index, columns)]
+            values = [_number(row[i], path, where, c) for i, c in zip(index, columns, strict=True)]
             t, q = np.array(values[:3]), np.array(values[3:])
             q = _check_pose(t, q, where, "z")
             t, q = cv.urso_to_internal(t, q, y_up=y_up)
@@ -243,17 +261,21 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
     return path
 
 
-def urso_pose_rows(positions: Sequence, quaternions: Sequence, y_up: bool = True) -> list[str]:
+def urso_pose_rows(
+    positions: Sequence | np.ndarray, quaternions: Sequence | np.ndarray, y_up: bool = True
+) -> list[str]:
     """CSV rows ``x,y,z,q1,q2,q3,q4`` (``%.9g``) of internal poses, in UrsoNet's convention (the
     inverse of what :func:`read_urso_poses` does; see :mod:`.conventions`)."""
     positions, quaternions = list(positions), list(quaternions)
     if len(positions) != len(quaternions):
         raise ValueError(f"{len(positions)} positions but {len(quaternions)} quaternions; expected one of each per row")
     rows = []
-    for i, (t, q) in enumerate(zip(positions, quaternions)):
+    for i, (t, q) in enumerate(zip(positions, quaternions, strict=True)):
         t, q = np.asarray(t, np.float64).ravel(), np.asarray(q, np.float64).ravel()
         if t.shape != (3,) or q.shape != (4,) or not (np.isfinite(t).all() and np.isfinite(q).all()):
-            raise ValueError(f"pose {i}: position {t.tolist()} / quaternion {q.tolist()}; expected 3 and 4 finite numbers")
+            raise ValueError(
+                f"pose {i}: position {t.tolist()} / quaternion {q.tolist()}; expected 3 and 4 finite numbers"
+            )
         tu, qu = cv.internal_to_urso(t, q, y_up)
         rows.append(",".join(f"{v:.9g}" for v in (*tu, *qu)))  # 9 digits: float32-exact, float64 to ~1e-9
     return rows
@@ -288,7 +310,9 @@ def read_urso(root: str | Path, y_up: bool = True) -> DatasetIndex:
     for row, (t, q, line) in enumerate(read_urso_poses(gt, y_up)):
         image = root / f"{row}_rgb.png"
         if not image.is_file():
-            raise DatasetFormatError(f"{_where(gt, line)}: image {image} not found; expected <row>_rgb.png for each row")
+            raise DatasetFormatError(
+                f"{_where(gt, line)}: image {image} not found; expected <row>_rgb.png for each row"
+            )
         samples.append(PoseSample(str(row), image, t, q, _where(gt, line)))
     if not samples:
         raise DatasetFormatError(f"{gt}: no rows; expected one pose per image")
@@ -300,7 +324,9 @@ def read_urso(root: str | Path, y_up: bool = True) -> DatasetIndex:
             continue
         for p in (images_csv, poses_csv):
             if not p.is_file():
-                raise DatasetFormatError(f"{p}: file not found; the {split} split needs both {images_csv.name} and {poses_csv.name}")
+                raise DatasetFormatError(
+                    f"{p}: file not found; the {split} split needs both {images_csv.name} and {poses_csv.name}"
+                )
         names = _read_image_list(images_csv)
         poses = read_urso_poses(poses_csv, y_up)
         if not names:
@@ -311,17 +337,22 @@ def read_urso(root: str | Path, y_up: bool = True) -> DatasetIndex:
                 "expected the same number (row i of one is row i of the other)"
             )
         split_samples = []
-        for (name, line), (t, q, pose_line) in zip(names, poses):
+        for (name, line), (t, q, pose_line) in zip(names, poses, strict=True):
             image = root / name
             if not image.is_file():
-                raise DatasetFormatError(f"{_where(images_csv, line)}: image {image} not found; expected an existing image file")
+                raise DatasetFormatError(
+                    f"{_where(images_csv, line)}: image {image} not found; expected an existing image file"
+                )
             stem = Path(name).name
             sample_id = stem[: -len("_rgb.png")] if stem.endswith("_rgb.png") else Path(name).stem
             # The split's pose must be gt.csv's pose of that image: catches split files out of step.
             if sample_id.isdigit() and int(sample_id) < len(samples):
                 ref = samples[int(sample_id)]
-                if not (np.allclose(t, ref.position, rtol=1e-6, atol=1e-6)
-                        and abs(abs(float(np.dot(q, ref.quaternion))) - 1.0) < 1e-6):
+                assert ref.position is not None and ref.quaternion is not None  # gt.csv rows are labelled
+                if not (
+                    np.allclose(t, ref.position, rtol=1e-6, atol=1e-6)
+                    and abs(abs(float(np.dot(q, ref.quaternion))) - 1.0) < 1e-6
+                ):
                     raise DatasetFormatError(
                         f"{_where(poses_csv, pose_line)}: the pose of {name} (listed at {_where(images_csv, line)}) "
                         f"differs from {ref.origin}; expected the split files to follow gt.csv"
@@ -340,14 +371,17 @@ def read_urso(root: str | Path, y_up: bool = True) -> DatasetIndex:
 
 # --- SPEED / SPEED+ ----------------------------------------------------------------------------
 
+
 def _speed_list(path: Path, stem: str) -> tuple[bool, list[PoseSample], str | None]:
     """One SPEED label list: (labelled, samples, the quaternion key used). Entries are
     ``{"filename", "q_vbs2tango" | "q_vbs2tango_true" (scalar first), "r_Vo2To_vbs_true"}``, or
     ``{"filename"}`` alone in an unlabelled list. Images in ``images/<stem>/``, ``images/`` or beside."""
     entries = _load_json(path, "SPEED label JSON")
     if not isinstance(entries, list):
-        raise DatasetFormatError(f"{path}: expected a JSON list of {{filename, q_vbs2tango (or q_vbs2tango_true), "
-                                 f"{SPEED_POSITION_KEY}}} objects; found a {type(entries).__name__}")
+        raise DatasetFormatError(
+            f"{path}: expected a JSON list of {{filename, q_vbs2tango (or q_vbs2tango_true), "
+            f"{SPEED_POSITION_KEY}}} objects; found a {type(entries).__name__}"
+        )
     if not entries:
         raise DatasetFormatError(f"{path}: empty split; expected at least one image entry")
     pose_keys = (*SPEED_QUATERNION_KEYS, SPEED_POSITION_KEY)
@@ -358,30 +392,39 @@ def _speed_list(path: Path, stem: str) -> tuple[bool, list[PoseSample], str | No
         where = f"{path} entry {number}"
         if not isinstance(entry, dict) or "filename" not in entry:
             found = sorted(entry) if isinstance(entry, dict) else type(entry).__name__
-            raise DatasetFormatError(f"{where}: missing key 'filename'; expected an object with filename"
-                                     f"{', a quaternion and ' + SPEED_POSITION_KEY if labelled else ''}; found {found}")
+            raise DatasetFormatError(
+                f"{where}: missing key 'filename'; expected an object with filename"
+                f"{', a quaternion and ' + SPEED_POSITION_KEY if labelled else ''}; found {found}"
+            )
         file_name = entry["filename"]
         if not isinstance(file_name, str) or not file_name:
             raise DatasetFormatError(f"{where}: filename = {file_name!r}; expected an image file name")
         candidates = [base / "images" / stem / file_name, base / "images" / file_name, base / file_name]
         image = next((c for c in candidates if c.is_file()), None)
         if image is None:
-            raise DatasetFormatError(f"{where}: image {file_name!r} not found; looked for {[str(c) for c in candidates]}")
+            raise DatasetFormatError(
+                f"{where}: image {file_name!r} not found; looked for {[str(c) for c in candidates]}"
+            )
         if not labelled:
             out.append(PoseSample(Path(file_name).stem, image, None, None, where))
             continue
         q_key = next((k for k in SPEED_QUATERNION_KEYS if k in entry), None)
-        missing = ([] if q_key else ["q_vbs2tango (or q_vbs2tango_true)"]) + \
-                  ([] if SPEED_POSITION_KEY in entry else [SPEED_POSITION_KEY])
+        missing = ([] if q_key else ["q_vbs2tango (or q_vbs2tango_true)"]) + (
+            [] if SPEED_POSITION_KEY in entry else [SPEED_POSITION_KEY]
+        )
         if missing:
-            raise DatasetFormatError(f"{where}: missing key(s) {missing}; found {sorted(entry)} (the list's other "
-                                     "entries have poses: expected every entry labelled)")
+            raise DatasetFormatError(
+                f"{where}: missing key(s) {missing}; found {sorted(entry)} (the list's other "
+                "entries have poses: expected every entry labelled)"
+            )
         q_key_used = q_key_used or q_key
         q_raw, r_raw = entry[q_key], entry[SPEED_POSITION_KEY]
         if not isinstance(q_raw, list) or len(q_raw) != 4:
             raise DatasetFormatError(f"{where}: {q_key} = {q_raw!r}; expected a list of 4 numbers (scalar first)")
         if not isinstance(r_raw, list) or len(r_raw) != 3:
-            raise DatasetFormatError(f"{where}: {SPEED_POSITION_KEY} = {r_raw!r}; expected a list of 3 numbers (metres)")
+            raise DatasetFormatError(
+                f"{where}: {SPEED_POSITION_KEY} = {r_raw!r}; expected a list of 3 numbers (metres)"
+            )
         q = np.array([_number(v, path, where, f"{q_key}[{i}]") for i, v in enumerate(q_raw)])
         r = np.array([_number(v, path, where, f"{SPEED_POSITION_KEY}[{i}]") for i, v in enumerate(r_raw)])
         q = _check_pose(r, q, where, f"{SPEED_POSITION_KEY}[2]")
@@ -397,8 +440,10 @@ def _speed_camera(root: Path, speedplus_keys: bool) -> tuple[np.ndarray, tuple[i
         k, size = _read_camera_json(camera)
         return k, size, _read_dist_coeffs(camera)
     if speedplus_keys:  # SPEED+'s camera differs from SPEED's and has distortion: never guess it
-        raise DatasetFormatError(f"{root / 'camera.json'}: file not found (nor in {root.parent}); the labels use "
-                                 "SPEED+'s q_vbs2tango_true, and a SPEED+ folder needs speedplus/camera.json")
+        raise DatasetFormatError(
+            f"{root / 'camera.json'}: file not found (nor in {root.parent}); the labels use "
+            "SPEED+'s q_vbs2tango_true, and a SPEED+ folder needs speedplus/camera.json"
+        )
     return cv.speed_camera_matrix(), (cv.SPEED_WIDTH, cv.SPEED_HEIGHT), None
 
 
@@ -412,8 +457,10 @@ def _speed_index(root: Path, lists: list[tuple[Path, str, str]], fmt: str) -> Da
         plus_keys |= q_key == "q_vbs2tango_true"
         if labelled:
             if split in splits:
-                raise DatasetFormatError(f"{path}: a second {split!r} list (also {splits[split][0].origin.split(' entry')[0]}); "
-                                         "expected one list per split")
+                raise DatasetFormatError(
+                    f"{path}: a second {split!r} list (also {splits[split][0].origin.split(' entry')[0]}); "
+                    "expected one list per split"
+                )
             splits[split] = samples
         else:
             unlabelled[path.relative_to(root).as_posix()] = samples
@@ -451,8 +498,10 @@ def read_speedplus(root: str | Path, domain: str = "synthetic") -> DatasetIndex:
     if domain not in SPEEDPLUS_DOMAINS:
         raise ValueError(f"domain={domain!r}: expected one of {SPEEDPLUS_DOMAINS}")
     if not (root / "camera.json").is_file():
-        raise DatasetFormatError(f"{root / 'camera.json'}: file not found; the SPEED+ root holds camera.json "
-                                 "beside synthetic/, lightbox/ and sunlamp/")
+        raise DatasetFormatError(
+            f"{root / 'camera.json'}: file not found; the SPEED+ root holds camera.json "
+            "beside synthetic/, lightbox/ and sunlamp/"
+        )
     lists = []
     for d in ("synthetic",) + ((domain,) if domain != "synthetic" else ()):
         folder = root / d
@@ -462,14 +511,22 @@ def read_speedplus(root: str | Path, domain: str = "synthetic") -> DatasetIndex:
             if (folder / name).is_file():
                 lists.append((folder / name, split, "images"))
     if not any(split == "train" for _, split, _ in lists):
-        raise DatasetFormatError(f"{root / 'synthetic' / 'train.json'}: file not found; SPEED+ trains on synthetic/train.json")
+        raise DatasetFormatError(
+            f"{root / 'synthetic' / 'train.json'}: file not found; SPEED+ trains on synthetic/train.json"
+        )
     if domain != "synthetic" and not any(p.parent.name == domain for p, _, _ in lists):
-        raise DatasetFormatError(f"{root / domain / 'test.json'}: file not found; expected the {domain} domain's test.json")
+        raise DatasetFormatError(
+            f"{root / domain / 'test.json'}: file not found; expected the {domain} domain's test.json"
+        )
     return _speed_index(root, lists, "speedplus")
 
 
-def speed_label_entries(filenames: Sequence[str], positions: Sequence | None = None,
-                        quaternions: Sequence | None = None, speedplus: bool = False) -> list[dict]:
+def speed_label_entries(
+    filenames: Sequence[str],
+    positions: Poses | None = None,
+    quaternions: Poses | None = None,
+    speedplus: bool = False,
+) -> list[dict]:
     """SPEED label entries of internal poses: ``{"filename", "q_vbs2tango" (scalar first, >= 0),
     "r_Vo2To_vbs_true"}``; ``speedplus=True`` names the quaternion ``q_vbs2tango_true`` as SPEED+
     does. Without poses: ``{"filename"}`` only (an unlabelled list)."""
@@ -478,13 +535,16 @@ def speed_label_entries(filenames: Sequence[str], positions: Sequence | None = N
         raise ValueError("positions and quaternions: give both or neither")
     if positions is None:
         return [{"filename": n} for n in names]
+    assert quaternions is not None  # both or neither, checked above
     positions, quaternions = list(positions), list(quaternions)
     if not len(names) == len(positions) == len(quaternions):
-        raise ValueError(f"{len(names)} file names, {len(positions)} positions, {len(quaternions)} quaternions; "
-                         "expected one of each per entry")
+        raise ValueError(
+            f"{len(names)} file names, {len(positions)} positions, {len(quaternions)} quaternions; "
+            "expected one of each per entry"
+        )
     q_key = SPEED_QUATERNION_KEYS[1] if speedplus else SPEED_QUATERNION_KEYS[0]
     out = []
-    for i, (n, t, q) in enumerate(zip(names, positions, quaternions)):
+    for i, (n, t, q) in enumerate(zip(names, positions, quaternions, strict=True)):
         t, q = np.asarray(t, np.float64).ravel(), np.asarray(q, np.float64).ravel()
         if t.shape != (3,) or q.shape != (4,) or not (np.isfinite(t).all() and np.isfinite(q).all()):
             raise ValueError(f"entry {i + 1} ({n}): expected a position of 3 and a quaternion of 4 finite numbers")
@@ -493,8 +553,13 @@ def speed_label_entries(filenames: Sequence[str], positions: Sequence | None = N
     return out
 
 
-def write_speed_labels(path: str | Path, filenames: Sequence[str], positions: Sequence | None = None,
-                       quaternions: Sequence | None = None, speedplus: bool = False) -> Path:
+def write_speed_labels(
+    path: str | Path,
+    filenames: Sequence[str],
+    positions: Poses | None = None,
+    quaternions: Poses | None = None,
+    speedplus: bool = False,
+) -> Path:
     """Write a SPEED / SPEED+ label JSON (:func:`speed_label_entries`) that :func:`read_speed`, ESA's
     and SLAB's utilities read as the same poses. Atomic."""
     entries = speed_label_entries(filenames, positions, quaternions, speedplus)
@@ -513,15 +578,21 @@ def _check_render_complete(index: DatasetIndex) -> DatasetIndex:
     where = index.root / "dataset.json"
     if not isinstance(meta.get("renderer_version"), int) or meta["renderer_version"] < 2:
         # Version 1 wrote gt.csv quaternions as the inverse rotation of UrsoNet's convention.
-        raise DatasetFormatError(f"{where}: renderer_version={meta.get('renderer_version')!r}; renders before "
-                                 "version 2 wrote gt.csv in the old (inverse) rotation convention: render it again "
-                                 "(pepso synth --overwrite, or delete the folder)")
+        raise DatasetFormatError(
+            f"{where}: renderer_version={meta.get('renderer_version')!r}; renders before "
+            "version 2 wrote gt.csv in the old (inverse) rotation convention: render it again "
+            "(pepso synth --overwrite, or delete the folder)"
+        )
     if meta.get("n") != len(index.samples):
-        raise DatasetFormatError(f"{where}: says n={meta.get('n')!r} rendered images but {index.root / 'gt.csv'} has "
-                                 f"{len(index.samples)} rows; an incomplete or altered render: render it again")
+        raise DatasetFormatError(
+            f"{where}: says n={meta.get('n')!r} rendered images but {index.root / 'gt.csv'} has "
+            f"{len(index.samples)} rows; an incomplete or altered render: render it again"
+        )
     if list(meta.get("size", [])) != list(index.image_size):
-        raise DatasetFormatError(f"{where}: says size={meta.get('size')!r} but the camera is "
-                                 f"{index.image_size[0]}x{index.image_size[1]}; an altered render: render it again")
+        raise DatasetFormatError(
+            f"{where}: says size={meta.get('size')!r} but the camera is "
+            f"{index.image_size[0]}x{index.image_size[1]}; an altered render: render it again"
+        )
     return index  # split files may be removed on purpose (a random split then)
 
 
@@ -535,7 +606,8 @@ def open_dataset(root: str | Path, y_up: bool = True, domain: str = "synthetic")
     if ".tmp-" in root.name or ".old-" in root.name:  # render_dataset's names before the final rename
         raise DatasetFormatError(
             f"{root}: a renderer's temporary folder (an unfinished or interrupted render, renamed to its final "
-            "name only when complete); use the finished folder or render again (pepso synth)")
+            "name only when complete); use the finished folder or render again (pepso synth)"
+        )
     if (root / "gt.csv").exists() or any((root / f"{s}_poses_gt.csv").exists() for s in SPLITS):
         return _check_render_complete(read_urso(root, y_up))
     if is_speedplus_root(root):

@@ -57,8 +57,12 @@ class ResumableDataLoader(DataLoader):
         self._pending: tuple[int | None, int] | None = None
 
     def state_dict(self) -> dict[str, Any]:
-        return {"version": _STATE_VERSION, "epoch": self._iteration_epoch, "batches": int(self._served),
-                "num_batches": len(self)}
+        return {
+            "version": _STATE_VERSION,
+            "epoch": self._iteration_epoch,
+            "batches": int(self._served),
+            "num_batches": len(self),
+        }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         missing = [k for k in ("epoch", "batches") if k not in state_dict]
@@ -71,13 +75,15 @@ class ResumableDataLoader(DataLoader):
         if saved_total is not None and int(saved_total) != len(self):
             warnings.warn(
                 f"ResumableDataLoader: the checkpoint's loader had {saved_total} batches per epoch, this one has "
-                f"{len(self)}; the interrupted epoch restarts from its first batch", stacklevel=2)
+                f"{len(self)}; the interrupted epoch restarts from its first batch",
+                stacklevel=2,
+            )
             self._pending = None
             return
         # An epoch served in full (an epoch-end checkpoint) leaves nothing to skip.
         self._pending = (state_dict["epoch"], batches) if 0 < batches < len(self) else None
 
-    def __iter__(self) -> Iterator[Any]:
+    def __iter__(self) -> Any:  # a generator over the batches, not DataLoader's iterator class
         return self._iterate()
 
     def _sampler_epoch(self) -> int | None:
@@ -94,13 +100,20 @@ class ResumableDataLoader(DataLoader):
             if saved_epoch is None or epoch is None or saved_epoch == epoch:
                 skip = batches
             else:
-                warnings.warn(f"ResumableDataLoader: the restored position is in epoch {saved_epoch} but this "
-                              f"iteration is epoch {epoch}; starting from its first batch", stacklevel=2)
+                warnings.warn(
+                    f"ResumableDataLoader: the restored position is in epoch {saved_epoch} but this "
+                    f"iteration is epoch {epoch}; starting from its first batch",
+                    stacklevel=2,
+                )
         self._iteration_epoch, self._served = epoch, skip
-        by_sampler = (skip > 0 and callable(getattr(self.sampler, "skip_next", None))
-                      and type(self.batch_sampler) is BatchSampler and self.batch_size is not None)
+        by_sampler = (
+            skip > 0
+            and callable(getattr(self.sampler, "skip_next", None))
+            and type(self.batch_sampler) is BatchSampler
+            and self.batch_size is not None
+        )
         if by_sampler:
-            self.sampler.skip_next(skip * self.batch_size)
+            self.sampler.skip_next(skip * int(self.batch_size or 0))  # type: ignore[attr-defined]
         iterator = super().__iter__()
         if skip and not by_sampler:
             for _ in range(skip):

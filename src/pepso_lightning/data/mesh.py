@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
+from typing import Any
 
 import numpy as np
 
@@ -44,7 +45,8 @@ _WING_BACK = (0.55, 0.55, 0.58)
 def _lathe(profile, segments: int, albedo, part: int, stripe=None):
     """Solid of revolution about body x of a closed profile [(x, r), ...] from axis to axis."""
     phis = np.linspace(0.0, 2 * math.pi, segments + 1)
-    tris, want = [], []
+    tris: Any = []  # a list of triangles, then their [T, 3, 3] array
+    want: Any = []
     for i in range(len(profile) - 1):
         (x0, r0), (x1, r1) = profile[i], profile[i + 1]
         # Outward normal in the (x, r) plane: the profile tangent turned by +90 degrees.
@@ -80,7 +82,9 @@ def _lathe(profile, segments: int, albedo, part: int, stripe=None):
 def _box(lo, hi, albedo_top, albedo_other, part: int):
     """Axis-aligned box; the +z face gets albedo_top."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
-    corners = np.array([[hi[0] if i & 1 else lo[0], hi[1] if i & 2 else lo[1], hi[2] if i & 4 else lo[2]] for i in range(8)])
+    corners = np.array(
+        [[hi[0] if i & 1 else lo[0], hi[1] if i & 2 else lo[1], hi[2] if i & 4 else lo[2]] for i in range(8)]
+    )
     faces = [(0, 2, 3, 1), (4, 5, 7, 6), (0, 1, 5, 4), (2, 6, 7, 3), (0, 4, 6, 2), (1, 3, 7, 5)]
     centre = corners.mean(0)
     tris, normals, colours = [], [], []
@@ -117,10 +121,23 @@ def soyuz_mesh(segments: int = 20) -> TriangleMesh:
     dm = [(0.15, 0.0), (0.15, 1.12), (0.45, 1.10), (0.80, 1.00), (1.10, 0.84), (1.35, 0.62), (1.45, 0.45), (1.45, 0.0)]
     parts.append(_lathe(dm, segments, _OLIVE_DARK, 1, stripe=[(0.15, 0.40, _GREY_DARK)]))
     # Service module: instrument compartment, main cylinder and the flared skirt at the back.
-    sm = [(-3.35, 0.0), (-3.35, 1.36), (-2.95, 1.36), (-2.75, 1.12), (-0.75, 1.12), (-0.55, 0.98), (0.15, 0.98), (0.15, 0.0)]
+    sm = [
+        (-3.35, 0.0),
+        (-3.35, 1.36),
+        (-2.95, 1.36),
+        (-2.75, 1.12),
+        (-0.75, 1.12),
+        (-0.55, 0.98),
+        (0.15, 0.98),
+        (0.15, 0.0),
+    ]
     parts.append(_lathe(sm, segments, _GREY, 2, stripe=[(-0.75, 0.15, _GREY_DARK), (-3.35, -2.75, _GREY_DARK)]))
     # Main engine nozzle.
-    parts.append(_lathe([(-3.75, 0.0), (-3.75, 0.42), (-3.35, 0.22), (-3.35, 0.0)], max(6, segments * 3 // 5), (0.25, 0.24, 0.23), 3))
+    parts.append(
+        _lathe(
+            [(-3.75, 0.0), (-3.75, 0.42), (-3.35, 0.22), (-3.35, 0.0)], max(6, segments * 3 // 5), (0.25, 0.24, 0.23), 3
+        )
+    )
     # Two solar wings, each four panels with small gaps, on the service module.
     for side in (-1.0, 1.0):
         for k in range(4):
@@ -131,7 +148,7 @@ def soyuz_mesh(segments: int = 20) -> TriangleMesh:
         parts.append(_box((-1.8, arm[0], -0.05), (-1.6, arm[1], 0.05), _GREY_DARK, _GREY_DARK, 4))
     # A docking-probe antenna on the nose.
     parts.append(_lathe([(3.35, 0.0), (3.35, 0.12), (3.65, 0.04), (3.65, 0.0)], 8, _GREY, 5))
-    tris, normals, colours, part = (np.concatenate(x) for x in zip(*parts))
+    tris, normals, colours, part = (np.concatenate(x) for x in zip(*parts, strict=True))
     for a in (tris, normals, colours, part):
         a.setflags(write=False)
     return TriangleMesh(tris, normals, colours, part)

@@ -21,7 +21,7 @@ import multiprocessing
 import os
 import shutil
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -43,7 +43,8 @@ SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
 #: Oblique default attitude for ``max_angle_deg`` (scalar-last, body -> camera): the long axis runs
 #: across the image, tilted, and the wings' cell side is turned towards the camera.
 NOMINAL_ATTITUDE = tuple(
-    float(v) for v in cv.matrix_to_quaternion(
+    float(v)
+    for v in cv.matrix_to_quaternion(
         cv.quaternion_to_matrix(np.array([math.sin(math.radians(-35) / 2), 0, 0, math.cos(math.radians(-35) / 2)]))
         @ cv.quaternion_to_matrix(np.array([0, math.sin(math.radians(25) / 2), 0, math.cos(math.radians(25) / 2)]))
         @ cv.quaternion_to_matrix(np.array([0, 0, math.sin(math.radians(20) / 2), math.cos(math.radians(20) / 2)]))
@@ -54,8 +55,14 @@ NOMINAL_ATTITUDE = tuple(
 # compress best unfiltered, noisy Earth images with SUB filtering and Huffman-only coding).
 PNG_PARAMS = {
     "easy": [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE],
-    "hard": [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
-             cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB],
+    "hard": [
+        cv2.IMWRITE_PNG_COMPRESSION,
+        1,
+        cv2.IMWRITE_PNG_STRATEGY,
+        cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY,
+        cv2.IMWRITE_PNG_FILTER,
+        cv2.IMWRITE_PNG_FILTER_SUB,
+    ],
 }
 _AMBIENT = 0.12
 # Level of detail: a view whose hull spans fewer pixels than this is drawn with the coarse mesh
@@ -79,6 +86,7 @@ def image_seed(seed: int, index: int, variant: str = "easy") -> np.random.SeedSe
 
 # --- random pose, sun --------------------------------------------------------------------------
 
+
 def _random_unit_quaternion(rng: np.random.Generator) -> np.ndarray:
     q = rng.standard_normal(4)  # isotropic in R^4 -> uniform on S^3 -> uniform on SO(3)
     return cv.canonical_quaternion(q)
@@ -97,14 +105,21 @@ def _random_rotation_within(rng: np.random.Generator, max_angle_deg: float) -> n
     return np.append(axis * math.sin(theta / 2), math.cos(theta / 2))
 
 
-def sample_pose(rng: np.random.Generator, k: np.ndarray, size: tuple[int, int], max_angle_deg: float | None,
-                nominal: Sequence[float], depth_range: Sequence[float] = DEPTH_RANGE) -> tuple[np.ndarray, np.ndarray]:
+def sample_pose(
+    rng: np.random.Generator,
+    k: np.ndarray,
+    size: tuple[int, int],
+    max_angle_deg: float | None,
+    nominal: Sequence[float],
+    depth_range: Sequence[float] = DEPTH_RANGE,
+) -> tuple[np.ndarray, np.ndarray]:
     """(position, quaternion): depth uniform in ``depth_range``, the hull's projection in the frame."""
     if max_angle_deg is None:
         q = _random_unit_quaternion(rng)
     else:
-        q = cv.canonical_quaternion(cv.quaternion_multiply(_random_rotation_within(rng, max_angle_deg),
-                                                           np.asarray(nominal, float)))
+        q = cv.canonical_quaternion(
+            cv.quaternion_multiply(_random_rotation_within(rng, max_angle_deg), np.asarray(nominal, float))
+        )
     depth = rng.uniform(float(depth_range[0]), float(depth_range[1]))
     width, height = size
     # Keep the body centre far enough from the edges that the hull (half length 3.7 m) stays in view.
@@ -128,6 +143,7 @@ def sample_sun(rng: np.random.Generator, position: np.ndarray, mode: str) -> np.
 
 # --- backgrounds -------------------------------------------------------------------------------
 
+
 def star_field(rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
     width, height = size
     img = np.zeros((height, width, 3), np.uint8)
@@ -145,8 +161,8 @@ def _smooth_noise(rng: np.random.Generator, size: tuple[int, int], cells: Sequen
     total = 0.0
     for i, c in enumerate(cells):
         grid = rng.random((max(2, c * height // width), c)).astype(np.float32)
-        out += cv2.resize(grid, (width, height), interpolation=cv2.INTER_CUBIC) * 0.5 ** i
-        total += 0.5 ** i
+        out += cv2.resize(grid, (width, height), interpolation=cv2.INTER_CUBIC) * 0.5**i
+        total += 0.5**i
     return out / total
 
 
@@ -172,8 +188,10 @@ def earth_limb(rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
     surface = ground + (np.array([235, 232, 228], np.float32) - ground) * clouds
     # Brighter towards the day side, darker at the limb where the view is grazing.
     sun_phi = rng.uniform(0, 2 * math.pi)
-    across = ((xx + np.float32(centre[0] - w2 / 2)) * math.cos(sun_phi)
-              + (yy + np.float32(centre[1] - h2 / 2)) * math.sin(sun_phi)) / np.float32(diag)
+    across = (
+        (xx + np.float32(centre[0] - w2 / 2)) * math.cos(sun_phi)
+        + (yy + np.float32(centre[1] - h2 / 2)) * math.sin(sun_phi)
+    ) / np.float32(diag)
     day = np.clip(0.8 + 1.2 * across, 0.25, 1.0) * np.clip(-dist / np.float32(0.15 * diag), 0.0, 1.0) ** 0.5
     glow = np.exp(-np.abs(dist) / np.float32(0.02 * diag))
     img = surface * np.maximum(day, 0.0)[..., None] + glow[..., None] * np.array([204, 136, 72], np.float32)
@@ -183,6 +201,7 @@ def earth_limb(rng: np.random.Generator, size: tuple[int, int]) -> np.ndarray:
 
 # --- drawing -----------------------------------------------------------------------------------
 
+
 @dataclass
 class RenderedImage:
     image: np.ndarray  # uint8 [H, W, 3], BGR (what cv2.imwrite takes)
@@ -191,8 +210,15 @@ class RenderedImage:
     quaternion: np.ndarray
 
 
-def draw_spacecraft(image: np.ndarray, mesh: TriangleMesh, position: np.ndarray, quaternion: np.ndarray,
-                    k: np.ndarray, sun: np.ndarray, mask: np.ndarray | None = None) -> None:
+def draw_spacecraft(
+    image: np.ndarray,
+    mesh: TriangleMesh,
+    position: np.ndarray,
+    quaternion: np.ndarray,
+    k: np.ndarray,
+    sun: np.ndarray,
+    mask: np.ndarray | None = None,
+) -> None:
     """Paint the mesh into ``image`` (BGR, in place); also into ``mask`` (uint8) when given."""
     r = cv.quaternion_to_matrix(quaternion)
     tris = mesh.triangles @ r.T + position  # [T, 3, 3] camera frame
@@ -210,17 +236,25 @@ def draw_spacecraft(image: np.ndarray, mesh: TriangleMesh, position: np.ndarray,
     pts = np.clip(pts, -limit, limit).astype(np.int32)
     colours = colour[order].round().tolist()
     fill = cv2.fillConvexPoly
-    for p, c in zip(pts, colours):
+    for p, c in zip(pts, colours, strict=True):
         fill(image, p, c, cv2.LINE_8, 4)
     if mask is not None:  # one polygon at a time: cv2.fillPoly of many leaves holes where they overlap
         for p in pts:
             fill(mask, p, 255, cv2.LINE_8, 4)
 
 
-def render_image(rng: np.random.Generator, k: np.ndarray, size: tuple[int, int], variant: str = "easy",
-                 max_angle_deg: float | None = None, nominal: Sequence[float] = NOMINAL_ATTITUDE,
-                 sun: str = "camera_side", with_mask: bool = False, mesh: TriangleMesh | None = None,
-                 depth_range: Sequence[float] = DEPTH_RANGE) -> RenderedImage:
+def render_image(
+    rng: np.random.Generator,
+    k: np.ndarray,
+    size: tuple[int, int],
+    variant: str = "easy",
+    max_angle_deg: float | None = None,
+    nominal: Sequence[float] = NOMINAL_ATTITUDE,
+    sun: str = "camera_side",
+    with_mask: bool = False,
+    mesh: TriangleMesh | None = None,
+    depth_range: Sequence[float] = DEPTH_RANGE,
+) -> RenderedImage:
     """Draw one random image; all randomness comes from ``rng``. ``mesh`` overrides the level of detail."""
     position, quaternion = sample_pose(rng, k, size, max_angle_deg, nominal, depth_range)
     if mesh is None:
@@ -245,6 +279,7 @@ def render_image(rng: np.random.Generator, k: np.ndarray, size: tuple[int, int],
 
 # --- datasets ----------------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class RenderOptions:
     n: int
@@ -257,12 +292,28 @@ class RenderOptions:
     depth_range: tuple[float, float] = DEPTH_RANGE
 
     @classmethod
-    def of(cls, n: int, variant: str, size: Sequence[int], seed: int, max_angle_deg: float | None,
-           nominal_attitude: Sequence[float], sun: str, depth_range: Sequence[float]) -> "RenderOptions":
+    def of(
+        cls,
+        n: int,
+        variant: str,
+        size: Sequence[int],
+        seed: int,
+        max_angle_deg: float | None,
+        nominal_attitude: Sequence[float],
+        sun: str,
+        depth_range: Sequence[float],
+    ) -> RenderOptions:
         """The options with plain Python values (as ``dataset.json`` stores and compares them)."""
-        return cls(n, variant, (int(size[0]), int(size[1])), int(seed),
-                   None if max_angle_deg is None else float(max_angle_deg),
-                   tuple(float(v) for v in nominal_attitude), sun, check_depth_range(depth_range))
+        return cls(
+            n,
+            variant,
+            (int(size[0]), int(size[1])),
+            int(seed),
+            None if max_angle_deg is None else float(max_angle_deg),
+            tuple(float(v) for v in nominal_attitude),
+            sun,
+            check_depth_range(depth_range),
+        )
 
     def validate(self) -> None:
         if not isinstance(self.n, int) or self.n < 1:
@@ -282,14 +333,21 @@ class RenderOptions:
 
     def metadata(self) -> dict:
         return {
-            "generator": "pepso_lightning.data.render", "renderer_version": RENDERER_VERSION,
-            "n": self.n, "variant": self.variant, "size": list(self.size), "seed": self.seed,
-            "max_angle_deg": self.max_angle_deg, "nominal_attitude": list(self.nominal_attitude),
-            "sun": self.sun, "depth_range": list(self.depth_range), "split_fractions": list(SPLIT_FRACTIONS),
+            "generator": "pepso_lightning.data.render",
+            "renderer_version": RENDERER_VERSION,
+            "n": self.n,
+            "variant": self.variant,
+            "size": list(self.size),
+            "seed": self.seed,
+            "max_angle_deg": self.max_angle_deg,
+            "nominal_attitude": list(self.nominal_attitude),
+            "sun": self.sun,
+            "depth_range": list(self.depth_range),
+            "split_fractions": list(SPLIT_FRACTIONS),
         }
 
 
-def check_depth_range(value: Sequence[float], name: str = "depth_range") -> tuple[float, float]:
+def check_depth_range(value: Sequence[float] | Sequence[str], name: str = "depth_range") -> tuple[float, float]:
     """``value`` as a (min, max) pair of floats, or a ValueError naming ``name`` and what is expected."""
     try:
         lo, hi = (float(v) for v in value)
@@ -311,8 +369,9 @@ def _worker_init(options: RenderOptions, out_dir: str) -> None:
 def _render_one(index: int) -> tuple[int, np.ndarray, np.ndarray]:
     o: RenderOptions = _WORKER["options"]
     rng = np.random.default_rng(image_seed(o.seed, index, o.variant))
-    out = render_image(rng, _WORKER["k"], o.size, o.variant, o.max_angle_deg, o.nominal_attitude, o.sun,
-                       depth_range=o.depth_range)
+    out = render_image(
+        rng, _WORKER["k"], o.size, o.variant, o.max_angle_deg, o.nominal_attitude, o.sun, depth_range=o.depth_range
+    )
     path = os.path.join(_WORKER["out_dir"], f"{index}_rgb.png")
     if not cv2.imwrite(path, out.image, PNG_PARAMS[o.variant]):
         raise OSError(f"could not write {path}")
@@ -330,25 +389,40 @@ def _write_layout(tmp: Path, options: RenderOptions, poses: list[tuple[np.ndarra
     if options.n >= 3:  # every split non-empty
         n_train = min(max(n_train, 1), options.n - 2)
         n_val = min(max(n_val, 1), options.n - n_train - 1)
-    groups = {"train": order[:n_train], "val": order[n_train:n_train + n_val], "test": order[n_train + n_val:]}
+    groups = {"train": order[:n_train], "val": order[n_train : n_train + n_val], "test": order[n_train + n_val :]}
     for name, ids in groups.items():
         ids = np.sort(ids)
         (tmp / f"{name}_images.csv").write_text("".join(f"{i}_rgb.png\n" for i in ids))
         (tmp / f"{name}_poses_gt.csv").write_text("\n".join([header, *(rows[i] for i in ids)]) + "\n")
     k = cv.urso_camera_matrix(options.size)
-    camera = {"width": options.size[0], "height": options.size[1], "fx": k[0, 0], "fy": k[1, 1],
-              "cx": k[0, 2], "cy": k[1, 2],
-              "note": "OpenCV pixel convention (pixel centres at integers), fy > 0; gt.csv is in UrsoNet's "
-                      "convention (se3lib.quat2SO3, camera y up as urso.Camera's negative fy)"}
+    camera = {
+        "width": options.size[0],
+        "height": options.size[1],
+        "fx": k[0, 0],
+        "fy": k[1, 1],
+        "cx": k[0, 2],
+        "cy": k[1, 2],
+        "note": "OpenCV pixel convention (pixel centres at integers), fy > 0; gt.csv is in UrsoNet's "
+        "convention (se3lib.quat2SO3, camera y up as urso.Camera's negative fy)",
+    }
     (tmp / "camera.json").write_text(json.dumps(camera, indent=1) + "\n")
     (tmp / "dataset.json").write_text(json.dumps(options.metadata(), indent=1) + "\n")
 
 
-def render_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tuple[int, int] = (320, 240),
-                   seed: int = 0, max_angle_deg: float | None = None,
-                   nominal_attitude: Sequence[float] = NOMINAL_ATTITUDE, sun: str = "camera_side",
-                   workers: int | None = None, progress: bool = True, overwrite: bool = False,
-                   depth_range: Sequence[float] = DEPTH_RANGE) -> Path:
+def render_dataset(
+    out_dir: str | Path,
+    n: int,
+    variant: str = "easy",
+    size: tuple[int, int] = (320, 240),
+    seed: int = 0,
+    max_angle_deg: float | None = None,
+    nominal_attitude: Sequence[float] = NOMINAL_ATTITUDE,
+    sun: str = "camera_side",
+    workers: int | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+    depth_range: Sequence[float] = DEPTH_RANGE,
+) -> Path:
     """Render ``n`` images into a complete URSO-layout folder ``out_dir`` and return its path.
 
     Writes ``<i>_rgb.png``, ``gt.csv``, ``{train,val,test}_images.csv`` and ``_poses_gt.csv``
@@ -376,10 +450,13 @@ def render_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
         # In a process whose start method multiprocessing does not know (a joblib/loky worker, as in
         # `pepso sweep hydra/launcher=joblib`) pool children die at start ("cannot find context for
         # 'loky'") and the pool starts new ones forever: render in this process instead.
-        foreign = multiprocessing.get_start_method(allow_none=True) not in (None, *multiprocessing.get_all_start_methods())
+        foreign = multiprocessing.get_start_method(allow_none=True) not in (
+            None,
+            *multiprocessing.get_all_start_methods(),
+        )
         if workers == 1 or n < 8 or foreign:
             _worker_init(options, str(tmp))
-            results = map(_render_one, range(n))
+            results: Iterator[tuple[int, np.ndarray, np.ndarray]] = map(_render_one, range(n))
             pool = None
         else:
             # Not fork: a child forked after the parent used OpenCV's thread pool hangs in the first
@@ -412,11 +489,19 @@ def render_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
     return out_dir
 
 
-def ensure_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tuple[int, int] = (320, 240),
-                   seed: int = 0, max_angle_deg: float | None = None,
-                   nominal_attitude: Sequence[float] = NOMINAL_ATTITUDE, sun: str = "camera_side",
-                   workers: int | None = None, progress: bool = True,
-                   depth_range: Sequence[float] = DEPTH_RANGE) -> Path:
+def ensure_dataset(
+    out_dir: str | Path,
+    n: int,
+    variant: str = "easy",
+    size: tuple[int, int] = (320, 240),
+    seed: int = 0,
+    max_angle_deg: float | None = None,
+    nominal_attitude: Sequence[float] = NOMINAL_ATTITUDE,
+    sun: str = "camera_side",
+    workers: int | None = None,
+    progress: bool = True,
+    depth_range: Sequence[float] = DEPTH_RANGE,
+) -> Path:
     """Reuse ``out_dir`` if its dataset.json says it was rendered with exactly these options (and this
     renderer version); otherwise render it, replacing what is there. Returns the folder."""
     out_dir = Path(out_dir)
@@ -428,8 +513,20 @@ def ensure_dataset(out_dir: str | Path, n: int, variant: str = "easy", size: tup
                 return out_dir
         except json.JSONDecodeError:
             pass
-    return render_dataset(out_dir, n, variant, size, seed, max_angle_deg, nominal_attitude, sun, workers,
-                          progress, overwrite=True, depth_range=depth_range)
+    return render_dataset(
+        out_dir,
+        n,
+        variant,
+        size,
+        seed,
+        max_angle_deg,
+        nominal_attitude,
+        sun,
+        workers,
+        progress,
+        overwrite=True,
+        depth_range=depth_range,
+    )
 
 
 class _NoBar:

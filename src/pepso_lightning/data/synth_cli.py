@@ -57,22 +57,45 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="pepso synth",
         description="Render a procedural Soyuz dataset in URSO layout (PNG images, gt.csv, split files, "
-                    "camera.json, dataset.json). The same seed and options give the same dataset for any --workers.",
+        "camera.json, dataset.json). The same seed and options give the same dataset for any --workers.",
     )
     p.add_argument("--out", required=True, help="output folder (must not exist or be empty, unless --overwrite)")
     p.add_argument("--n", type=_positive, default=1000, help="number of images (default 1000)")
-    p.add_argument("--variant", choices=VARIANTS, default="easy",
-                   help="easy: star field; hard: Earth limb, blur and sensor noise (default easy)")
+    p.add_argument(
+        "--variant",
+        choices=VARIANTS,
+        default="easy",
+        help="easy: star field; hard: Earth limb, blur and sensor noise (default easy)",
+    )
     p.add_argument("--size", type=parse_size, default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument("--max-angle", type=float, default=None, metavar="DEG",
-                   help="orientations within DEG of the nominal attitude (default: uniform over all rotations)")
-    p.add_argument("--nominal", type=_quaternion, default=NOMINAL_ATTITUDE, metavar="X,Y,Z,W",
-                   help="nominal attitude for --max-angle, scalar-last body->camera quaternion (default: oblique view)")
-    p.add_argument("--depth-range", type=parse_depth_range, default=DEPTH_RANGE, metavar="MIN,MAX",
-                   help="distance of the spacecraft along the optical axis, metres (default %s,%s)" % DEPTH_RANGE)
-    p.add_argument("--sun", choices=SUN_MODES, default="camera_side",
-                   help="sun direction: camera_side (lit from the camera's side, default) or any")
+    p.add_argument(
+        "--max-angle",
+        type=float,
+        default=None,
+        metavar="DEG",
+        help="orientations within DEG of the nominal attitude (default: uniform over all rotations)",
+    )
+    p.add_argument(
+        "--nominal",
+        type=_quaternion,
+        default=NOMINAL_ATTITUDE,
+        metavar="X,Y,Z,W",
+        help="nominal attitude for --max-angle, scalar-last body->camera quaternion (default: oblique view)",
+    )
+    p.add_argument(
+        "--depth-range",
+        type=parse_depth_range,
+        default=DEPTH_RANGE,
+        metavar="MIN,MAX",
+        help="distance of the spacecraft along the optical axis, metres (default {},{})".format(*DEPTH_RANGE),
+    )
+    p.add_argument(
+        "--sun",
+        choices=SUN_MODES,
+        default="camera_side",
+        help="sun direction: camera_side (lit from the camera's side, default) or any",
+    )
     p.add_argument("--workers", type=_positive, default=None, help="processes (default: all cores)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing non-empty --out")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -85,14 +108,26 @@ def main(argv: list[str] | None = None) -> int:
 
     start = time.perf_counter()
     try:
-        out = render_dataset(args.out, args.n, variant=args.variant, size=args.size, seed=args.seed,
-                             max_angle_deg=args.max_angle, nominal_attitude=args.nominal, sun=args.sun,
-                             workers=args.workers, progress=not args.quiet, overwrite=args.overwrite,
-                             depth_range=args.depth_range)
+        out = render_dataset(
+            args.out,
+            args.n,
+            variant=args.variant,
+            size=args.size,
+            seed=args.seed,
+            max_angle_deg=args.max_angle,
+            nominal_attitude=args.nominal,
+            sun=args.sun,
+            workers=args.workers,
+            progress=not args.quiet,
+            overwrite=args.overwrite,
+            depth_range=args.depth_range,
+        )
     except (FileExistsError, ValueError) as err:
         print(f"pepso synth: error: {err}", file=sys.stderr)
         return 2
     elapsed = time.perf_counter() - start
-    print(f"wrote {args.n} {args.variant} images ({args.size[0]}x{args.size[1]}) to {out} "
-          f"in {elapsed:.1f} s ({args.n / elapsed:.0f} images/s)")
+    print(
+        f"wrote {args.n} {args.variant} images ({args.size[0]}x{args.size[1]}) to {out} "
+        f"in {elapsed:.1f} s ({args.n / elapsed:.0f} images/s)"
+    )
     return 0

@@ -30,8 +30,9 @@ def relative_position_loss(position_pred: Tensor, position_true: Tensor, eps: fl
     return (position_pred - position_true).norm(dim=-1) / position_true.norm(dim=-1).clamp_min(eps)
 
 
-def batch_relative_position_loss(position_pred: Tensor, position_true: Tensor, weights: Tensor | None = None,
-                                 eps: float = 1e-6) -> Tensor:
+def batch_relative_position_loss(
+    position_pred: Tensor, position_true: Tensor, weights: Tensor | None = None, eps: float = 1e-6
+) -> Tensor:
     """UrsoNet's own location loss (``net.py`` ``rel_loss_graph``, ``tf.norm((Y - Y_hat) / tf.norm(Y))``):
     ONE norm over the whole batch, ``||Y - Y_hat||_F / ||Y||_F``, a scalar. With per-sample
     ``weights`` (slack mode ``loss_weight``) each sample's squared terms are weighted:

@@ -145,10 +145,33 @@ def _mean_compute(total: Tensor, count: Tensor) -> Tensor:
 
 
 # --------------------------------------------------------------------------------- classes
-def _f64(*tensors: Tensor) -> tuple[Tensor, ...]:
+def _pair(pred: Tensor, true: Tensor, names: tuple[str, str], width: int) -> tuple[Tensor, Tensor]:
+    """``(pred, true)`` in float64 after checking that both are ``[B, width]``: without the check a
+    ``[B, 1, 3]`` prediction against a ``[B, 3]`` target would broadcast silently to ``[B, B]``."""
+    if not isinstance(pred, Tensor) or not isinstance(true, Tensor):
+        raise TypeError(
+            f"{names[0]} and {names[1]} must be tensors, got {type(pred).__name__} and {type(true).__name__}"
+        )
+    if pred.shape != true.shape or pred.ndim != 2 or pred.shape[-1] != width:
+        raise ValueError(
+            f"{names[0]} and {names[1]} must both have shape [B, {width}], got "
+            f"{tuple(pred.shape)} and {tuple(true.shape)}"
+        )
     # Errors are computed in float64: in float32, 2 * arccos(dot) cannot resolve angles below
     # about 0.03 deg, which matters for the 0.169 deg SPEED+ threshold.
-    return tuple(t.detach().to(torch.float64) for t in tensors)
+    return pred.detach().to(torch.float64), true.detach().to(torch.float64)
+
+
+def _same_batch(position: Tensor, quaternion: Tensor) -> None:
+    if position.shape[0] != quaternion.shape[0]:
+        raise ValueError(
+            f"positions and quaternions must have the same batch size, got {position.shape[0]} and "
+            f"{quaternion.shape[0]}"
+        )
+
+
+_POS = ("position_pred", "position_true")
+_QUAT = ("quaternion_pred", "quaternion_true")
 
 
 class _MeanPoseError(Metric):
@@ -186,8 +209,8 @@ class PositionError(_MeanPoseError):
     3.0
     """
 
-    def update(self, position_pred: Tensor, position_true: Tensor) -> None:  # type: ignore[override]
-        self._accumulate(position_error(*_f64(position_pred, position_true)))
+    def update(self, position_pred: Tensor, position_true: Tensor) -> None:
+        self._accumulate(position_error(*_pair(position_pred, position_true, _POS, 3)))
 
 
 class OrientationError(_MeanPoseError):
@@ -200,8 +223,8 @@ class OrientationError(_MeanPoseError):
     45.0
     """
 
-    def update(self, quaternion_pred: Tensor, quaternion_true: Tensor) -> None:  # type: ignore[override]
-        self._accumulate(orientation_error_deg(*_f64(quaternion_pred, quaternion_true)))
+    def update(self, quaternion_pred: Tensor, quaternion_true: Tensor) -> None:
+        self._accumulate(orientation_error_deg(*_pair(quaternion_pred, quaternion_true, _QUAT, 4)))
 
 
 class ESAScore(_MeanPoseError):
@@ -222,14 +245,13 @@ class ESAScore(_MeanPoseError):
         super().__init__(**kwargs)
         self.speed_plus_thresholds = bool(speed_plus_thresholds)
 
-    def update(  # type: ignore[override]
+    def update(
         self, position_pred: Tensor, position_true: Tensor, quaternion_pred: Tensor, quaternion_true: Tensor
     ) -> None:
-        self._accumulate(
-            esa_score(
-                *_f64(position_pred, position_true, quaternion_pred, quaternion_true), self.speed_plus_thresholds
-            )
-        )
+        t_pred, t_true = _pair(position_pred, position_true, _POS, 3)
+        q_pred, q_true = _pair(quaternion_pred, quaternion_true, _QUAT, 4)
+        _same_batch(t_pred, q_pred)
+        self._accumulate(esa_score(t_pred, t_true, q_pred, q_true, self.speed_plus_thresholds))
 
 
 class PaperOrientationError(_MeanPoseError):
@@ -245,8 +267,10 @@ class PaperOrientationError(_MeanPoseError):
         super().__init__(**kwargs)
         self.sign_invariant = bool(sign_invariant)
 
-    def update(self, quaternion_pred: Tensor, quaternion_true: Tensor) -> None:  # type: ignore[override]
-        self._accumulate(paper_orientation_error(*_f64(quaternion_pred, quaternion_true), self.sign_invariant))
+    def update(self, quaternion_pred: Tensor, quaternion_true: Tensor) -> None:
+        self._accumulate(
+            paper_orientation_error(*_pair(quaternion_pred, quaternion_true, _QUAT, 4), self.sign_invariant)
+        )
 
 
 class PaperTotalError(_MeanPoseError):
@@ -263,14 +287,13 @@ class PaperTotalError(_MeanPoseError):
         super().__init__(**kwargs)
         self.sign_invariant = bool(sign_invariant)
 
-    def update(  # type: ignore[override]
+    def update(
         self, position_pred: Tensor, position_true: Tensor, quaternion_pred: Tensor, quaternion_true: Tensor
     ) -> None:
-        self._accumulate(
-            paper_total_error(
-                *_f64(position_pred, position_true, quaternion_pred, quaternion_true), self.sign_invariant
-            )
-        )
+        t_pred, t_true = _pair(position_pred, position_true, _POS, 3)
+        q_pred, q_true = _pair(quaternion_pred, quaternion_true, _QUAT, 4)
+        _same_batch(t_pred, q_pred)
+        self._accumulate(paper_total_error(t_pred, t_true, q_pred, q_true, self.sign_invariant))
 
 
 def pose_metric_collection(

@@ -29,17 +29,18 @@ slack when present.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Literal
+from typing import Any, Literal, cast
 
 import lightning.pytorch as pl
-from lightning.pytorch.utilities import rank_zero_info
 import torch
+from lightning.pytorch.utilities import rank_zero_info
+from lightning.pytorch.utilities.parsing import AttributeDict
 from torch import Tensor
 from torchmetrics import Metric
 
 from pepso_lightning.pose.losses import (
-    quaternion_regression_loss,
     batch_relative_position_loss,
+    quaternion_regression_loss,
     relative_position_loss,
     slack_loss_weights,
     soft_classification_loss,
@@ -83,6 +84,8 @@ class EpochMeans(Metric):
     """
 
     full_state_update = False
+    total: Tensor
+    count: Tensor
 
     def __init__(self, names: tuple[str, ...]) -> None:
         super().__init__()
@@ -92,7 +95,9 @@ class EpochMeans(Metric):
 
     def update(self, values: Tensor, weight: int) -> None:
         if values.shape != (len(self.names),):
-            raise ValueError(f"EpochMeans expects {len(self.names)} values {self.names}, got shape {tuple(values.shape)}")
+            raise ValueError(
+                f"EpochMeans expects {len(self.names)} values {self.names}, got shape {tuple(values.shape)}"
+            )
         self.total += values.double() * weight
         self.count += weight
 
@@ -255,16 +260,21 @@ class URSONet(pl.LightningModule):
     # ------------------------------------------------------------------------- model
     def train(self, mode: bool = True) -> URSONet:
         super().train(mode)
-        if self.hparams.freeze_bn:
+        if self.hp.freeze_bn:
             for module in self.net.batch_norm_modules():
                 module.eval()  # frozen BN keeps its ImageNet running statistics
         return self
 
+    @property
+    def hp(self) -> AttributeDict:
+        """``self.hparams`` typed as what Lightning makes it (dot access to every argument)."""
+        return cast(AttributeDict, self.hparams)
+
     def forward(self, image: Tensor, slack: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Raw outputs: position ``[B, 3]`` and orientation logits ``[B, N**3]`` or quaternion ``[B, 4]``."""
-        if self.hparams.slack_mode == "pixel_offset" and slack is not None:
+        if self.hp.slack_mode == "pixel_offset" and slack is not None:
             image = offset_intensities(image, slack)
-        return self.net(image, slack if self.hparams.slack_mode == "input" else None)
+        return self.net(image, slack if self.hp.slack_mode == "input" else None)
 
     def decode_orientation(self, orientation_output: Tensor) -> Tensor:
         """Unit quaternions ``[B, 4]`` (w >= 0) of the orientation head's output."""
@@ -284,22 +294,22 @@ class URSONet(pl.LightningModule):
         """The batch key this model reads its slack from, ``None`` when it reads none (``slack_mode="none"``).
 
         A slack-producing callback (``PSOSlackCallback``) checks its own key against this one."""
-        return None if self.hparams.slack_mode == "none" else self.hparams.slack_key
+        return None if self.hp.slack_mode == "none" else self.hp.slack_key
 
     def batch_slack(self, batch: Mapping[str, Any], stage: str) -> Tensor | None:
         """The slack ``[B]`` this stage uses, or None for "neutral" (see the module docstring)."""
-        if self.hparams.slack_mode == "none":
+        if self.hp.slack_mode == "none":
             return None
-        if stage != "train" and self.hparams.eval_slack == "neutral":
+        if stage != "train" and self.hp.eval_slack == "neutral":
             return None
-        slack = batch.get(self.hparams.slack_key)
+        slack = batch.get(self.hp.slack_key)
         if slack is None:
             return None
         image = batch["image"]
         slack = torch.as_tensor(slack, dtype=torch.float32, device=image.device)
         if slack.shape != (image.shape[0],):
             raise ValueError(
-                f"batch[{self.hparams.slack_key!r}] must be a float tensor of shape [B] = [{image.shape[0]}], "
+                f"batch[{self.hp.slack_key!r}] must be a float tensor of shape [B] = [{image.shape[0]}], "
                 f"got shape {tuple(slack.shape)}"
             )
         return slack
@@ -330,14 +340,14 @@ class URSONet(pl.LightningModule):
         else:
             per_sample_orientation = quaternion_regression_loss(orientation.float(), quaternion_true)
         weights = None
-        if self.hparams.slack_mode == "loss_weight" and slack is not None:
-            weights = slack_loss_weights(slack, self.hparams.slack_temperature)
-        if self.hparams.location_loss == "batch":
+        if self.hp.slack_mode == "loss_weight" and slack is not None:
+            weights = slack_loss_weights(slack, self.hp.slack_temperature)
+        if self.hp.location_loss == "batch":
             loss_position = batch_relative_position_loss(position, position_true, weights)
         else:
             loss_position = weighted_mean(per_sample_position, weights)
         loss_orientation = weighted_mean(per_sample_orientation, weights)
-        loss = self.hparams.position_weight * loss_position + self.hparams.orientation_weight * loss_orientation
+        loss = self.hp.position_weight * loss_position + self.hp.orientation_weight * loss_orientation
         with torch.no_grad():
             quaternion = self.decode_orientation(orientation.detach())
         losses = {"loss": loss, "loss_position": loss_position, "loss_orientation": loss_orientation}
@@ -349,11 +359,14 @@ class URSONet(pl.LightningModule):
         if stage == "train":
             # Training accumulates on the device and logs once per epoch (on_train_epoch_end):
             # Lightning's per-call logging costs about a millisecond a step on a CPU.
-            self.train_losses.update(torch.stack([losses[name].detach().float() for name in _LOSS_NAMES]),
-                                     batch_size)
-            if self.hparams.log_train_metrics:
-                self.train_metrics.update(position_pred=position, position_true=batch["position"],
-                                          quaternion_pred=quaternion, quaternion_true=batch["quaternion"])
+            self.train_losses.update(torch.stack([losses[name].detach().float() for name in _LOSS_NAMES]), batch_size)
+            if self.hp.log_train_metrics:
+                self.train_metrics.update(
+                    position_pred=position,
+                    position_true=batch["position"],
+                    quaternion_pred=quaternion,
+                    quaternion_true=batch["quaternion"],
+                )
             return losses
         self.log_dict(
             {f"{stage}/{name}": value.detach() for name, value in losses.items()},
@@ -414,16 +427,16 @@ class URSONet(pl.LightningModule):
     def configure_optimizers(self) -> Any:
         parameters = [p for p in self.parameters() if p.requires_grad]
         optimizer = torch.optim.SGD(
-            parameters, lr=self.hparams.lr, momentum=self.hparams.momentum, weight_decay=self.hparams.weight_decay
+            parameters, lr=self.hp.lr, momentum=self.hp.momentum, weight_decay=self.hp.weight_decay
         )
-        if self.hparams.lr_scheduler == "none":
+        if self.hp.lr_scheduler == "none":
             return optimizer
-        if self.hparams.lr_scheduler == "cosine":
+        if self.hp.lr_scheduler == "cosine":
             max_epochs = self.trainer.max_epochs if self.trainer.max_epochs and self.trainer.max_epochs > 0 else 1
             scheduler: Any = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, T_max=max_epochs)
         else:
             scheduler = torch.optim.lr_scheduler.StepLR(
-                optimizer, step_size=self.hparams.lr_step_size, gamma=self.hparams.lr_gamma
+                optimizer, step_size=self.hp.lr_step_size, gamma=self.hp.lr_gamma
             )
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": scheduler, "interval": "epoch"}}
 
@@ -435,7 +448,7 @@ class URSONet(pl.LightningModule):
     ) -> None:
         # The Trainer's clip value (when set) wins; otherwise the module's URSONet default.
         if gradient_clip_val is None:
-            own = self.hparams.gradient_clip_val
+            own = self.hp.gradient_clip_val
             if not own:
                 return
             self.clip_gradients(optimizer, gradient_clip_val=own, gradient_clip_algorithm="norm")
@@ -443,4 +456,3 @@ class URSONet(pl.LightningModule):
         self.clip_gradients(
             optimizer, gradient_clip_val=gradient_clip_val, gradient_clip_algorithm=gradient_clip_algorithm
         )
-

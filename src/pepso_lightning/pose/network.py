@@ -16,6 +16,7 @@ both heads' FC layers (one extra input feature). The caller passes zeros for "no
 from __future__ import annotations
 
 from collections import OrderedDict
+
 import torch
 import torchvision
 from torch import Tensor, nn
@@ -155,7 +156,9 @@ class PoseNet(nn.Module):
             nn.Linear(head_in, head_width), nn.ReLU(inplace=True), nn.Linear(head_width, 3)
         )
         orientation_layers: list[nn.Module] = [
-            nn.Linear(head_in, head_width), nn.ReLU(inplace=True), nn.Linear(head_width, self.orientation_outputs)
+            nn.Linear(head_in, head_width),
+            nn.ReLU(inplace=True),
+            nn.Linear(head_width, self.orientation_outputs),
         ]
         if orientation_activation == "relu" and self.orientation_outputs != 4:
             # UrsoNet's ori_final is Dense(N^3, activation='relu') before the softmax (bins only; its
@@ -207,7 +210,6 @@ class PoseNet(nn.Module):
             orientation = nn.functional.normalize(orientation.float(), dim=1)  # float32 under autocast
         return position, orientation
 
-    def batch_norm_modules(self) -> list[nn.Module]:
+    def batch_norm_modules(self) -> list[nn.modules.batchnorm._BatchNorm]:
         """The backbone's BatchNorm layers (what ``freeze_bn`` freezes)."""
         return [m for m in self.backbone.modules() if isinstance(m, nn.modules.batchnorm._BatchNorm)]
-

@@ -88,9 +88,7 @@ def quaternion_from_euler(yaw: Tensor, pitch: Tensor, roll: Tensor) -> Tensor:
     >>> [round(v, 4) for v in q.tolist()]
     [0.0, 0.0, 0.7071, 0.7071]
     """
-    yaw, pitch, roll = torch.broadcast_tensors(
-        torch.as_tensor(yaw), torch.as_tensor(pitch), torch.as_tensor(roll)
-    )
+    yaw, pitch, roll = torch.broadcast_tensors(torch.as_tensor(yaw), torch.as_tensor(pitch), torch.as_tensor(roll))
     cy, sy = torch.cos(yaw / 2), torch.sin(yaw / 2)
     cp, sp = torch.cos(pitch / 2), torch.sin(pitch / 2)
     cr, sr = torch.cos(roll / 2), torch.sin(roll / 2)
@@ -115,17 +113,21 @@ def quaternion_to_matrix(q: Tensor) -> Tensor:
     x, y, z, w = normalize_quaternion(q).unbind(-1)
     return torch.stack(
         (
-            1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-            2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-            2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y),
+            1 - 2 * (y * y + z * z),
+            2 * (x * y - z * w),
+            2 * (x * z + y * w),
+            2 * (x * y + z * w),
+            1 - 2 * (x * x + z * z),
+            2 * (y * z - x * w),
+            2 * (x * z - y * w),
+            2 * (y * z + x * w),
+            1 - 2 * (x * x + y * y),
         ),
         dim=-1,
     ).reshape(q.shape[:-1] + (3, 3))
 
 
-def random_quaternions(
-    n: int, generator: torch.Generator | None = None, dtype: torch.dtype = torch.float32
-) -> Tensor:
+def random_quaternions(n: int, generator: torch.Generator | None = None, dtype: torch.dtype = torch.float32) -> Tensor:
     """``n`` rotations drawn uniformly from SO(3) (normalised 4-D Gaussians), canonical ``w >= 0``.
 
     >>> q = random_quaternions(5, generator=torch.Generator().manual_seed(0))

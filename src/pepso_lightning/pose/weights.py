@@ -41,10 +41,16 @@ __all__ = ["resolve_torchvision_weights", "load_backbone_weights", "extract_back
 
 _ARCH_WEIGHTS = {"resnet18_half": None}
 #: torchvision detection weights whose ``backbone.body`` is a ResNet-50 (COCO-trained).
-COCO_RESNET50_WEIGHTS = ("MaskRCNN_ResNet50_FPN_Weights", "MaskRCNN_ResNet50_FPN_V2_Weights",
-                         "FasterRCNN_ResNet50_FPN_Weights", "FasterRCNN_ResNet50_FPN_V2_Weights",
-                         "RetinaNet_ResNet50_FPN_Weights", "RetinaNet_ResNet50_FPN_V2_Weights",
-                         "FCOS_ResNet50_FPN_Weights", "KeypointRCNN_ResNet50_FPN_Weights")
+COCO_RESNET50_WEIGHTS = (
+    "MaskRCNN_ResNet50_FPN_Weights",
+    "MaskRCNN_ResNet50_FPN_V2_Weights",
+    "FasterRCNN_ResNet50_FPN_Weights",
+    "FasterRCNN_ResNet50_FPN_V2_Weights",
+    "RetinaNet_ResNet50_FPN_Weights",
+    "RetinaNet_ResNet50_FPN_V2_Weights",
+    "FCOS_ResNet50_FPN_Weights",
+    "KeypointRCNN_ResNet50_FPN_Weights",
+)
 _OPTIONAL_SUFFIX = "num_batches_tracked"
 _FILE_SUFFIXES = (".pt", ".pth", ".ckpt", ".bin", ".tar")
 
@@ -62,7 +68,9 @@ def resolve_torchvision_weights(spec: str, backbone: str) -> torchvision.models.
     'https://download.pytorch.org/models/resnet50-11ad3fa6.pth'
     """
     if backbone in _ARCH_WEIGHTS:
-        raise ValueError(f"backbone {backbone!r} has no torchvision weights; weights={spec!r} must be a file path or None")
+        raise ValueError(
+            f"backbone {backbone!r} has no torchvision weights; weights={spec!r} must be a file path or None"
+        )
     enum_class = torchvision.models.get_model_weights(backbone)
     if "." in spec:
         try:
@@ -71,21 +79,33 @@ def resolve_torchvision_weights(spec: str, backbone: str) -> torchvision.models.
             raise ValueError(f"weights={spec!r} is neither an existing file nor a torchvision weight name") from error
         if type(member).__name__ in COCO_RESNET50_WEIGHTS:
             if backbone != "resnet50":
-                raise ValueError(f"weights={spec!r} hold a COCO-trained ResNet-50 (the detector's backbone.body); "
-                                 f"they need backbone='resnet50', not {backbone!r}")
+                raise ValueError(
+                    f"weights={spec!r} hold a COCO-trained ResNet-50 (the detector's backbone.body); "
+                    f"they need backbone='resnet50', not {backbone!r}"
+                )
             return member
         if not isinstance(member, enum_class):
             raise ValueError(
                 f"weights={spec!r} are {type(member).__name__} weights, but backbone {backbone!r} takes "
                 f"{enum_class.__name__} (one of {[m.name for m in enum_class]})"
-                + (f" or, for resnet50, a COCO detector's {', '.join(COCO_RESNET50_WEIGHTS[:2])}..." if backbone == "resnet50" else "")
+                + (
+                    f" or, for resnet50, a COCO detector's {', '.join(COCO_RESNET50_WEIGHTS[:2])}..."
+                    if backbone == "resnet50"
+                    else ""
+                )
             )
         return member
     try:
         return enum_class[spec] if spec != "DEFAULT" else enum_class.DEFAULT
     except KeyError as error:
-        coco = (" (COCO weights: name the detector's enum, e.g. 'MaskRCNN_ResNet50_FPN_Weights.COCO_V1', "
-                "with backbone='resnet50')") if spec.upper().startswith("COCO") else ""
+        coco = (
+            (
+                " (COCO weights: name the detector's enum, e.g. 'MaskRCNN_ResNet50_FPN_Weights.COCO_V1', "
+                "with backbone='resnet50')"
+            )
+            if spec.upper().startswith("COCO")
+            else ""
+        )
         raise ValueError(
             f"weights={spec!r} is neither an existing file nor a weight of {enum_class.__name__} "
             f"(one of {[m.name for m in enum_class]} or 'DEFAULT'){coco}"
@@ -138,9 +158,7 @@ def extract_backbone_state_dict(
     result: dict[str, Tensor] = {}
     missing = [k for k in expected_keys if prefix + k not in source and not k.endswith(_OPTIONAL_SUFFIX)]
     if missing:
-        raise KeyError(
-            f"{origin} lacks {len(missing)} backbone key(s) under prefix {prefix!r}, e.g. {missing[:3]}"
-        )
+        raise KeyError(f"{origin} lacks {len(missing)} backbone key(s) under prefix {prefix!r}, e.g. {missing[:3]}")
     for key in expected_keys:
         if prefix + key not in source:  # an optional BatchNorm counter: the backbone keeps its own
             result[key] = expected[key]

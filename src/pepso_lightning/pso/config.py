@@ -6,7 +6,6 @@ import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
-
 _NUMBERS = ("omega", "omega_damp", "c1", "c2", "lower", "upper", "velocity_fraction")
 
 

@@ -84,8 +84,17 @@ def move(
     (tensor([[ 3., -1.]]), tensor([[3., 3.]]))
     """
     new_velocity = velocity_update(
-        position, velocity, personal_best, global_best, r1, r2,
-        omega=omega, c1=c1, c2=c2, max_velocity=max_velocity, has_global_best=has_global_best,
+        position,
+        velocity,
+        personal_best,
+        global_best,
+        r1,
+        r2,
+        omega=omega,
+        c1=c1,
+        c2=c2,
+        max_velocity=max_velocity,
+        has_global_best=has_global_best,
     )
     unclipped = position + new_velocity
     new_position = unclipped.clamp(lower, upper)

@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import warnings
-from typing import Any, Union
+from collections.abc import Callable
+from typing import Any
 
 import torch
 from torch import Tensor
@@ -11,11 +12,21 @@ from torch import Tensor
 from pepso_lightning.pso import functional as F
 from pepso_lightning.pso.config import SwarmConfig
 
-Indices = Union[None, int, slice, Tensor]
+Indices = None | int | slice | Tensor
 
 _STATE_VERSION = 2  # 2: SwarmConfig.velocity_mirror (version-1 swarms only clipped)
-_TENSOR_FIELDS = ("position", "velocity", "best_position", "best_fitness", "global_best_position",
-                  "global_best_fitness", "evaluated", "nonfinite_count")
+#: Per-particle state, one row per particle: what :meth:`Swarm.merge` takes row by row.
+PARTICLE_FIELDS = ("position", "velocity", "best_position", "best_fitness", "evaluated")
+_TENSOR_FIELDS = (
+    "position",
+    "velocity",
+    "best_position",
+    "best_fitness",
+    "global_best_position",
+    "global_best_fitness",
+    "evaluated",
+    "nonfinite_count",
+)
 
 
 class Swarm:
@@ -74,8 +85,9 @@ class Swarm:
         elif generator.device.type != self.device.type:
             raise ValueError(f"`generator` lives on {generator.device}, the swarm on {self.device}")
         self.generator = generator
-        self.omega = float(self.config.omega)
-        self.iteration = 0  # epochs completed, i.e. how often omega was damped
+        # The current inertia weight w: config.omega (its initial value) damped once per epoch.
+        self.inertia = float(self.config.omega)
+        self.iteration = 0  # epochs completed, i.e. how often the inertia was damped
 
         self.position = self._uniform(num_particles, dim)
         self.velocity = torch.zeros_like(self.position)
@@ -85,6 +97,41 @@ class Swarm:
         self.global_best_fitness = torch.tensor(float("inf"), device=self.device, dtype=dtype)
         self.evaluated = torch.zeros(num_particles, dtype=torch.bool, device=self.device)
         self.nonfinite_count = torch.zeros((), dtype=torch.int64, device=self.device)
+
+    @property
+    def omega(self) -> float:
+        """Deprecated name of :attr:`inertia` (the current inertia weight; ``config.omega`` is the initial one)."""
+        warnings.warn(
+            "Swarm.omega is deprecated: use Swarm.inertia (the current inertia weight)",
+            DeprecationWarning,
+            stacklevel=2,
+        )
+        return self.inertia
+
+    def merge(self, take_rows: Callable[[Tensor], Tensor], global_bests: tuple[Tensor, Tensor] | None = None) -> None:
+        """Combines copies of this swarm (e.g. one per DDP rank) in place: every per-particle field
+        (:data:`PARTICLE_FIELDS`) becomes ``take_rows(field)``, and given candidate global bests
+        (``fitness [K]``, ``positions [K, D]``), the best of them becomes the global best.
+
+        >>> swarm = Swarm(3, 2, seed=0)
+        >>> swarm.merge(lambda field: field.flip(0))  # particle k takes particle 2 - k's state
+        >>> swarm.merge(lambda f: f, (torch.tensor([2.0, 1.0]), torch.tensor([[0.0, 0.0], [1.0, 1.0]])))
+        >>> swarm.global_best_fitness.item(), swarm.global_best_position.tolist()
+        (1.0, [1.0, 1.0])
+        """
+        for name in PARTICLE_FIELDS:
+            value = getattr(self, name)
+            merged = take_rows(value.to(torch.uint8)).bool() if value.dtype == torch.bool else take_rows(value)
+            if merged.shape != value.shape:
+                raise ValueError(
+                    f"merge: take_rows changed the shape of {name} from {tuple(value.shape)} to {tuple(merged.shape)}"
+                )
+            setattr(self, name, merged)
+        if global_bests is not None:
+            fitness, positions = global_bests
+            best = torch.argmin(fitness)  # never nan: a swarm keeps inf until a finite fitness arrives
+            self.global_best_fitness = fitness[best].clone().to(self.dtype)
+            self.global_best_position = positions[best].clone().to(self.dtype)
 
     # ------------------------------------------------------------------ shape
     @property
@@ -116,7 +163,9 @@ class Swarm:
             return indices, len(range(*indices.indices(n))), False
         if isinstance(indices, Tensor):
             if indices.dtype in (torch.bool,) or indices.dtype.is_floating_point or indices.dim() != 1:
-                raise TypeError(f"`indices` tensor must be 1-D integer, got {indices.dtype} of shape {tuple(indices.shape)}")
+                raise TypeError(
+                    f"`indices` tensor must be 1-D integer, got {indices.dtype} of shape {tuple(indices.shape)}"
+                )
             return indices.to(self.device), indices.numel(), False
         raise TypeError(f"`indices` must be None, an int, a slice or an integer tensor, got {type(indices).__name__}")
 
@@ -130,11 +179,21 @@ class Swarm:
         r = torch.rand((2, m, self.dim), generator=self.generator, device=self.device, dtype=self.dtype)
         cfg = self.config
         position, velocity = F.move(
-            self.position[index], self.velocity[index], self.best_position[index], self.global_best_position,
-            r[0], r[1], self.evaluated[index],
-            omega=self.omega, c1=cfg.c1, c2=cfg.c2, max_velocity=cfg.max_velocity,
+            self.position[index],
+            self.velocity[index],
+            self.best_position[index],
+            self.global_best_position,
+            r[0],
+            r[1],
+            self.evaluated[index],
+            omega=self.inertia,
+            c1=cfg.c1,
+            c2=cfg.c2,
+            max_velocity=cfg.max_velocity,
             # The global best is +inf until a finite fitness arrives, never NaN or -inf.
-            lower=cfg.lower, upper=cfg.upper, has_global_best=self.global_best_fitness < float("inf"),
+            lower=cfg.lower,
+            upper=cfg.upper,
+            has_global_best=self.global_best_fitness < float("inf"),
             velocity_mirror=cfg.velocity_mirror,
         )
         self.position[index] = position
@@ -161,7 +220,7 @@ class Swarm:
 
     def end_epoch(self) -> None:
         """Damps the inertia weight: ``w <- w * omega_damp`` (after each PE-PSO epoch)."""
-        self.omega *= self.config.omega_damp
+        self.inertia *= self.config.omega_damp
         self.iteration += 1
 
     # ------------------------------------------------------------------ resizing
@@ -203,7 +262,7 @@ class Swarm:
         state.update(
             version=_STATE_VERSION,
             config=self.config.to_dict(),
-            omega=self.omega,
+            omega=self.inertia,  # the key of the state's version 1 and 2
             iteration=self.iteration,
             generator_state=self.generator.get_state(),
             generator_device=self.generator.device.type,
@@ -228,7 +287,7 @@ class Swarm:
         for name in _TENSOR_FIELDS:
             value = state[name].to(swarm.device)
             setattr(swarm, name, value.to(dtype) if value.dtype.is_floating_point else value)
-        swarm.omega = float(state["omega"])
+        swarm.inertia = float(state["omega"])
         swarm.iteration = int(state["iteration"])
         if state.get("generator_device", "cpu") == swarm.device.type:
             swarm.generator.set_state(state["generator_state"])

@@ -6,6 +6,21 @@ from pepso_lightning.study.presets import CASE_LABELS, PRESETS, StudyPreset, get
 from pepso_lightning.study.runner import BatchLossRecorder, RunSpec, execute_run, plan_runs, run_all
 from pepso_lightning.study.stats import PairedSummary, paired_summary, sign_flip_test, t_cdf, t_quantile
 
-__all__ = ["main", "run_study", "CASE_LABELS", "PRESETS", "StudyPreset", "get_preset", "BatchLossRecorder",
-           "RunSpec", "execute_run", "plan_runs", "run_all", "PairedSummary", "paired_summary", "sign_flip_test",
-           "t_cdf", "t_quantile"]
+__all__ = [
+    "main",
+    "run_study",
+    "CASE_LABELS",
+    "PRESETS",
+    "StudyPreset",
+    "get_preset",
+    "BatchLossRecorder",
+    "RunSpec",
+    "execute_run",
+    "plan_runs",
+    "run_all",
+    "PairedSummary",
+    "paired_summary",
+    "sign_flip_test",
+    "t_cdf",
+    "t_quantile",
+]

@@ -28,11 +28,21 @@ __all__ = ["main", "run_study"]
 
 
 #: Override keys the study sets itself, per run: a user value would silently make the runs equal.
-STUDY_KEYS = {"seed": "--seeds", "case": "--cases", "pso": "--cases", "data.seed": "--seeds",
-              "data.fold": "the K-fold plan", "data.num_folds": "the K-fold plan", "data.split": "the K-fold plan",
-              "data.split_fractions": "the K-fold plan", "data.synthetic_variant": "the easy/hard plan",
-              "data.synthetic_n": "the preset", "run_test": "the K-fold plan", "monitor": "the K-fold plan",
-              "save_weights": "the hard pretraining"}
+STUDY_KEYS = {
+    "seed": "--seeds",
+    "case": "--cases",
+    "pso": "--cases",
+    "data.seed": "--seeds",
+    "data.fold": "the K-fold plan",
+    "data.num_folds": "the K-fold plan",
+    "data.split": "the K-fold plan",
+    "data.split_fractions": "the K-fold plan",
+    "data.synthetic_variant": "the easy/hard plan",
+    "data.synthetic_n": "the preset",
+    "run_test": "the K-fold plan",
+    "monitor": "the K-fold plan",
+    "save_weights": "the hard pretraining",
+}
 
 
 def override_key(override: str) -> str:
@@ -42,21 +52,30 @@ def override_key(override: str) -> str:
 
 def split_overrides(overrides: Sequence[str]) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """(those for every run's base, those applied last); refuses keys the study varies itself."""
-    base, last = [], []
+    base: list[str] = []
+    last: list[str] = []
     for override in overrides:
         if "=" not in override:
             raise InputError(f"override {override!r}: expected KEY=VALUE (e.g. trainer.max_epochs=1)")
         key = override_key(override)
         owner = next((v for k, v in STUDY_KEYS.items() if key == k or key.startswith(k + ".")), None)
         if owner is not None or key.startswith("hydra."):
-            raise InputError(f"override {override!r}: the study sets {key} itself for each run "
-                             f"({owner or 'hydra: one folder per run'}); change it there, or run `pepso sweep`")
+            raise InputError(
+                f"override {override!r}: the study sets {key} itself for each run "
+                f"({owner or 'hydra: one folder per run'}); change it there, or run `pepso sweep`"
+            )
         (base if key == "model.weights" else last).append(override)
     return tuple(base), tuple(last)
 
 
-def configured_preset(name: str, *, seeds: Sequence[int] | None = None, jobs: int | None = None,
-                      cases: Sequence[str] | None = None, overrides: Sequence[str] = ()) -> StudyPreset:
+def configured_preset(
+    name: str,
+    *,
+    seeds: Sequence[int] | None = None,
+    jobs: int | None = None,
+    cases: Sequence[str] | None = None,
+    overrides: Sequence[str] = (),
+) -> StudyPreset:
     """The preset ``name`` with the command line's seeds, jobs, cases and extra overrides applied
     (the overrides after the preset's own, so that they win; keys the study varies are refused)."""
     try:
@@ -81,16 +100,24 @@ def configured_preset(name: str, *, seeds: Sequence[int] | None = None, jobs: in
         raise InputError(str(error)) from None
 
 
-def configured_mechanism_preset(name: str, *, seeds: Sequence[int] | None = None, jobs: int | None = None,
-                                arms: Sequence[str] | None = None, overrides: Sequence[str] = ()) -> MechanismPreset:
+def configured_mechanism_preset(
+    name: str,
+    *,
+    seeds: Sequence[int] | None = None,
+    jobs: int | None = None,
+    arms: Sequence[str] | None = None,
+    overrides: Sequence[str] = (),
+) -> MechanismPreset:
     """The mechanism preset ``name`` with the command line's seeds, jobs, arms and overrides (keys that
     the arms or the study set are refused)."""
     for override in overrides:
         key = override_key(override)
         owner = next((k for k in ARM_KEYS if key == k or key.startswith(k + ".")), None)
         if owner is not None:
-            raise InputError(f"override {override!r}: the mechanism study's arms set {owner} themselves; "
-                             "choose arms with --arms, or run `pepso sweep`")
+            raise InputError(
+                f"override {override!r}: the mechanism study's arms set {owner} themselves; "
+                "choose arms with --arms, or run `pepso sweep`"
+            )
     base, last = split_overrides(overrides)
     preset = get_mechanism_preset(name)
     changes: dict[str, object] = {}
@@ -109,10 +136,21 @@ def configured_mechanism_preset(name: str, *, seeds: Sequence[int] | None = None
         raise InputError(str(error)) from None
 
 
-def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None = None, jobs: int | None = None,
-              cases: Sequence[str] | None = None, overrides: Sequence[str] = (), cache_dir: str | Path | None = None, report_only: bool = False,
-              command: str = "", publish: str | Path | None = None, log=print, arms: Sequence[str] | None = None
-              ) -> Path:
+def run_study(
+    preset_name: str,
+    out: str | Path,
+    *,
+    seeds: Sequence[int] | None = None,
+    jobs: int | None = None,
+    cases: Sequence[str] | None = None,
+    overrides: Sequence[str] = (),
+    cache_dir: str | Path | None = None,
+    report_only: bool = False,
+    command: str = "",
+    publish: str | Path | None = None,
+    log=print,
+    arms: Sequence[str] | None = None,
+) -> Path:
     """Runs (or resumes) the study of ``preset_name`` into ``out``; returns the report's path.
 
     ``overrides`` are Hydra overrides added to every run after the preset's (e.g.
@@ -132,8 +170,9 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
         mechanism = configured_mechanism_preset(preset_name, seeds=seeds, jobs=jobs, arms=arms, overrides=overrides)
         from pepso_lightning.study.mechanism import run_mechanism_study
 
-        report = run_mechanism_study(mechanism, out, cache_dir=cache_dir, report_only=report_only, command=command,
-                                     log=log)
+        report = run_mechanism_study(
+            mechanism, out, cache_dir=cache_dir, report_only=report_only, command=command, log=log
+        )
         if publish is not None:
             log(f"published: {publish_report(Path(out), publish, section='mechanism')}")
         return report
@@ -147,8 +186,10 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
     if report_only and (study / "summary.json").is_file():
         recorded = json.loads((study / "summary.json").read_text())
     machine = recorded.get("machine") or machine_description() + (
-        " (described when this report was rebuilt, not during the runs)" if report_only
-        else " (load average at the start of the runs)")
+        " (described when this report was rebuilt, not during the runs)"
+        if report_only
+        else " (load average at the start of the runs)"
+    )
     command = recorded.get("command") or command
     start = time.perf_counter()
     log(f"study '{preset.name}': {len(runs)} runs into {study.resolve()} ({preset.jobs} worker process(es))")
@@ -161,13 +202,14 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
     if grid is not None:
         from hydra.utils import instantiate
 
-        from pepso_lightning.demo import constant_guess
+        from pepso_lightning.baseline import constant_guess
 
         baseline = constant_guess(instantiate(compose_run_config(grid.overrides).data))
     if not report_only:
         wall_time = time.perf_counter() - start
-    report = write_report(preset, runs, study, baseline=baseline, command=command, wall_time_s=wall_time,
-                          run_times=times, machine=machine)
+    report = write_report(
+        preset, runs, study, baseline=baseline, command=command, wall_time_s=wall_time, run_times=times, machine=machine
+    )
     log(f"report: {report}")
     if publish is not None:
         log(f"published: {publish_report(study, publish)}")
@@ -176,24 +218,54 @@ def run_study(preset_name: str, out: str | Path, *, seeds: Sequence[int] | None 
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="pepso study", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--preset", choices=sorted(PRESETS) + sorted(MECHANISM_PRESETS), default="cpu",
-                        help="which study and size (default: cpu; 'mechanism': the PE-PSO mechanism study)")
+    parser.add_argument(
+        "--preset",
+        choices=sorted(PRESETS) + sorted(MECHANISM_PRESETS),
+        default="cpu",
+        help="which study and size (default: cpu; 'mechanism': the PE-PSO mechanism study)",
+    )
     parser.add_argument("--out", type=Path, required=True, help="study folder (runs/, figures/, report.md)")
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds of the case grid (default: preset's)")
-    parser.add_argument("--cases", nargs="+", choices=sorted(CASE_LABELS), default=None,
-                        help="Table 1 cases (must include c1; default: preset's)")
-    parser.add_argument("--arms", nargs="+", choices=sorted(ARMS), default=None,
-                        help="arms of a mechanism preset (must include conventional; default: preset's)")
+    parser.add_argument(
+        "--cases",
+        nargs="+",
+        choices=sorted(CASE_LABELS),
+        default=None,
+        help="Table 1 cases (must include c1; default: preset's)",
+    )
+    parser.add_argument(
+        "--arms",
+        nargs="+",
+        choices=sorted(ARMS),
+        default=None,
+        help="arms of a mechanism preset (must include conventional; default: preset's)",
+    )
     parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: preset's)")
-    parser.add_argument("--cache-dir", type=Path, default=None,
-                        help="where the synthetic sets are kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)")
-    parser.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
-                        help="Hydra overrides for every run, e.g. model.weights=IMAGENET1K_V1 (after `--`)")
+    parser.add_argument(
+        "--cache-dir",
+        type=Path,
+        default=None,
+        help="where the synthetic sets are kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)",
+    )
+    parser.add_argument(
+        "overrides",
+        nargs="*",
+        metavar="KEY=VALUE",
+        help="Hydra overrides for every run, e.g. model.weights=IMAGENET1K_V1 (after `--`)",
+    )
     parser.add_argument("--report-only", action="store_true", help="rebuild report.md from the run folders")
-    parser.add_argument("--publish", type=Path, default=None, metavar="PAGE",
-                        help="also copy the report to PAGE (e.g. docs/RESULTS.md), its figures beside it")
-    parser.add_argument("--print-commands", action="store_true",
-                        help="print each run as a `python -m pepso_lightning.sweep` command and exit")
+    parser.add_argument(
+        "--publish",
+        type=Path,
+        default=None,
+        metavar="PAGE",
+        help="also copy the report to PAGE (e.g. docs/RESULTS.md), its figures beside it",
+    )
+    parser.add_argument(
+        "--print-commands",
+        action="store_true",
+        help="print each run as a `python -m pepso_lightning.sweep` command and exit",
+    )
     args = parser.parse_args(None if argv is None else list(argv))
     if args.jobs is not None and args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
@@ -207,8 +279,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         raise InputError(f"--out {args.out}: is a file; expected a study folder (made if missing)")
     # The command that makes these runs (without the report-only, publishing and printing flags).
     given = list(argv if argv is not None else sys.argv[1:])
-    kept = [a for i, a in enumerate(given) if a not in ("--report-only", "--publish", "--print-commands")
-            and not (i > 0 and given[i - 1] == "--publish") and not a.startswith("--publish=")]
+    kept = [
+        a
+        for i, a in enumerate(given)
+        if a not in ("--report-only", "--publish", "--print-commands")
+        and not (i > 0 and given[i - 1] == "--publish")
+        and not a.startswith("--publish=")
+    ]
     command = "pepso study " + " ".join(shlex.quote(a) for a in kept)
     from pepso_lightning.sweep import input_error
 
@@ -219,8 +296,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             if args.preset in MECHANISM_PRESETS:
                 from pepso_lightning.study.mechanism import plan_mechanism_runs
 
-                mechanism = configured_mechanism_preset(args.preset, seeds=args.seeds, arms=args.arms,
-                                                        overrides=args.overrides)
+                mechanism = configured_mechanism_preset(
+                    args.preset, seeds=args.seeds, arms=args.arms, overrides=args.overrides
+                )
                 runs = plan_mechanism_runs(mechanism, args.out, cache_dir=args.cache_dir)
             else:
                 preset = configured_preset(args.preset, seeds=args.seeds, cases=args.cases, overrides=args.overrides)
@@ -229,9 +307,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             for line in sweep_commands(runs, args.out, report_command=command.strip() + " --report-only"):
                 print(line)
             return 0
-        run_study(args.preset, args.out, seeds=args.seeds, jobs=args.jobs, cases=args.cases,
-                  overrides=args.overrides, cache_dir=args.cache_dir, report_only=args.report_only,
-                  command=command.strip(), publish=args.publish, arms=args.arms)
+        run_study(
+            args.preset,
+            args.out,
+            seeds=args.seeds,
+            jobs=args.jobs,
+            cases=args.cases,
+            overrides=args.overrides,
+            cache_dir=args.cache_dir,
+            report_only=args.report_only,
+            command=command.strip(),
+            publish=args.publish,
+            arms=args.arms,
+        )
     except Exception as error:
         bad = input_error(error)  # a config, override or data folder the user got wrong: one line, exit 2
         if bad is None:

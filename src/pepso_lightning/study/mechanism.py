@@ -36,8 +36,18 @@ from pepso_lightning.study.report import PAPER_CHANGES, metric_by_metric
 from pepso_lightning.study.runner import RunSpec, _budget, _quote
 from pepso_lightning.study.stats import minimum_detectable_effect, paired_summary
 
-__all__ = ["Arm", "ARMS", "COMPARISONS", "MechanismPreset", "MECHANISM_PRESETS", "get_mechanism_preset",
-           "plan_mechanism_runs", "summarise_mechanism", "write_mechanism_report", "MECHANISM_KEYS"]
+__all__ = [
+    "Arm",
+    "ARMS",
+    "COMPARISONS",
+    "MechanismPreset",
+    "MECHANISM_PRESETS",
+    "get_mechanism_preset",
+    "plan_mechanism_runs",
+    "summarise_mechanism",
+    "write_mechanism_report",
+    "MECHANISM_KEYS",
+]
 
 _EQ5 = "pso.fitness_keys=[loss,loss_position,loss_orientation]"
 _W = ("pso.omega=0.3", "pso.omega_damp=0.5")
@@ -53,18 +63,27 @@ class Arm:
     overrides: tuple[str, ...]
 
 
-ARMS: dict[str, Arm] = {a.name: a for a in (
-    Arm("conventional", "conventional, fixed batches", ("pso=off", _FIXED)),
-    Arm("pso_pixel", "PE-PSO, pixel offset, bound", ("model.slack_mode=pixel_offset", _FIXED, _EQ5, *_W)),
-    Arm("random_pixel", "random slack, pixel offset", ("pso=random", "model.slack_mode=pixel_offset", _FIXED)),
-    Arm("pso_pixel_unbound", "PE-PSO, pixel offset, unbound",
-        ("model.slack_mode=pixel_offset", _FIXED, _EQ5, *_W, "pso.particle_key=null")),
-    Arm("pso_input", "PE-PSO, head input, bound", ("model.slack_mode=input", _FIXED, _EQ5, *_W)),
-    Arm("pso_loss_weight", "PE-PSO, loss weight, bound", ("model.slack_mode=loss_weight", _FIXED, _EQ5, *_W)),
-    Arm("conventional_reshuffled", "conventional, reshuffled", ("pso=off", "data.train_batches=reshuffled")),
-    Arm("pso_pixel_reshuffled", "PE-PSO, pixel offset, reshuffled",
-        ("model.slack_mode=pixel_offset", "data.train_batches=reshuffled", _EQ5, *_W)),
-)}
+ARMS: dict[str, Arm] = {
+    a.name: a
+    for a in (
+        Arm("conventional", "conventional, fixed batches", ("pso=off", _FIXED)),
+        Arm("pso_pixel", "PE-PSO, pixel offset, bound", ("model.slack_mode=pixel_offset", _FIXED, _EQ5, *_W)),
+        Arm("random_pixel", "random slack, pixel offset", ("pso=random", "model.slack_mode=pixel_offset", _FIXED)),
+        Arm(
+            "pso_pixel_unbound",
+            "PE-PSO, pixel offset, unbound",
+            ("model.slack_mode=pixel_offset", _FIXED, _EQ5, *_W, "pso.particle_key=null"),
+        ),
+        Arm("pso_input", "PE-PSO, head input, bound", ("model.slack_mode=input", _FIXED, _EQ5, *_W)),
+        Arm("pso_loss_weight", "PE-PSO, loss weight, bound", ("model.slack_mode=loss_weight", _FIXED, _EQ5, *_W)),
+        Arm("conventional_reshuffled", "conventional, reshuffled", ("pso=off", "data.train_batches=reshuffled")),
+        Arm(
+            "pso_pixel_reshuffled",
+            "PE-PSO, pixel offset, reshuffled",
+            ("model.slack_mode=pixel_offset", "data.train_batches=reshuffled", _EQ5, *_W),
+        ),
+    )
+}
 
 #: The preset's arms: 6 x 8 seeds fit about 100 minutes on 2 cores. The binding question is asked by
 #: ``pso_pixel_unbound`` (the same batches in the same order, only the particle map differs) rather
@@ -82,8 +101,11 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = (
     ("pso_loss_weight", "conventional", "does PE-PSO (loss weight) change the result?"),
 )
 
-MECHANISM_KEYS = [("test/position_error_m", "position error (m)"),
-                  ("test/orientation_error_deg", "orientation error (deg)"), ("test/esa_score", "ESA score")]
+MECHANISM_KEYS = [
+    ("test/position_error_m", "position error (m)"),
+    ("test/orientation_error_deg", "orientation error (deg)"),
+    ("test/esa_score", "ESA score"),
+]
 
 
 @dataclass(frozen=True)
@@ -117,7 +139,7 @@ class MechanismPreset:
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
 
-    def replace(self, **changes: object) -> MechanismPreset:
+    def replace(self, **changes: Any) -> MechanismPreset:
         return dataclasses.replace(self, **changes)
 
     @property
@@ -128,15 +150,26 @@ class MechanismPreset:
 def _mechanism_cpu() -> MechanismPreset:
     from pepso_lightning.study.presets import _demo_overrides
 
-    return MechanismPreset(name="mechanism", base_overrides=_demo_overrides(),
-                           notes="the demo's model and data, 16 epochs of 120 batches of 8")
+    return MechanismPreset(
+        name="mechanism",
+        base_overrides=_demo_overrides(),
+        notes="the demo's model and data, 16 epochs of 120 batches of 8",
+    )
 
 
 def _mechanism_tiny() -> MechanismPreset:
     from pepso_lightning.study.presets import _tiny
 
-    return MechanismPreset(name="mechanism-tiny", seeds=(0, 1), n_images=40, epochs=2, limit_train_batches=3,
-                           jobs=1, base_overrides=_tiny().base_overrides, notes="for tests: seconds, meaningless numbers")
+    return MechanismPreset(
+        name="mechanism-tiny",
+        seeds=(0, 1),
+        n_images=40,
+        epochs=2,
+        limit_train_batches=3,
+        jobs=1,
+        base_overrides=_tiny().base_overrides,
+        notes="for tests: seconds, meaningless numbers",
+    )
 
 
 MECHANISM_PRESETS = {"mechanism": _mechanism_cpu, "mechanism-tiny": _mechanism_tiny}
@@ -148,8 +181,9 @@ def get_mechanism_preset(name: str) -> MechanismPreset:
     return MECHANISM_PRESETS[name]()
 
 
-def plan_mechanism_runs(preset: MechanismPreset, study_dir: str | Path, cache_dir: str | Path | None = None
-                        ) -> list[RunSpec]:
+def plan_mechanism_runs(
+    preset: MechanismPreset, study_dir: str | Path, cache_dir: str | Path | None = None
+) -> list[RunSpec]:
     """Every run, seed by seed (all arms of the first seed first)."""
     base = list(preset.base_overrides)
     if cache_dir is not None:
@@ -158,9 +192,24 @@ def plan_mechanism_runs(preset: MechanismPreset, study_dir: str | Path, cache_di
     runs = []
     for seed in preset.seeds:
         for name in preset.arms:
-            runs.append(RunSpec(f"{name}/seed{seed}", "grid", name, seed, "user", None, tuple(
-                base + data + list(ARMS[name].overrides) + [f"seed={seed}", "data.seed=${seed}"]
-                + _budget(preset.epochs, preset.limit_train_batches, checkpoint=False) + list(preset.user_overrides))))
+            runs.append(
+                RunSpec(
+                    f"{name}/seed{seed}",
+                    "grid",
+                    name,
+                    seed,
+                    "user",
+                    None,
+                    tuple(
+                        base
+                        + data
+                        + list(ARMS[name].overrides)
+                        + [f"seed={seed}", "data.seed=${seed}"]
+                        + _budget(preset.epochs, preset.limit_train_batches, checkpoint=False)
+                        + list(preset.user_overrides)
+                    ),
+                )
+            )
     return runs
 
 
@@ -194,9 +243,19 @@ def summarise_mechanism(preset: MechanismPreset, runs: Sequence[RunSpec], study_
             diffs = [b[x][key] - a[x][key] for x in seeds]
             sd = statistics.stdev(diffs)
             mde = minimum_detectable_effect(sd, len(seeds))
-            paired.append({"treatment": treatment, "control": control, "question": question, "metric": key,
-                           "label": label, **s.as_dict(), "sd_difference": sd, "mde": mde,
-                           "mde_relative": mde / s.mean_control if s.mean_control else math.nan})
+            paired.append(
+                {
+                    "treatment": treatment,
+                    "control": control,
+                    "question": question,
+                    "metric": key,
+                    "label": label,
+                    **s.as_dict(),
+                    "sd_difference": sd,
+                    "mde": mde,
+                    "mde_relative": mde / s.mean_control if s.mean_control else math.nan,
+                }
+            )
     return {"per_arm": per_arm, "paired": paired, "missing": missing}
 
 
@@ -242,29 +301,44 @@ def mechanism_verdict(preset: MechanismPreset, summary: dict[str, Any]) -> list[
         return ["No comparison has two complete pairs yet."]
     m = len(rows)
     n = min(r["n"] for r in rows)
-    lines = [f"{m} comparisons of the ESA score (lower is better), each with its own 95% interval (no correction "
-             f"for multiplicity): with {m} of them, about {0.05 * m:.2g} would exclude zero by chance alone if no arm "
-             f"differed; a Bonferroni reading asks p < {0.05 / m:.2g}. With {n} pairs the sign-flip test cannot go "
-             f"below p = {2 / 2 ** n:.3g}.", ""]
+    lines = [
+        f"{m} comparisons of the ESA score (lower is better), each with its own 95% interval (no correction "
+        f"for multiplicity): with {m} of them, about {0.05 * m:.2g} would exclude zero by chance alone if no arm "
+        f"differed; a Bonferroni reading asks p < {0.05 / m:.2g}. With {n} pairs the sign-flip test cannot go "
+        f"below p = {2 / 2**n:.3g}.",
+        "",
+    ]
     for r in rows:
-        lines.append(f"- **{r['question']}** `{r['treatment']}` - `{r['control']}` ({r['n']} pairs): "
-                     f"{_fmt(r['mean_difference'])} ({_pct(r['relative_change'])}), 95% CI "
-                     f"[{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}], p = {_fmt(r['p_value'], 3)}; "
-                     f"{_interval_reading(r, True)}. Minimum detectable effect {_fmt(r['mde'])} "
-                     f"({100 * r['mde_relative']:.1f}% of the control's score).")
+        lines.append(
+            f"- **{r['question']}** `{r['treatment']}` - `{r['control']}` ({r['n']} pairs): "
+            f"{_fmt(r['mean_difference'])} ({_pct(r['relative_change'])}), 95% CI "
+            f"[{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}], p = {_fmt(r['p_value'], 3)}; "
+            f"{_interval_reading(r, True)}. Minimum detectable effect {_fmt(r['mde'])} "
+            f"({100 * r['mde_relative']:.1f}% of the control's score)."
+        )
     worst = max(r["mde_relative"] for r in rows)
     target = preset.mde_target
-    lines += ["", f"Power: the largest minimum detectable effect on the ESA score (80% power, two-sided 5%, paired, "
-                  f"from the measured spread of each comparison's differences) is {100 * worst:.1f}% of its control's "
-                  f"score; the design aimed at {100 * target:.0f}%: "
-                  + ("met." if worst <= target else "not met; more seeds would be needed.")]
+    lines += [
+        "",
+        f"Power: the largest minimum detectable effect on the ESA score (80% power, two-sided 5%, paired, "
+        f"from the measured spread of each comparison's differences) is {100 * worst:.1f}% of its control's "
+        f"score; the design aimed at {100 * target:.0f}%: "
+        + ("met." if worst <= target else "not met; more seeds would be needed."),
+    ]
     return lines
 
 
-def write_mechanism_report(preset: MechanismPreset, runs: Sequence[RunSpec], study_dir: str | Path, *,
-                           baseline: dict[str, float] | None = None, command: str = "",
-                           wall_time_s: float | None = None, run_times: dict[str, float] | None = None,
-                           machine: str = "") -> Path:
+def write_mechanism_report(
+    preset: MechanismPreset,
+    runs: Sequence[RunSpec],
+    study_dir: str | Path,
+    *,
+    baseline: dict[str, float] | None = None,
+    command: str = "",
+    wall_time_s: float | None = None,
+    run_times: dict[str, float] | None = None,
+    machine: str = "",
+) -> Path:
     """Writes ``report.md`` and ``summary.json`` (with the invocation's wall time and run times)."""
     from pepso_lightning.experiment import write_json_atomic, write_text_atomic
 
@@ -275,46 +349,84 @@ def write_mechanism_report(preset: MechanismPreset, runs: Sequence[RunSpec], stu
     lines = [f"# PE-PSO mechanism study, preset `{preset.name}`", ""]
     if command:
         lines += [f"Command: `{command}`", ""]
-    lines += [f"Runs finished: {done} of {len(runs)}.",
-              f"Seeds: {', '.join(map(str, preset.seeds))}; {preset.epochs} epochs"
-              + (f" x {preset.limit_train_batches} batches" if preset.limit_train_batches else " over every batch")
-              + f"; {preset.n_images} synthetic easy images; {preset.jobs} worker process(es) of "
-              f"{preset.torch_threads} torch thread(s).",
-              f"Overrides of every run: `{' '.join(preset.base_overrides + preset.user_overrides)}`.", ""]
+    lines += [
+        f"Runs finished: {done} of {len(runs)}.",
+        f"Seeds: {', '.join(map(str, preset.seeds))}; {preset.epochs} epochs"
+        + (f" x {preset.limit_train_batches} batches" if preset.limit_train_batches else " over every batch")
+        + f"; {preset.n_images} synthetic easy images; {preset.jobs} worker process(es) of "
+        f"{preset.torch_threads} torch thread(s).",
+        f"Overrides of every run: `{' '.join(preset.base_overrides + preset.user_overrides)}`.",
+        "",
+    ]
     if machine:
         lines += [f"Machine: {machine}.", ""]
     if wall_time_s is not None:
-        lines += [f"Wall time of the invocation that made the runs: {wall_time_s:.0f} s ({len(run_times)} runs made, "
-                  f"{sum(run_times.values()):.0f} run-seconds).", ""]
+        lines += [
+            f"Wall time of the invocation that made the runs: {wall_time_s:.0f} s ({len(run_times)} runs made, "
+            f"{sum(run_times.values()):.0f} run-seconds).",
+            "",
+        ]
     lines += ["Arms (each differs from the one it is compared with in one thing):", ""]
     lines += [f"- `{name}`: {ARMS[name].label}: `{' '.join(ARMS[name].overrides)}`" for name in preset.arms]
-    lines += ["", "## Test set, per arm (mean ± standard deviation over seeds)", "", *_arm_table(preset, summary["per_arm"])]
+    lines += [
+        "",
+        "## Test set, per arm (mean ± standard deviation over seeds)",
+        "",
+        *_arm_table(preset, summary["per_arm"]),
+    ]
     if baseline:
-        lines += ["", f"Constant guess (mean training position and attitude) on the same test set: position "
-                      f"{_fmt(baseline['test/position_error_m'])} m, orientation {_fmt(baseline['test/orientation_error_deg'])} "
-                      f"deg, ESA score {_fmt(baseline['test/esa_score'])}."]
-    lines += ["", "## Paired differences (treatment - control, paired by seed)", "",
-              "95% t interval, two-sided sign-flip permutation p (exact), and the minimum detectable effect (MDE) "
-              "at 80% power, two-sided 5%: (t(0.975, n-1) + t(0.80, n-1)) x SD of the differences / sqrt(n). "
-              "Negative differences mean lower error.", "",
-              "| treatment - control | metric | pairs | control | treatment | difference | 95% CI | relative | p | MDE |",
-              "| --- | --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: |"]
+        lines += [
+            "",
+            f"Constant guess (mean training position and attitude) on the same test set: position "
+            f"{_fmt(baseline['test/position_error_m'])} m, orientation {_fmt(baseline['test/orientation_error_deg'])} "
+            f"deg, ESA score {_fmt(baseline['test/esa_score'])}.",
+        ]
+    lines += [
+        "",
+        "## Paired differences (treatment - control, paired by seed)",
+        "",
+        "95% t interval, two-sided sign-flip permutation p (exact), and the minimum detectable effect (MDE) "
+        "at 80% power, two-sided 5%: (t(0.975, n-1) + t(0.80, n-1)) x SD of the differences / sqrt(n). "
+        "Negative differences mean lower error.",
+        "",
+        "| treatment - control | metric | pairs | control | treatment | difference | 95% CI | relative | p | MDE |",
+        "| --- | --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: |",
+    ]
     for r in summary["paired"]:
-        lines.append(f"| `{r['treatment']}` - `{r['control']}` | {r['label']} | {r['n']} | {_fmt(r['mean_control'])} | "
-                     f"{_fmt(r['mean_treatment'])} | {_fmt(r['mean_difference'])} | [{_fmt(r['ci_low'])}, "
-                     f"{_fmt(r['ci_high'])}] | {_pct(r['relative_change'])} | {_fmt(r['p_value'], 3)} | "
-                     f"{_fmt(r['mde'])} ({100 * r['mde_relative']:.1f}%) |")
-    lines += ["", "## Verdict", "", *mechanism_verdict(preset, summary), "",
-              "What the intervals show, metric by metric (treatment minus control; a lower value is better for "
-              "every metric):", "", *metric_by_metric(summary["paired"], lambda r: f"{r['treatment']} - {r['control']}"),
-              "", PAPER_CHANGES, ""]
+        lines.append(
+            f"| `{r['treatment']}` - `{r['control']}` | {r['label']} | {r['n']} | {_fmt(r['mean_control'])} | "
+            f"{_fmt(r['mean_treatment'])} | {_fmt(r['mean_difference'])} | [{_fmt(r['ci_low'])}, "
+            f"{_fmt(r['ci_high'])}] | {_pct(r['relative_change'])} | {_fmt(r['p_value'], 3)} | "
+            f"{_fmt(r['mde'])} ({100 * r['mde_relative']:.1f}%) |"
+        )
+    lines += [
+        "",
+        "## Verdict",
+        "",
+        *mechanism_verdict(preset, summary),
+        "",
+        "What the intervals show, metric by metric (treatment minus control; a lower value is better for "
+        "every metric):",
+        "",
+        *metric_by_metric(summary["paired"], lambda r: f"{r['treatment']} - {r['control']}"),
+        "",
+        PAPER_CHANGES,
+        "",
+    ]
     if summary["missing"]:
         lines += [f"Unfinished runs: {', '.join(summary['missing'])}.", ""]
     study.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(study / "summary.json", {**summary, "per_arm": {a: {str(s): v for s, v in d.items()}
-                                                                      for a, d in summary["per_arm"].items()},
-                                               "wall_time_s": wall_time_s, "run_times_s": run_times,
-                                               "machine": machine, "command": command})
+    write_json_atomic(
+        study / "summary.json",
+        {
+            **summary,
+            "per_arm": {a: {str(s): v for s, v in d.items()} for a, d in summary["per_arm"].items()},
+            "wall_time_s": wall_time_s,
+            "run_times_s": run_times,
+            "machine": machine,
+            "command": command,
+        },
+    )
     report = study / "report.md"
     write_text_atomic(report, "\n".join(lines))
     return report
@@ -324,14 +436,21 @@ def write_mechanism_report(preset: MechanismPreset, runs: Sequence[RunSpec], stu
 ARM_KEYS = ("model.slack_mode", "data.train_batches", "pso")
 
 
-def run_mechanism_study(preset: MechanismPreset, out: str | Path, *, cache_dir: str | Path | None = None,
-                        report_only: bool = False, command: str = "", log: Any = print) -> Path:
+def run_mechanism_study(
+    preset: MechanismPreset,
+    out: str | Path,
+    *,
+    cache_dir: str | Path | None = None,
+    report_only: bool = False,
+    command: str = "",
+    log: Any = print,
+) -> Path:
     """Runs (or resumes) the mechanism study into ``out``; returns the report's path."""
     import time
 
     from hydra.utils import instantiate
 
-    from pepso_lightning.demo import constant_guess
+    from pepso_lightning.baseline import constant_guess
     from pepso_lightning.study.report import machine_description
     from pepso_lightning.study.runner import compose_run_config, run_all
 
@@ -342,8 +461,10 @@ def run_mechanism_study(preset: MechanismPreset, out: str | Path, *, cache_dir: 
     if report_only and (study / "summary.json").is_file():
         recorded = json.loads((study / "summary.json").read_text())
     machine = recorded.get("machine") or machine_description() + (
-        " (described when this report was rebuilt, not during the runs)" if report_only
-        else " (load average at the start of the runs)")
+        " (described when this report was rebuilt, not during the runs)"
+        if report_only
+        else " (load average at the start of the runs)"
+    )
     command = recorded.get("command") or command
     log(f"study '{preset.name}': {len(runs)} runs into {study.resolve()} ({preset.jobs} worker process(es))")
     start = time.perf_counter()
@@ -353,7 +474,8 @@ def run_mechanism_study(preset: MechanismPreset, out: str | Path, *, cache_dir: 
         times = run_all(runs, study, jobs=preset.jobs, torch_threads=preset.torch_threads, log=log)
         wall = time.perf_counter() - start
     baseline = constant_guess(instantiate(compose_run_config(runs[0].overrides).data))
-    report = write_mechanism_report(preset, runs, study, baseline=baseline, command=command, wall_time_s=wall,
-                                    run_times=times, machine=machine)
+    report = write_mechanism_report(
+        preset, runs, study, baseline=baseline, command=command, wall_time_s=wall, run_times=times, machine=machine
+    )
     log(f"report: {report}")
     return report

@@ -1,15 +1,16 @@
 """Study presets: which runs the study makes, and at what size.
 
 ``tiny`` is for tests (seconds). ``cpu`` takes the demo's model settings (read from
-:class:`pepso_lightning.demo.DemoConfig` when the preset is built, so that tuning the demo tunes the
-study) with 8 epochs of 100 batches per run: 45 minutes on 2 cores (:data:`CPU_BUDGET_NOTE`). ``paper`` is the paper's budget for a GPU.
+:class:`pepso_lightning.recipe.CpuRecipe` when the preset is built, so that tuning the demo tunes the
+study) with 8 epochs of 100 batches per run: 45 minutes on 2 cores (:data:`CPU_BUDGET_NOTE`).
+``paper`` is the paper's budget for a GPU.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import inspect
 from dataclasses import dataclass
+from typing import Any
 
 __all__ = ["StudyPreset", "PRESETS", "get_preset", "CASE_LABELS", "CPU_BUDGET_NOTE"]
 
@@ -75,48 +76,55 @@ class StudyPreset:
             raise ValueError(f"inits must be a non-empty subset of ('user', 'hard'), got {self.inits}")
         if not self.seeds or len(set(self.seeds)) != len(self.seeds):
             raise ValueError(f"seeds must be distinct and non-empty, got {self.seeds}")
-        for name in ("n_images", "epochs", "pretrain_epochs", "kfold_n_images", "kfold_epochs", "jobs",
-                     "torch_threads"):
+        for name in (
+            "n_images",
+            "epochs",
+            "pretrain_epochs",
+            "kfold_n_images",
+            "kfold_epochs",
+            "jobs",
+            "torch_threads",
+        ):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
         if self.kfold_folds < 2 and self.kfold_folds != 0:
             raise ValueError(f"kfold_folds must be 0 (no K-fold study) or >= 2, got {self.kfold_folds}")
 
-    def replace(self, **changes: object) -> "StudyPreset":
+    def replace(self, **changes: Any) -> StudyPreset:
         return dataclasses.replace(self, **changes)
 
 
 def _demo_overrides() -> tuple[str, ...]:
-    """Hydra overrides that reproduce the demo's model and data (whatever DemoConfig holds now)."""
-    from pepso_lightning.demo import DemoConfig
-    from pepso_lightning.pose import URSONet
+    """Hydra overrides that reproduce the CPU recipe's model and data (whatever it holds now)."""
+    from pepso_lightning.recipe import hydra_overrides
 
-    demo = DemoConfig()
-    model_args = set(inspect.signature(URSONet.__init__).parameters) - {"self"}
-    out = []
-    for f in dataclasses.fields(demo):
-        value = getattr(demo, f.name)
-        if f.name == "image_size":
-            out.append(f"model.image_size=[{value[0]},{value[1]}]")
-        elif f.name == "max_angle_deg":
-            out.append(f"data.synthetic_max_angle_deg={value}")
-        elif f.name == "depth_range":
-            out.append(f"data.synthetic_depth_range=[{value[0]},{value[1]}]")
-        elif f.name == "batch_size":
-            out.append(f"data.batch_size={value}")
-        elif f.name in model_args:
-            out.append(f"model.{f.name}={'null' if value is None else value}")
-    return tuple(out)
+    return hydra_overrides()
 
 
 def _tiny() -> StudyPreset:
     return StudyPreset(
-        name="tiny", cases=("c1", "c3"), seeds=(0, 1), n_images=40, epochs=2, limit_train_batches=3,
-        pretrain_epochs=1, kfold_folds=2, kfold_n_images=24, kfold_epochs=1, jobs=1,
-        base_overrides=("model.backbone=mobilenet_v3_small", "model.image_size=[64,48]", "model.num_bins=4",
-                        "model.head_width=32", "model.bottleneck_width=8", "trainer.limit_val_batches=2",
-                        "trainer.limit_test_batches=2"),
-        notes="for tests: seconds, meaningless numbers")
+        name="tiny",
+        cases=("c1", "c3"),
+        seeds=(0, 1),
+        n_images=40,
+        epochs=2,
+        limit_train_batches=3,
+        pretrain_epochs=1,
+        kfold_folds=2,
+        kfold_n_images=24,
+        kfold_epochs=1,
+        jobs=1,
+        base_overrides=(
+            "model.backbone=mobilenet_v3_small",
+            "model.image_size=[64,48]",
+            "model.num_bins=4",
+            "model.head_width=32",
+            "model.bottleneck_width=8",
+            "trainer.limit_val_batches=2",
+            "trainer.limit_test_batches=2",
+        ),
+        notes="for tests: seconds, meaningless numbers",
+    )
 
 
 def _cpu() -> StudyPreset:
@@ -128,11 +136,19 @@ def _paper() -> StudyPreset:
     # 1000 batches of 4, 5000 images (split 80/10/10 by the renderer; the paper 4000/500/500),
     # K = 10 over 1000 samples for 30 epochs. model.weights=IMAGENET1K_V2 stands in for COCO.
     return StudyPreset(
-        name="paper", n_images=5000, epochs=100, limit_train_batches=1000, pretrain_epochs=100,
-        kfold_folds=10, kfold_n_images=1000, kfold_epochs=30, jobs=1, torch_threads=4,
-        base_overrides=("model=resnet50", "trainer=gpu", "model.weights=IMAGENET1K_V2",
-                        "data.num_workers=4"),
-        notes="the paper's budget; needs a GPU (trainer=gpu, 16-mixed)")
+        name="paper",
+        n_images=5000,
+        epochs=100,
+        limit_train_batches=1000,
+        pretrain_epochs=100,
+        kfold_folds=10,
+        kfold_n_images=1000,
+        kfold_epochs=30,
+        jobs=1,
+        torch_threads=4,
+        base_overrides=("model=resnet50", "trainer=gpu", "model.weights=IMAGENET1K_V2", "data.num_workers=4"),
+        notes="the paper's budget; needs a GPU (trainer=gpu, 16-mixed)",
+    )
 
 
 PRESETS = {"tiny": _tiny, "cpu": _cpu, "paper": _paper}
@@ -143,4 +159,3 @@ def get_preset(name: str) -> StudyPreset:
     if name not in PRESETS:
         raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {name!r}")
     return PRESETS[name]()
-

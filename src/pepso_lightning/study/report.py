@@ -17,20 +17,38 @@ from pepso_lightning.study.presets import CASE_LABELS, StudyPreset
 from pepso_lightning.study.runner import RunSpec
 from pepso_lightning.study.stats import paired_summary
 
-__all__ = ["load_results", "summarise", "write_report", "publish_report", "machine_description", "overall_verdict",
-           "TRAIN_KEYS",
-           "TEST_KEYS", "KFOLD_KEYS"]
+__all__ = [
+    "load_results",
+    "summarise",
+    "write_report",
+    "publish_report",
+    "machine_description",
+    "overall_verdict",
+    "TRAIN_KEYS",
+    "TEST_KEYS",
+    "KFOLD_KEYS",
+]
 
 # Tables 2-3: means over the epochs of the training losses (the paper's Error_total = position +
 # orientation terms of the loss) and of the training errors in metres / degrees.
-TRAIN_KEYS = [("train/loss", "total loss"), ("train/loss_position", "position loss"),
-              ("train/loss_orientation", "orientation loss"), ("train/position_error_m", "position error (m)"),
-              ("train/orientation_error_deg", "orientation error (deg)")]
-TEST_KEYS = [("test/position_error_m", "position error (m)"), ("test/orientation_error_deg", "orientation error (deg)"),
-             ("test/esa_score", "ESA score")]
+TRAIN_KEYS = [
+    ("train/loss", "total loss"),
+    ("train/loss_position", "position loss"),
+    ("train/loss_orientation", "orientation loss"),
+    ("train/position_error_m", "position error (m)"),
+    ("train/orientation_error_deg", "orientation error (deg)"),
+]
+TEST_KEYS = [
+    ("test/position_error_m", "position error (m)"),
+    ("test/orientation_error_deg", "orientation error (deg)"),
+    ("test/esa_score", "ESA score"),
+]
 # Tables 7-9: the held-out fold's errors after the last epoch ("total" = ESA score here).
-KFOLD_KEYS = [("val/position_error_m", "position error (m)"), ("val/orientation_error_deg", "orientation error (deg)"),
-              ("val/esa_score", "ESA score (total)")]
+KFOLD_KEYS = [
+    ("val/position_error_m", "position error (m)"),
+    ("val/orientation_error_deg", "orientation error (deg)"),
+    ("val/esa_score", "ESA score (total)"),
+]
 INIT_LABELS = {"user": "backbone as given by model.weights", "hard": "hard-pretrained checkpoint"}
 
 
@@ -64,8 +82,12 @@ def summarise(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str, d
     """Per-run values, per-case means/SDs and paired comparisons against ``c1``."""
     grid = [s for s in runs if s.kind == "grid" and s.run_id in results]
     kfold = [s for s in runs if s.kind == "kfold" and s.run_id in results]
-    summary: dict[str, Any] = {"grid": {}, "kfold": {}, "paired": [], "missing": [s.run_id for s in runs
-                                                                         if s.run_id not in results]}
+    summary: dict[str, Any] = {
+        "grid": {},
+        "kfold": {},
+        "paired": [],
+        "missing": [s.run_id for s in runs if s.run_id not in results],
+    }
     for init in preset.inits:
         per_case: dict[str, dict[int, dict[str, float]]] = {}
         for spec in grid:
@@ -86,8 +108,16 @@ def summarise(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str, d
                 continue
             for key, label in TEST_KEYS + TRAIN_KEYS[:3]:
                 s = paired_summary([control[x][key] for x in seeds], [by_seed[x][key] for x in seeds])
-                summary["paired"].append({"study": f"{init} init", "case": case, "metric": key, "label": label,
-                                          "paired_by": "seed", **s.as_dict()})
+                summary["paired"].append(
+                    {
+                        "study": f"{init} init",
+                        "case": case,
+                        "metric": key,
+                        "label": label,
+                        "paired_by": "seed",
+                        **s.as_dict(),
+                    }
+                )
     per_case_fold: dict[str, dict[int, dict[str, float]]] = {}
     for spec in kfold:
         assert spec.fold is not None
@@ -100,8 +130,9 @@ def summarise(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str, d
             continue
         for key, label in KFOLD_KEYS:
             s = paired_summary([control[f][key] for f in folds], [by_fold[f][key] for f in folds])
-            summary["paired"].append({"study": "K-fold", "case": case, "metric": key, "label": label,
-                                      "paired_by": "fold", **s.as_dict()})
+            summary["paired"].append(
+                {"study": "K-fold", "case": case, "metric": key, "label": label, "paired_by": "fold", **s.as_dict()}
+            )
     return summary
 
 
@@ -135,26 +166,33 @@ def _case_table(per_case: dict[str, dict[int, dict[str, float]]], keys: list[tup
 def _kfold_table(per_case_fold: dict[str, dict[int, dict[str, float]]], key: str) -> str:
     cases = sorted(per_case_fold)
     folds = sorted({f for v in per_case_fold.values() for f in v})
-    lines = ["| fold | " + " | ".join(CASE_LABELS[c] for c in cases) + " | change |",
-             "| ---: |" + " ---: |" * (len(cases) + 1)]
-    for f in folds + ["mean"]:
-        if f == "mean":
-            vals = [_mean_sd([per_case_fold[c][g][key] for g in per_case_fold[c]])[0] for c in cases]
-        else:
-            vals = [per_case_fold[c].get(f, {}).get(key, math.nan) for c in cases]
+    lines = [
+        "| fold | " + " | ".join(CASE_LABELS[c] for c in cases) + " | change |",
+        "| ---: |" + " ---: |" * (len(cases) + 1),
+    ]
+    rows: list[tuple[str, list[float]]] = [
+        (str(f + 1), [per_case_fold[c].get(f, {}).get(key, math.nan) for c in cases]) for f in folds
+    ]
+    rows.append(("mean", [_mean_sd([per_case_fold[c][g][key] for g in per_case_fold[c]])[0] for c in cases]))
+    for name, vals in rows:
         change = f"{100 * (vals[-1] - vals[0]) / vals[0]:+.1f}%" if len(vals) > 1 and vals[0] else "-"
-        lines.append(f"| {f if f == 'mean' else f + 1} | " + " | ".join(_fmt(v) for v in vals) + f" | {change} |")
+        lines.append(f"| {name} | " + " | ".join(_fmt(v) for v in vals) + f" | {change} |")
     return "\n".join(lines)
 
 
 def _paired_table(rows: list[dict[str, Any]]) -> str:
-    lines = ["| comparison | metric | pairs | conventional | PE-PSO | difference (PE-PSO - conv.) | 95% CI | "
-             "relative | sign-flip p |", "| --- | --- | ---: | ---: | ---: | ---: | --- | ---: | ---: |"]
+    lines = [
+        "| comparison | metric | pairs | conventional | PE-PSO | difference (PE-PSO - conv.) | 95% CI | "
+        "relative | sign-flip p |",
+        "| --- | --- | ---: | ---: | ---: | ---: | --- | ---: | ---: |",
+    ]
     for r in rows:
-        lines.append(f"| {r['study']}, {CASE_LABELS[r['case']]} | {r['label']} | {r['n']} | {_fmt(r['mean_control'])} | "
-                     f"{_fmt(r['mean_treatment'])} | {_fmt(r['mean_difference'])} | "
-                     f"[{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}] | {100 * r['relative_change']:+.1f}% | "
-                     f"{r['p_value']:.3g} |")
+        lines.append(
+            f"| {r['study']}, {CASE_LABELS[r['case']]} | {r['label']} | {r['n']} | {_fmt(r['mean_control'])} | "
+            f"{_fmt(r['mean_treatment'])} | {_fmt(r['mean_difference'])} | "
+            f"[{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}] | {100 * r['relative_change']:+.1f}% | "
+            f"{r['p_value']:.3g} |"
+        )
     return "\n".join(lines)
 
 
@@ -164,9 +202,11 @@ def verdicts(paired: list[dict[str, Any]]) -> list[str]:
     for r in paired:
         if r["metric"] not in ("test/esa_score", "val/esa_score"):
             continue
-        head = (f"- {r['study']}, {CASE_LABELS[r['case']]} vs conventional ({r['n']} pairs): difference "
-                f"{_fmt(r['mean_difference'])} ({100 * r['relative_change']:+.1f}%), 95% CI "
-                f"[{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}], p = {r['p_value']:.3g}: ")
+        head = (
+            f"- {r['study']}, {CASE_LABELS[r['case']]} vs conventional ({r['n']} pairs): difference "
+            f"{_fmt(r['mean_difference'])} ({100 * r['relative_change']:+.1f}%), 95% CI "
+            f"[{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}], p = {r['p_value']:.3g}: "
+        )
         if math.isnan(r["ci_low"]):
             lines.append(head + "one pair only, no interval: no conclusion.")
         elif r["ci_high"] < 0:
@@ -189,19 +229,25 @@ def overall_verdict(paired: list[dict[str, Any]]) -> str:
     allowed = max(-r["ci_low"] / r["mean_control"] for r in rows if r["mean_control"])
     smallest_n = min(r["n"] for r in rows)
     if lower == 0 and higher == 0:
-        head = (f"On this data and budget PE-PSO did not detectably change the ESA score: all {len(rows)} "
-                f"95% intervals include zero.")
+        head = (
+            f"On this data and budget PE-PSO did not detectably change the ESA score: all {len(rows)} "
+            f"95% intervals include zero."
+        )
     else:
-        head = (f"Of {len(rows)} 95% intervals, {lower} exclude zero on the side of PE-PSO (lower ESA score) and "
-                f"{higher} on the side of the conventional method; the rest include zero.")
+        head = (
+            f"Of {len(rows)} 95% intervals, {lower} exclude zero on the side of PE-PSO (lower ESA score) and "
+            f"{higher} on the side of the conventional method; the rest include zero."
+        )
     sizes = sorted({r["n"] for r in rows})
-    limits = "; ".join(f"with {n} pairs it cannot go below p = {2 / 2 ** n:.3g}" for n in sizes)
-    return (f"{head} The largest improvement any interval still allows is {100 * max(allowed, 0.0):.1f}% of the "
-            f"conventional method's score. The intervals are per comparison, without a correction for making "
-            f"{len(rows)} of them: if PE-PSO changed nothing, about {0.05 * len(rows):.2g} of {len(rows)} would "
-            f"still exclude zero by chance, and a Bonferroni reading of the family asks p < {0.05 / len(rows):.2g} "
-            f"of each, which the sign-flip test cannot give here ({limits}; "
-            f"{smallest_n} pairs being the fewest).")
+    limits = "; ".join(f"with {n} pairs it cannot go below p = {2 / 2**n:.3g}" for n in sizes)
+    return (
+        f"{head} The largest improvement any interval still allows is {100 * max(allowed, 0.0):.1f}% of the "
+        f"conventional method's score. The intervals are per comparison, without a correction for making "
+        f"{len(rows)} of them: if PE-PSO changed nothing, about {0.05 * len(rows):.2g} of {len(rows)} would "
+        f"still exclude zero by chance, and a Bonferroni reading of the family asks p < {0.05 / len(rows):.2g} "
+        f"of each, which the sign-flip test cannot give here ({limits}; "
+        f"{smallest_n} pairs being the fewest)."
+    )
 
 
 def metric_by_metric(paired: list[dict[str, Any]], name: Any = None) -> list[str]:
@@ -220,10 +266,13 @@ def metric_by_metric(paired: list[dict[str, Any]], name: Any = None) -> list[str
         if not lower and not higher:
             text += "all include zero."
         else:
-            text += (f"{len(lower)} exclude zero with a lower value for the treatment"
-                     + (f" ({'; '.join(lower)})" if lower else "")
-                     + f", {len(higher)} with a higher value" + (f" ({'; '.join(higher)})" if higher else "")
-                     + "; the rest include zero.")
+            text += (
+                f"{len(lower)} exclude zero with a lower value for the treatment"
+                + (f" ({'; '.join(lower)})" if lower else "")
+                + f", {len(higher)} with a higher value"
+                + (f" ({'; '.join(higher)})" if higher else "")
+                + "; the rest include zero."
+            )
         lines.append(text)
     return lines
 
@@ -232,7 +281,8 @@ def metric_by_metric(paired: list[dict[str, Any]], name: Any = None) -> list[str
 PAPER_CHANGES = (
     "The paper's own reported changes (Kamsing et al., Appl. Sci. 2025, PE-PSO against the conventional method, "
     "single runs without intervals): on the test set, starting from COCO weights, -13.1% position and -29.1% "
-    "orientation error; starting from the Soyuz_hard weights, -7.8% and -0.3%; mean K-fold position error -1.5%.")
+    "orientation error; starting from the Soyuz_hard weights, -7.8% and -0.3%; mean K-fold position error -1.5%."
+)
 
 
 def machine_description() -> str:
@@ -261,8 +311,10 @@ def machine_description() -> str:
     if hasattr(os, "getloadavg"):
         load = ", load average " + " ".join(f"{v:.2f}" for v in os.getloadavg())
     gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ", no GPU"
-    return (f"{cpu}, {os.cpu_count()} logical cores{memory}{gpu}{load}; {platform.system()} {platform.release()}, "
-            f"Python {platform.python_version()}, torch {torch.__version__}, lightning {lightning.__version__}")
+    return (
+        f"{cpu}, {os.cpu_count()} logical cores{memory}{gpu}{load}; {platform.system()} {platform.release()}, "
+        f"Python {platform.python_version()}, torch {torch.__version__}, lightning {lightning.__version__}"
+    )
 
 
 SECTION_MARK = "<!-- pepso study section: {} -->"
@@ -309,15 +361,20 @@ def publish_report(study_dir: str | Path, page: str | Path, section: str = "tabl
     for png in sorted((study / "figures").glob("*.png")):
         shutil.copyfile(png, figures / png.name)
     lines = report.read_text().replace("](figures/", f"]({figures.name}/").split("\n")
-    note = (f"*Written by `pepso study --publish` from `{report}`: the numbers are the run's, unedited. "
-            "Rebuild with the same command and `--report-only --publish`.*")
+    note = (
+        f"*Written by `pepso study --publish` from `{report}`: the numbers are the run's, unedited. "
+        "Rebuild with the same command and `--report-only --publish`.*"
+    )
     body = _demote("\n".join([lines[0], "", note, *lines[1:]]).strip())
     head, sections = _split_sections(page.read_text()) if page.is_file() else ("", {})
     sections[section] = body
-    head = head or ("# Results\n\nThe published studies, each written by `pepso study --publish` from its run "
-                    "folders: the PE-PSO mechanism study and the Table 1 study (the paper's protocol).")
-    order = [k for k in ("mechanism", "table1") if k in sections] + [k for k in sections if k not in
-                                                                       ("mechanism", "table1")]
+    head = head or (
+        "# Results\n\nThe published studies, each written by `pepso study --publish` from its run "
+        "folders: the PE-PSO mechanism study and the Table 1 study (the paper's protocol)."
+    )
+    order = [k for k in ("mechanism", "table1") if k in sections] + [
+        k for k in sections if k not in ("mechanism", "table1")
+    ]
     text = "\n\n".join([head, *(SECTION_MARK.format(k) + "\n\n" + sections[k] for k in order)]) + "\n"
     write_text_atomic(page, text)
     return page
@@ -347,10 +404,10 @@ def plot_first_epoch(runs: Sequence[RunSpec], study_dir: Path, path: Path, init:
         if not file.is_file():
             continue
         records = [r for r in json.loads(file.read_text())["records"] if r["epoch"] == 0]
-        for ax, (key, _) in zip(axes, keys):
+        for ax, (key, _) in zip(axes, keys, strict=True):
             ax.plot([r["batch"] for r in records], [r[key] for r in records], lw=1, label=CASE_LABELS[spec.case])
         drawn = True
-    for ax, (_, label) in zip(axes, keys):
+    for ax, (_, label) in zip(axes, keys, strict=True):
         ax.set_xlabel("batch (first epoch)")
         ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.set_title(label, fontsize=10)
@@ -373,7 +430,7 @@ def plot_epochs(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str,
     for row, init in enumerate(preset.inits):
         for case in preset.cases:
             specs = [s for s in runs if s.kind == "grid" and s.init == init and s.case == case and s.run_id in results]
-            for col, (key, label) in enumerate(keys):
+            for col, (key, _label) in enumerate(keys):
                 per_epoch: dict[float, list[float]] = {}
                 for s in specs:
                     for r in results[s.run_id]["epochs"]:
@@ -381,8 +438,9 @@ def plot_epochs(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str,
                             per_epoch.setdefault(r["epoch"] + 1, []).append(float(r[key]))
                 if per_epoch:
                     xs = sorted(per_epoch)
-                    axes[row][col].plot(xs, [statistics.fmean(per_epoch[x]) for x in xs], marker="o", ms=3,
-                                        label=CASE_LABELS[case])
+                    axes[row][col].plot(
+                        xs, [statistics.fmean(per_epoch[x]) for x in xs], marker="o", ms=3, label=CASE_LABELS[case]
+                    )
         for col, (_, label) in enumerate(keys):
             ax = axes[row][col]
             ax.set_title(f"{label}, {INIT_LABELS[init]}", fontsize=9)
@@ -395,12 +453,20 @@ def plot_epochs(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str,
     plt.close(fig)
 
 
-def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | Path, *,
-                 baseline: dict[str, float] | None = None, command: str = "", wall_time_s: float | None = None,
-                 run_times: dict[str, float] | None = None, machine: str = "") -> Path:
+def write_report(
+    preset: StudyPreset,
+    runs: Sequence[RunSpec],
+    study_dir: str | Path,
+    *,
+    baseline: dict[str, float] | None = None,
+    command: str = "",
+    wall_time_s: float | None = None,
+    run_times: dict[str, float] | None = None,
+    machine: str = "",
+) -> Path:
     """Writes ``summary.json``, the figures and ``report.md`` into ``study_dir``; returns the report path."""
-    from pepso_lightning.demo import plot_slack
     from pepso_lightning.experiment import write_json_atomic, write_text_atomic
+    from pepso_lightning.plots import plot_slack
 
     study = Path(study_dir)
     results = load_results(runs, study)
@@ -410,67 +476,125 @@ def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | 
     parts = [f"# PE-PSO study, preset `{preset.name}`", ""]
     if command:
         parts += [f"Command: `{command}`", ""]
-    parts += [f"Runs finished: {len(results)} of {len(runs)}"
-              + (f"; missing: {', '.join(summary['missing'])}" if summary["missing"] else "") + ".",
-              f"Seeds: {', '.join(map(str, preset.seeds))}; {preset.epochs} epochs x "
-              f"{preset.limit_train_batches or 'all'} batches; {preset.n_images} synthetic easy images "
-              f"(hard pretraining: {preset.pretrain_epochs} epochs on the hard variant).",
-              f"Overrides of every run: `{' '.join(preset.base_overrides) or '(none)'}`.", ""]
+    parts += [
+        f"Runs finished: {len(results)} of {len(runs)}"
+        + (f"; missing: {', '.join(summary['missing'])}" if summary["missing"] else "")
+        + ".",
+        f"Seeds: {', '.join(map(str, preset.seeds))}; {preset.epochs} epochs x "
+        f"{preset.limit_train_batches or 'all'} batches; {preset.n_images} synthetic easy images "
+        f"(hard pretraining: {preset.pretrain_epochs} epochs on the hard variant).",
+        f"Overrides of every run: `{' '.join(preset.base_overrides) or '(none)'}`.",
+        "",
+    ]
     if machine:
         parts += [f"Machine: {machine}.", ""]
     if wall_time_s is not None:
-        parts += [f"Wall time of the last invocation that made runs: {wall_time_s:.0f} s"
-                  + (f" ({len(run_times)} runs made, {sum(run_times.values()):.0f} run-seconds)" if run_times else "")
-                  + ".", ""]
-    parts += ["Each case's value is the mean ± standard deviation over seeds; *change* is relative to case 1. "
-              "Paired statistics: PE-PSO minus conventional per seed (or fold), mean difference, 95% t interval, "
-              "two-sided sign-flip permutation p-value (exact; the smallest possible value with n pairs is "
-              "2/2^n). Negative differences mean lower error for PE-PSO.", ""]
+        parts += [
+            f"Wall time of the last invocation that made runs: {wall_time_s:.0f} s"
+            + (f" ({len(run_times)} runs made, {sum(run_times.values()):.0f} run-seconds)" if run_times else "")
+            + ".",
+            "",
+        ]
+    parts += [
+        "Each case's value is the mean ± standard deviation over seeds; *change* is relative to case 1. "
+        "Paired statistics: PE-PSO minus conventional per seed (or fold), mean difference, 95% t interval, "
+        "two-sided sign-flip permutation p-value (exact; the smallest possible value with n pairs is "
+        "2/2^n). Negative differences mean lower error for PE-PSO.",
+        "",
+    ]
     table_no = {"user": (2, 5), "hard": (3, 6)}
     for init in preset.inits:
         per_case = summary["grid"].get(init, {})
         if not per_case:
             continue
         train_no, test_no = table_no[init]
-        parts += [f"## Table {train_no} analogue: training, means over epochs; {INIT_LABELS[init]}", "",
-                  _case_table(per_case, TRAIN_KEYS, time=True), "",
-                  f"## Table {test_no} analogue: test set; {INIT_LABELS[init]}", "",
-                  _case_table(per_case, TEST_KEYS, time=False), ""]
+        parts += [
+            f"## Table {train_no} analogue: training, means over epochs; {INIT_LABELS[init]}",
+            "",
+            _case_table(per_case, TRAIN_KEYS, time=True),
+            "",
+            f"## Table {test_no} analogue: test set; {INIT_LABELS[init]}",
+            "",
+            _case_table(per_case, TEST_KEYS, time=False),
+            "",
+        ]
     if baseline:
-        parts += ["Constant guess (mean training position and attitude) on the same test set: position "
-                  f"{baseline['test/position_error_m']:.4g} m, orientation {baseline['test/orientation_error_deg']:.4g} "
-                  f"deg, ESA score {baseline['test/esa_score']:.4g}.", ""]
+        parts += [
+            "Constant guess (mean training position and attitude) on the same test set: position "
+            f"{baseline['test/position_error_m']:.4g} m, orientation {baseline['test/orientation_error_deg']:.4g} "
+            f"deg, ESA score {baseline['test/esa_score']:.4g}.",
+            "",
+        ]
     if summary["kfold"]:
-        parts += [f"## Tables 7-9 analogue: {preset.kfold_folds}-fold cross-validation over {preset.kfold_n_images} "
-                  f"images, {preset.kfold_epochs} epochs, held-out fold after the last epoch", ""]
-        for (key, label), no in zip(KFOLD_KEYS, (7, 8, 9)):
+        parts += [
+            f"## Tables 7-9 analogue: {preset.kfold_folds}-fold cross-validation over {preset.kfold_n_images} "
+            f"images, {preset.kfold_epochs} epochs, held-out fold after the last epoch",
+            "",
+        ]
+        for (key, label), no in zip(KFOLD_KEYS, (7, 8, 9), strict=True):
             parts += [f"### Table {no} analogue: {label}", "", _kfold_table(summary["kfold"], key), ""]
     if summary["paired"]:
-        parts += ["## Paired statistics: PE-PSO minus conventional", "", _paired_table(summary["paired"]), "",
-                  "## Verdict (ESA score: test set, or held-out fold)", "", overall_verdict(summary["paired"]), "",
-                  *verdicts(summary["paired"]), "",
-                  "What the intervals show, metric by metric (PE-PSO minus conventional; a lower value is better "
-                  "for every metric):", "", *metric_by_metric(summary["paired"]), "", PAPER_CHANGES, ""]
+        parts += [
+            "## Paired statistics: PE-PSO minus conventional",
+            "",
+            _paired_table(summary["paired"]),
+            "",
+            "## Verdict (ESA score: test set, or held-out fold)",
+            "",
+            overall_verdict(summary["paired"]),
+            "",
+            *verdicts(summary["paired"]),
+            "",
+            "What the intervals show, metric by metric (PE-PSO minus conventional; a lower value is better "
+            "for every metric):",
+            "",
+            *metric_by_metric(summary["paired"]),
+            "",
+            PAPER_CHANGES,
+            "",
+        ]
     parts += ["## Figures", ""]
     if preset.inits and preset.seeds:
         init = preset.inits[0]
         if plot_first_epoch(runs, study, figures / "fig3_first_epoch_losses.png", init, preset.seeds[0]):
-            parts += ["Figure 3 analogue, per-batch training losses in the first epoch "
-                      "(recorded by the study's `BatchLossRecorder`):", "",
-                      "![first-epoch losses](figures/fig3_first_epoch_losses.png)", ""]
+            parts += [
+                "Figure 3 analogue, per-batch training losses in the first epoch "
+                "(recorded by the study's `BatchLossRecorder`):",
+                "",
+                "![first-epoch losses](figures/fig3_first_epoch_losses.png)",
+                "",
+            ]
     plot_epochs(preset, runs, results, figures / "fig4_losses_per_epoch.png")
-    parts += ["Figure 4 analogue, training losses per epoch (mean over seeds):", "",
-              "![losses per epoch](figures/fig4_losses_per_epoch.png)", ""]
+    parts += [
+        "Figure 4 analogue, training losses per epoch (mean over seeds):",
+        "",
+        "![losses per epoch](figures/fig4_losses_per_epoch.png)",
+        "",
+    ]
     pso_case = "c3" if "c3" in preset.cases else next((c for c in preset.cases if c != "c1"), None)
     if pso_case and preset.inits:
         history = study / "runs" / f"{preset.inits[0]}/{pso_case}/seed{preset.seeds[0]}" / "logs" / "pso_history.pt"
         if history.is_file():
             plot_slack(history, figures / "fig5_slack.png")
-            parts += [f"Figure 5 analogue, slack values of particles at 25/50/75% of the batches "
-                      f"({CASE_LABELS[pso_case]}, seed {preset.seeds[0]}):", "", "![slack](figures/fig5_slack.png)", ""]
-    write_json_atomic(study / "summary.json", {"preset": preset.name, "summary": summary, "baseline": baseline,
-                                               "run_times_s": run_times or {}, "wall_time_s": wall_time_s,
-                                               "machine": machine, "command": command})
+            parts += [
+                f"Figure 5 analogue, slack values of particles at 25/50/75% of the batches "
+                f"({CASE_LABELS[pso_case]}, seed {preset.seeds[0]}):",
+                "",
+                "![slack](figures/fig5_slack.png)",
+                "",
+            ]
+    write_json_atomic(
+        study / "summary.json",
+        {
+            "preset": preset.name,
+            "summary": summary,
+            "baseline": baseline,
+            "run_times_s": run_times or {},
+            "wall_time_s": wall_time_s,
+            "machine": machine,
+            "command": command,
+        },
+    )
     report = study / "report.md"
     write_text_atomic(report, "\n".join(parts))
     return report

@@ -25,8 +25,17 @@ import torch
 
 from pepso_lightning.study.presets import StudyPreset
 
-__all__ = ["RunSpec", "plan_runs", "compose_run_config", "execute_run", "run_all", "BatchLossRecorder",
-           "PRETRAIN_ID", "PRETRAINED_NAME", "sweep_commands"]
+__all__ = [
+    "RunSpec",
+    "plan_runs",
+    "compose_run_config",
+    "execute_run",
+    "run_all",
+    "BatchLossRecorder",
+    "PRETRAIN_ID",
+    "PRETRAINED_NAME",
+    "sweep_commands",
+]
 
 PRETRAIN_ID = "pretrain_hard"
 PRETRAINED_NAME = "hard_pretrained.ckpt"
@@ -55,9 +64,14 @@ def _quote(value: str) -> str:
 
 
 def _budget(epochs: int, limit: int | None, checkpoint: bool) -> list[str]:
-    return [f"trainer.max_epochs={epochs}", f"trainer.limit_train_batches={'null' if limit is None else limit}",
-            "trainer.enable_progress_bar=false", "trainer.enable_model_summary=false",
-            f"trainer.enable_checkpointing={'true' if checkpoint else 'false'}", "trainer.log_every_n_steps=1"]
+    return [
+        f"trainer.max_epochs={epochs}",
+        f"trainer.limit_train_batches={'null' if limit is None else limit}",
+        "trainer.enable_progress_bar=false",
+        "trainer.enable_model_summary=false",
+        f"trainer.enable_checkpointing={'true' if checkpoint else 'false'}",
+        "trainer.log_every_n_steps=1",
+    ]
 
 
 def _case_overrides(case: str, preset: StudyPreset) -> list[str]:
@@ -67,8 +81,9 @@ def _case_overrides(case: str, preset: StudyPreset) -> list[str]:
     return out
 
 
-def plan_runs(preset: StudyPreset, study_dir: str | os.PathLike[str], cache_dir: str | os.PathLike[str] | None = None
-              ) -> list[RunSpec]:
+def plan_runs(
+    preset: StudyPreset, study_dir: str | os.PathLike[str], cache_dir: str | os.PathLike[str] | None = None
+) -> list[RunSpec]:
     """Every run of the study, in execution order (pretraining first)."""
     study = Path(study_dir).resolve()
     base = list(preset.base_overrides)
@@ -79,26 +94,82 @@ def plan_runs(preset: StudyPreset, study_dir: str | os.PathLike[str], cache_dir:
     user = list(preset.user_overrides)  # last: the user's values win over the preset's budget
     pretrained = study / "runs" / PRETRAIN_ID / PRETRAINED_NAME
     if "hard" in preset.inits:
-        runs.append(RunSpec(PRETRAIN_ID, "pretrain", "c1", preset.seeds[0], "user", None, tuple(
-            base + [f"data.synthetic_n={preset.n_images}", "data.synthetic_variant=hard", "case=c1",
-                    f"seed={preset.seeds[0]}", "data.seed=${seed}", f"save_weights={_quote(str(pretrained))}"]
-            + _budget(preset.pretrain_epochs, preset.limit_train_batches, checkpoint=False) + user)))
+        runs.append(
+            RunSpec(
+                PRETRAIN_ID,
+                "pretrain",
+                "c1",
+                preset.seeds[0],
+                "user",
+                None,
+                tuple(
+                    base
+                    + [
+                        f"data.synthetic_n={preset.n_images}",
+                        "data.synthetic_variant=hard",
+                        "case=c1",
+                        f"seed={preset.seeds[0]}",
+                        "data.seed=${seed}",
+                        f"save_weights={_quote(str(pretrained))}",
+                    ]
+                    + _budget(preset.pretrain_epochs, preset.limit_train_batches, checkpoint=False)
+                    + user
+                ),
+            )
+        )
     for init in preset.inits:
         for case in preset.cases:
             for seed in preset.seeds:
                 weights = [f"model.weights={_quote(str(pretrained))}"] if init == "hard" else []
-                runs.append(RunSpec(f"{init}/{case}/seed{seed}", "grid", case, seed, init, None, tuple(
-                    base + easy + _case_overrides(case, preset) + weights + [f"seed={seed}", "data.seed=${seed}"]
-                    + _budget(preset.epochs, preset.limit_train_batches, checkpoint=False) + user)))
+                runs.append(
+                    RunSpec(
+                        f"{init}/{case}/seed{seed}",
+                        "grid",
+                        case,
+                        seed,
+                        init,
+                        None,
+                        tuple(
+                            base
+                            + easy
+                            + _case_overrides(case, preset)
+                            + weights
+                            + [f"seed={seed}", "data.seed=${seed}"]
+                            + _budget(preset.epochs, preset.limit_train_batches, checkpoint=False)
+                            + user
+                        ),
+                    )
+                )
     for case in preset.kfold_cases if preset.kfold_folds else ():
         for fold in range(preset.kfold_folds):
-            runs.append(RunSpec(f"kfold/{case}/fold{fold}", "kfold", case, preset.kfold_seed, "user", fold, tuple(
-                base + [f"data.synthetic_n={preset.kfold_n_images}", "data.synthetic_variant=easy",
-                        "data.split=random", "data.split_fractions=[0.9,0.1,0.0]",
-                        f"data.num_folds={preset.kfold_folds}", f"data.fold={fold}", "data.seed=0",
-                        f"seed={preset.kfold_seed}", "run_test=false", "monitor=val/esa_score"]
-                + _case_overrides(case, preset)
-                + _budget(preset.kfold_epochs, preset.limit_train_batches, checkpoint=False) + user)))
+            runs.append(
+                RunSpec(
+                    f"kfold/{case}/fold{fold}",
+                    "kfold",
+                    case,
+                    preset.kfold_seed,
+                    "user",
+                    fold,
+                    tuple(
+                        base
+                        + [
+                            f"data.synthetic_n={preset.kfold_n_images}",
+                            "data.synthetic_variant=easy",
+                            "data.split=random",
+                            "data.split_fractions=[0.9,0.1,0.0]",
+                            f"data.num_folds={preset.kfold_folds}",
+                            f"data.fold={fold}",
+                            "data.seed=0",
+                            f"seed={preset.kfold_seed}",
+                            "run_test=false",
+                            "monitor=val/esa_score",
+                        ]
+                        + _case_overrides(case, preset)
+                        + _budget(preset.kfold_epochs, preset.limit_train_batches, checkpoint=False)
+                        + user
+                    ),
+                )
+            )
     return runs
 
 
@@ -114,8 +185,13 @@ def sweep_commands(runs: Sequence[RunSpec], study_dir: str | os.PathLike[str], r
     study = Path(study_dir).resolve()
 
     def line(spec: RunSpec) -> str:
-        return " ".join(["python -m pepso_lightning.sweep", *(shlex.quote(o) for o in spec.overrides),
-                         shlex.quote(f"hydra.run.dir={study / 'runs' / spec.run_id}")])
+        return " ".join(
+            [
+                "python -m pepso_lightning.sweep",
+                *(shlex.quote(o) for o in spec.overrides),
+                shlex.quote(f"hydra.run.dir={study / 'runs' / spec.run_id}"),
+            ]
+        )
 
     first = [s for s in runs if not s.needs_pretrain]
     second = [s for s in runs if s.needs_pretrain]
@@ -123,11 +199,15 @@ def sweep_commands(runs: Sequence[RunSpec], study_dir: str | os.PathLike[str], r
         out = [f"# {len(first)} runs, independent of each other (any order, in parallel)"]
         out += [line(s) for s in first]
     else:
-        out = [f"# phase 1 of 2: {len(first)} runs, independent of each other (any order, in parallel); "
-               f"{PRETRAIN_ID} writes {study / 'runs' / PRETRAIN_ID / PRETRAINED_NAME}"]
+        out = [
+            f"# phase 1 of 2: {len(first)} runs, independent of each other (any order, in parallel); "
+            f"{PRETRAIN_ID} writes {study / 'runs' / PRETRAIN_ID / PRETRAINED_NAME}"
+        ]
         out += [line(s) for s in first]
-        out.append(f"# phase 2 of 2: {len(second)} runs that start from {PRETRAINED_NAME}: launch them only after "
-                   f"{PRETRAIN_ID} has finished (e.g. a SLURM array with --dependency=afterok on it)")
+        out.append(
+            f"# phase 2 of 2: {len(second)} runs that start from {PRETRAINED_NAME}: launch them only after "
+            f"{PRETRAIN_ID} has finished (e.g. a SLURM array with --dependency=afterok on it)"
+        )
         out += [line(s) for s in second]
     if report_command:
         out.append(f"# then the report: {report_command}")
@@ -152,16 +232,21 @@ class BatchLossRecorder(pl.Callback):
     """Records the training losses of every batch of the first ``epochs`` epochs (Figure 3) and
     writes them to ``path`` as JSON at the end of fit."""
 
-    def __init__(self, path: str | os.PathLike[str], epochs: int = 1,
-                 keys: Sequence[str] = ("loss", "loss_position", "loss_orientation")) -> None:
+    def __init__(
+        self,
+        path: str | os.PathLike[str],
+        epochs: int = 1,
+        keys: Sequence[str] = ("loss", "loss_position", "loss_orientation"),
+    ) -> None:
         self.path, self.epochs, self.keys = Path(path), int(epochs), tuple(keys)
         self.records: list[dict[str, float]] = []
 
-    def on_train_batch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any,
-                           batch_idx: int) -> None:
+    def on_train_batch_end(
+        self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any, batch_idx: int
+    ) -> None:
         if trainer.current_epoch >= self.epochs or not isinstance(outputs, dict):
             return
-        record = {"epoch": trainer.current_epoch, "batch": batch_idx}
+        record: dict[str, float] = {"epoch": trainer.current_epoch, "batch": batch_idx}
         for key in self.keys:
             if key in outputs:
                 value = outputs[key]
@@ -176,8 +261,9 @@ class BatchLossRecorder(pl.Callback):
         write_json_atomic(self.path, {"records": self.records})
 
 
-def execute_run(overrides: Sequence[str], out_dir: str | os.PathLike[str], torch_threads: int | None = 1
-                ) -> dict[str, Any]:
+def execute_run(
+    overrides: Sequence[str], out_dir: str | os.PathLike[str], torch_threads: int | None = 1
+) -> dict[str, Any]:
     """Composes and runs one config into ``out_dir`` (:func:`pepso_lightning.sweep.fit_config`, as
     ``pepso sweep`` does, plus the per-batch loss record; the pretraining run's ``save_weights``
     override writes its checkpoint). Returns the result's dict."""
@@ -216,15 +302,23 @@ def prepare_datasets(runs: Sequence[RunSpec]) -> None:
     seen = set()
     for spec in runs:
         cfg = compose_run_config(spec.overrides)
-        key = json.dumps({k: str(v) for k, v in cfg.data.items() if str(k).startswith("synthetic") or k == "data_dir"},
-                         sort_keys=True)
+        key = json.dumps(
+            {k: str(v) for k, v in cfg.data.items() if str(k).startswith("synthetic") or k == "data_dir"},
+            sort_keys=True,
+        )
         if key not in seen:
             seen.add(key)
             instantiate(cfg.data).prepare_data()
 
 
-def run_all(runs: Sequence[RunSpec], study_dir: str | os.PathLike[str], *, jobs: int = 1, torch_threads: int = 1,
-            log: Callable[[str], None] = print) -> dict[str, float]:
+def run_all(
+    runs: Sequence[RunSpec],
+    study_dir: str | os.PathLike[str],
+    *,
+    jobs: int = 1,
+    torch_threads: int = 1,
+    log: Callable[[str], None] = print,
+) -> dict[str, float]:
     """Executes the unfinished runs; returns ``{run_id: seconds}`` of the runs made now."""
     study = str(Path(study_dir).resolve())
     todo = [s for s in runs if not is_finished(s, study)]

@@ -17,8 +17,15 @@ import random
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
-__all__ = ["t_quantile", "t_cdf", "sign_flip_test", "PairedSummary", "paired_summary", "minimum_detectable_effect",
-           "pairs_needed"]
+__all__ = [
+    "t_quantile",
+    "t_cdf",
+    "sign_flip_test",
+    "PairedSummary",
+    "paired_summary",
+    "minimum_detectable_effect",
+    "pairs_needed",
+]
 
 
 def _t_pdf(x: float, df: float) -> float:
@@ -73,8 +80,9 @@ def t_quantile(p: float, df: float) -> float:
     return (lo + hi) / 2
 
 
-def sign_flip_test(differences: Sequence[float], *, exact_max_n: int = 16, samples: int = 100_000,
-                   seed: int = 0) -> float:
+def sign_flip_test(
+    differences: Sequence[float], *, exact_max_n: int = 16, samples: int = 100_000, seed: int = 0
+) -> float:
     """Two-sided sign-flip permutation p-value for a zero mean of paired differences.
 
     >>> sign_flip_test([1.0, 2.0, 3.0])   # only all-plus and all-minus reach |mean| = 2: 2 of 8
@@ -87,12 +95,14 @@ def sign_flip_test(differences: Sequence[float], *, exact_max_n: int = 16, sampl
     observed = abs(sum(d))
     tol = 1e-12 * max(1.0, sum(abs(v) for v in d))
     if n <= exact_max_n:
-        hits = sum(1 for signs in itertools.product((1, -1), repeat=n)
-                   if abs(sum(s * v for s, v in zip(signs, d))) >= observed - tol)
-        return hits / 2 ** n
+        hits = sum(
+            1
+            for signs in itertools.product((1, -1), repeat=n)
+            if abs(sum(s * v for s, v in zip(signs, d, strict=True))) >= observed - tol
+        )
+        return hits / 2**n
     rng = random.Random(seed)
-    hits = sum(1 for _ in range(samples)
-               if abs(sum(v if rng.random() < 0.5 else -v for v in d)) >= observed - tol)
+    hits = sum(1 for _ in range(samples) if abs(sum(v if rng.random() < 0.5 else -v for v in d)) >= observed - tol)
     return (hits + 1) / (samples + 1)  # counts the observed pattern, so p is never 0
 
 
@@ -128,7 +138,7 @@ def paired_summary(control: Sequence[float], treatment: Sequence[float], confide
         raise ValueError(f"control and treatment must pair up, got {len(control)} and {len(treatment)} values")
     if not control:
         raise ValueError("no pairs")
-    diffs = [float(b) - float(a) for a, b in zip(control, treatment)]
+    diffs = [float(b) - float(a) for a, b in zip(control, treatment, strict=True)]
     n = len(diffs)
     mean = sum(diffs) / n
     if n > 1:
@@ -136,9 +146,15 @@ def paired_summary(control: Sequence[float], treatment: Sequence[float], confide
         half = t_quantile(0.5 + confidence / 2, n - 1) * sd / math.sqrt(n)
     else:
         half = math.nan
-    return PairedSummary(n=n, mean_difference=mean, ci_low=mean - half, ci_high=mean + half,
-                         p_value=sign_flip_test(diffs), mean_control=sum(map(float, control)) / n,
-                         mean_treatment=sum(map(float, treatment)) / n)
+    return PairedSummary(
+        n=n,
+        mean_difference=mean,
+        ci_low=mean - half,
+        ci_high=mean + half,
+        p_value=sign_flip_test(diffs),
+        mean_control=sum(map(float, control)) / n,
+        mean_treatment=sum(map(float, treatment)) / n,
+    )
 
 
 def minimum_detectable_effect(sd_difference: float, n: int, *, alpha: float = 0.05, power: float = 0.8) -> float:
@@ -157,8 +173,9 @@ def minimum_detectable_effect(sd_difference: float, n: int, *, alpha: float = 0.
     return (t_quantile(1 - alpha / 2, n - 1) + t_quantile(power, n - 1)) * float(sd_difference) / math.sqrt(n)
 
 
-def pairs_needed(sd_difference: float, effect: float, *, alpha: float = 0.05, power: float = 0.8,
-                 max_n: int = 10_000) -> int:
+def pairs_needed(
+    sd_difference: float, effect: float, *, alpha: float = 0.05, power: float = 0.8, max_n: int = 10_000
+) -> int:
     """The fewest pairs whose :func:`minimum_detectable_effect` is at most ``effect``.
 
     >>> pairs_needed(1.0, 0.995)
