@@ -19,8 +19,8 @@ from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from torch import Tensor
 from typing_extensions import override
 
-from pepso_lightning.checkpoint import atomic_torch_save
 from pepso_lightning.pso import Swarm, SwarmConfig
+from pepso_lightning.run_files import PSO_HISTORY_FILE, atomic_torch_save
 from pepso_lightning.slack import batch_size, check_slack_contract, require_dict_batch, write_slack
 
 _STATE_VERSION = 2  # 2: the tuning arguments are saved with the swarm (`arguments`)
@@ -108,7 +108,7 @@ class PSOSlackCallback(Callback):
         particle_key: str | None = "pso_particle",
         seed: int | None = None,
         dimension: int | None = None,
-        history_file: str | None = "pso_history.pt",
+        history_file: str | None = PSO_HISTORY_FILE,
         log_slack_stats: bool = True,
         on_nonfinite: str = "continue",
     ) -> None:

@@ -155,8 +155,9 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
     from pepso_lightning import PSOSlackCallback
     from pepso_lightning.data import SpacecraftDataModule
     from pepso_lightning.data.cache import synthetic_dataset
-    from pepso_lightning.experiment import fit_and_test, write_json_atomic, write_text_atomic
+    from pepso_lightning.experiment import fit_and_test
     from pepso_lightning.pose import URSONet
+    from pepso_lightning.run_files import pso_history_path, write_json_atomic, write_text_atomic
 
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -260,7 +261,7 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
     rows += [(r.name, r.test, r.fit_time_s) for r in runs]
     table = format_table(rows)
     plot_epochs(runs, out_dir / "errors_per_epoch.png")
-    history = out_dir / "pe-pso" / "logs" / "pso_history.pt"
+    history = pso_history_path(out_dir / "pe-pso")
     if history.is_file():
         plot_slack(history, out_dir / "slack_trajectories.png")
     summary: dict[str, Any] = {

@@ -3,10 +3,7 @@ the study, so that every entry point trains and measures in the same way."""
 
 from __future__ import annotations
 
-import json
-import math
 import os
-import tempfile
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
@@ -19,7 +16,12 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.loggers import CSVLogger
 from lightning.pytorch.plugins.io import CheckpointIO
 
-from pepso_lightning.checkpoint import AtomicCheckpointIO, default_file_mode
+from pepso_lightning.checkpoint import AtomicCheckpointIO
+from pepso_lightning.run_files import LOGS_DIR, RESULT_FILE
+
+# Re-exported: their home was here before pepso_lightning.run_files.
+from pepso_lightning.run_files import write_json_atomic as write_json_atomic
+from pepso_lightning.run_files import write_text_atomic as write_text_atomic
 
 # Trainer arguments that the run sets itself.
 RESERVED_TRAINER_ARGS = ("callbacks", "logger", "default_root_dir")
@@ -119,7 +121,7 @@ def fit_and_test(
         plugins.append(AtomicCheckpointIO())  # a kill during a checkpoint write leaves the previous one whole
     trainer = pl.Trainer(
         callbacks=[*(callbacks or []), recorder],
-        logger=CSVLogger(save_dir=str(out), name="", version="logs"),
+        logger=CSVLogger(save_dir=str(out), name="", version=LOGS_DIR),
         default_root_dir=str(out),
         plugins=plugins,
         **trainer_kwargs,
@@ -137,35 +139,5 @@ def fit_and_test(
     result = RunResult(
         name=name, out_dir=str(out), seed=seed, fit_time_s=fit_time, test=test_metrics, epochs=recorder.epochs
     )
-    write_json_atomic(out / "result.json", asdict(result))
+    write_json_atomic(out / RESULT_FILE, asdict(result))
     return result
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Writes ``text`` beside ``path`` and renames it there: a kill mid-write never leaves a partial file."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    default_file_mode(fd)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def write_json_atomic(path: Path, obj: Any) -> None:
-    """JSON with non-finite numbers written as null; a kill mid-write never leaves a partial file."""
-    write_text_atomic(path, json.dumps(_finite(obj), indent=2, sort_keys=True) + "\n")
-
-
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, Mapping):
-        return {str(k): _finite(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_finite(v) for v in obj]
-    return obj

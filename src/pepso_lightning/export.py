@@ -27,15 +27,14 @@ import argparse
 import math
 import os
 import sys
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, cast
 
 import numpy as np
 
-from pepso_lightning.checkpoint import default_file_mode
 from pepso_lightning.errors import InputError
+from pepso_lightning.run_files import atomic_path
 
 __all__ = ["DEFAULT_OPSET", "compare_with_torch", "decode_scatter", "export_onnx", "load_pose_model", "main"]
 
@@ -143,11 +142,7 @@ def export_onnx(
     target = Path(out)
     if target.is_dir():
         raise InputError(f"--out {target}: is a folder; expected the path of the .onnx file to write")
-    target.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
-    default_file_mode(fd)
-    os.close(fd)
-    try:
+    with atomic_path(target) as tmp:
         with torch.no_grad():
             program = torch.onnx.export(
                 module,
@@ -180,11 +175,7 @@ def export_onnx(
             entry = proto.metadata_props.add()
             entry.key, entry.value = key, value
         onnx.checker.check_model(proto)
-        onnx.save(proto, tmp)
-        os.replace(tmp, target)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+        onnx.save(proto, str(tmp))
     report: dict[str, Any] = {"path": str(target), "opset": opset, "image_size": [width, height]}
     if verify:
         report.update(compare_with_torch(model, target, example))

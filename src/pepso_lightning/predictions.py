@@ -37,7 +37,7 @@ from pepso_lightning.data.formats import (
     urso_pose_rows,
     write_speed_labels,
 )
-from pepso_lightning.experiment import write_text_atomic
+from pepso_lightning.run_files import write_bytes_atomic, write_text_atomic
 
 __all__ = [
     "PosePrediction",
@@ -330,9 +330,7 @@ def write_png(path: Path, image: np.ndarray) -> None:
     ok, data = cv2.imencode(".png", image)
     if not ok:
         raise OSError(f"could not encode {path}")
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_bytes(data.tobytes())
-    tmp.replace(path)
+    write_bytes_atomic(path, data.tobytes())
 
 
 # --- the callback --------------------------------------------------------------------------------

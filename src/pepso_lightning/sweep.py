@@ -137,7 +137,7 @@ def fit_config(cfg: DictConfig, out_dir: str | Path, extra_callbacks: Sequence[C
 
 def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
     """Trains and tests one composed config; returns the metric named by ``cfg.monitor``."""
-    from pepso_lightning.experiment import write_json_atomic
+    from pepso_lightning.run_files import write_json_atomic
 
     if out_dir is None:
         out_dir = HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else "outputs/run"

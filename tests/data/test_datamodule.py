@@ -190,7 +190,7 @@ def test_disk_cache_is_reused_and_keyed_by_files(easy_dataset, tmp_path, monkeyp
 
     os.utime(val0, ns=(1, 1))
     list(SpacecraftDataModule(root, image_size=(32, 24), cache="disk", cache_dir=cache).val_dataloader())
-    assert len(list(cache.iterdir())) == 3 and not [p for p in cache.iterdir() if ".tmp-" in p.name]
+    assert len(list(cache.iterdir())) == 3 and not [p for p in cache.iterdir() if p.name.endswith(".tmp")]
 
 
 @pytest.mark.parametrize(

@@ -132,12 +132,12 @@ def test_max_angle_and_sun_options():
     for i in range(30):
         rng = np.random.default_rng(i)
         t, q = render_mod.sample_pose(rng, k, size, 20.0, nominal)
-        assert cv.rotation_angle_deg(q, nominal) <= 20.0 + 1e-9
+        assert cv.quaternion_angle_deg(q, nominal) <= 20.0 + 1e-9
         assert render_mod.DEPTH_RANGE[0] <= t[2] <= render_mod.DEPTH_RANGE[1]
         s = render_mod.sample_sun(rng, t, "camera_side")
         assert np.dot(s, -t) > 0
     angles = [
-        cv.rotation_angle_deg(render_mod.sample_pose(np.random.default_rng(i), k, size, None, nominal)[1], nominal)
+        cv.quaternion_angle_deg(render_mod.sample_pose(np.random.default_rng(i), k, size, None, nominal)[1], nominal)
         for i in range(200)
     ]
     assert max(angles) > 120  # uniform over SO(3) reaches far from the nominal attitude
@@ -225,7 +225,7 @@ def test_hard_variant_draws_its_own_poses_and_suns():
             np.random.default_rng(render_mod.image_seed(0, i, "hard")), k, (64, 48), variant="hard"
         )
         assert not np.allclose(easy.position, hard.position)
-        assert cv.rotation_angle_deg(easy.quaternion, hard.quaternion) > 1e-3
+        assert cv.quaternion_angle_deg(easy.quaternion, hard.quaternion) > 1e-3
     with pytest.raises(ValueError, match="variant="):
         render_mod.image_seed(0, 0, "medium")
     # Easy keeps renderer version 1's stream (the demo's and study's easy sets are unchanged).

@@ -229,14 +229,14 @@ def test_augmentation_from_file_labels_matches_rotate_cam(kind):
         # Written back, the labels are UrsoNet's (up to the sign of q).
         tw, qw = cv.internal_to_urso(t_new, q_new)
         assert np.allclose(tw, t_ref, atol=1e-9)
-        angles.append(cv.rotation_angle_deg(qw, q_ref))
+        angles.append(cv.quaternion_angle_deg(qw, q_ref))
         # The warp is UrsoNet's M = K R_change K^-1 (with its negative fy).
         m = k_ref @ r_change @ np.linalg.inv(k_ref)
         assert np.allclose(h / h[2, 2], m / m[2, 2], atol=1e-9)
         # The old reading (Hamilton q, y mirror) rotated the same way, against UrsoNet's label.
         t_o, q_o = tf * [1, -1, 1], cv.canonical_quaternion(qf * [-1, 1, -1, 1])
         _, _, q_on, _ = rotate_camera(np.zeros((4, 4, 3), np.uint8), t_o, q_o, k, F @ r_change @ F)
-        old_angles.append(cv.rotation_angle_deg(cv.canonical_quaternion(q_on * [-1, 1, -1, 1]), q_ref))
+        old_angles.append(cv.quaternion_angle_deg(cv.canonical_quaternion(q_on * [-1, 1, -1, 1]), q_ref))
     print(
         f"{kind}: our augmented labels vs UrsoNet's: max {max(diffs):.3g} px, mean {np.mean(diffs):.3g} px, "
         f"max {max(angles):.2g} deg; the old reading was off by a mean of {np.mean(old_angles):.1f} deg"

@@ -33,7 +33,7 @@ def _poses(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
-    return cv.rotation_angle_deg(a, b)
+    return cv.quaternion_angle_deg(a, b)
 
 
 @pytest.mark.parametrize("y_up", [True, False])

@@ -143,8 +143,7 @@ def test_the_run_layer_writes_checkpoints_atomically(tmp_path):
 def test_atomic_writes_get_the_mode_of_a_plain_write(tmp_path):
     """mkstemp makes 0o600 files; the atomic writers give results the usual 0o666 & ~umask."""
 
-    from pepso_lightning.checkpoint import atomic_torch_save
-    from pepso_lightning.experiment import write_text_atomic
+    from pepso_lightning.run_files import atomic_torch_save, write_text_atomic
 
     umask = os.umask(0o022)
     try:

@@ -148,7 +148,7 @@ def quaternion_multiply(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     )
 
 
-def rotation_angle_deg(q_a: np.ndarray, q_b: np.ndarray) -> float:
+def quaternion_angle_deg(q_a: np.ndarray, q_b: np.ndarray) -> float:
     """Angle between two orientations, degrees: 2 * arccos(|q_a . q_b|)."""
     d = abs(float(np.dot(q_a, q_b))) / (np.linalg.norm(q_a) * np.linalg.norm(q_b))
     return math.degrees(2.0 * math.acos(min(1.0, d)))
@@ -269,3 +269,7 @@ def project_points(
         xy = distort_normalized(xy, dist_coeffs)
     uvw = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ k.T
     return uvw[:, :2] / uvw[:, 2:3]
+
+
+#: The former name of :func:`quaternion_angle_deg` (the pose side's name for the same angle).
+rotation_angle_deg = quaternion_angle_deg

@@ -10,8 +10,6 @@ served as three equal channels.
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -21,6 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
+from ..run_files import atomic_path
 from . import conventions as cv
 from .augment import URSONetAugment
 from .formats import DatasetFormatError, PoseSample
@@ -129,18 +128,12 @@ class SpacecraftPoseDataset(Dataset):
         w, h = self.image_size
         path = cache_dir / f"{self.name}-{w}x{h}-{cache_key(self.samples, self.image_size)}.npy"
         if not path.is_file():
-            fd, tmp = tempfile.mkstemp(prefix=path.name + ".tmp-", dir=cache_dir)
-            os.close(fd)
-            try:
+            with atomic_path(path) as tmp:  # a half-built cache is never picked up
                 arr = np.lib.format.open_memmap(tmp, mode="w+", dtype=np.uint8, shape=(len(self), h, w, 3))
                 for i in range(len(self)):
                     arr[i] = decode_image(self.samples[i], self.source_size, self.image_size)
                 arr.flush()
                 del arr
-                os.replace(tmp, path)  # atomic: a half-built cache is never picked up
-            except BaseException:
-                Path(tmp).unlink(missing_ok=True)
-                raise
         return path
 
     def image_uint8(self, index: int) -> np.ndarray:

@@ -14,8 +14,6 @@ import csv
 import difflib
 import json
 import math
-import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from ..run_files import write_text_atomic
 from . import conventions as cv
 
 SPLITS = ("train", "val", "test")
@@ -244,21 +243,6 @@ def read_urso_poses(path: Path, y_up: bool = True) -> list[tuple[np.ndarray, np.
             t, q = cv.urso_to_internal(t, q, y_up=y_up)
             out.append((t, q, line))
     return out
-
-
-def write_text_atomic(path: str | Path, text: str) -> Path:
-    """Write ``text`` to a temporary file beside ``path`` and rename it into place."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".tmp-", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-    return path
 
 
 def urso_pose_rows(

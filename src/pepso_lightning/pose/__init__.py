@@ -35,8 +35,9 @@ from pepso_lightning.pose.metrics import (
 )
 from pepso_lightning.pose.module import URSONet
 from pepso_lightning.pose.network import BACKBONES, PoseNet, build_backbone
-from pepso_lightning.pose.orientation import (
-    OrientationBinCoder,
+from pepso_lightning.pose.orientation import OrientationBinCoder
+from pepso_lightning.pose.quaternion import (
+    canonical_quaternion,
     canonicalize_quaternion,
     quaternion_angle_deg,
     quaternion_from_euler,
@@ -56,6 +57,7 @@ __all__ = [
     "PositionError",
     "URSONet",
     "build_backbone",
+    "canonical_quaternion",
     "canonicalize_quaternion",
     "esa_score",
     "load_backbone_weights",

@@ -9,7 +9,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor
 
-from pepso_lightning.pose.orientation import normalize_quaternion
+from pepso_lightning.pose.quaternion import normalize_quaternion
 
 __all__ = [
     "relative_position_loss",

@@ -34,7 +34,7 @@ import torch
 from torch import Tensor
 from torchmetrics import Metric, MetricCollection
 
-from pepso_lightning.pose.orientation import canonicalize_quaternion, normalize_quaternion, quaternion_angle_deg
+from pepso_lightning.pose.quaternion import canonical_quaternion, normalize_quaternion, quaternion_angle_deg
 
 __all__ = [
     "SPEED_PLUS_POSITION_THRESHOLD",
@@ -109,8 +109,8 @@ def paper_orientation_error(quaternion_pred: Tensor, quaternion_true: Tensor, si
     >>> paper_orientation_error(torch.tensor([[0.0, 0.0, 1.0, 0.0]]), torch.tensor([[0.0, 0.0, 0.0, 1.0]])).tolist()
     [1.4142135381698608]
     """
-    q_pred = canonicalize_quaternion(normalize_quaternion(quaternion_pred))
-    q_true = canonicalize_quaternion(normalize_quaternion(quaternion_true))
+    q_pred = canonical_quaternion(normalize_quaternion(quaternion_pred))
+    q_true = canonical_quaternion(normalize_quaternion(quaternion_true))
     distance = (q_pred - q_true).norm(dim=-1)
     if sign_invariant:
         distance = torch.minimum(distance, (q_pred + q_true).norm(dim=-1))

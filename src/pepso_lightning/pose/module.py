@@ -5,20 +5,8 @@ Batches are dicts in the team format (``image`` [B, 3, H, W] in [0, 1], ``positi
 link to PE-PSO is the optional ``batch[slack_key]`` float tensor [B] (``"pso_slack"`` by
 default, injected by ``PSOSlackCallback``); this module imports nothing from the PSO code.
 
-Slack modes (``slack_mode``):
-
-- ``"input"`` (the paper's Eq. 6): ``slack * slack_scale`` is one extra input feature of both
-  heads, beside the flattened image features. Default ``slack_scale = 0.05`` = 1/20 maps the
-  PSO bounds +-20 to +-1. No slack in the batch -> zeros (the neutral value, the centre of
-  the PSO range).
-- ``"loss_weight"``: the per-sample losses are weighted by ``B * softmax(slack /
-  slack_temperature)`` (positive, batch mean exactly 1, larger slack -> larger weight). No
-  slack -> all weights 1.
-- ``"pixel_offset"``: each image's intensities are shifted by its slack on the 0-255 scale,
-  ``clamp(image + slack / 255, 0, 1)``, before the network (and its normalisation) sees it:
-  a per-image brightness offset, the reading under which the paper's bounds +-20 are the range
-  of URSONet's own brightness augmentation (docs/POSE.md). No slack -> images unchanged.
-- ``"none"``: any slack in the batch is ignored; the conventional method.
+Slack modes (``slack_mode``): ``"input"`` (default; one extra head feature), ``"loss_weight"``,
+``"pixel_offset"`` and ``"none"``; what each does lives in :mod:`pepso_lightning.pose.slack_modes`.
 
 At validation, test and predict time ``eval_slack="neutral"`` (default) uses no slack (zeros
 in input mode, weights 1 in loss-weight mode) whatever the batch holds; ``eval_slack="batch"``
@@ -42,18 +30,19 @@ from pepso_lightning.pose.losses import (
     batch_relative_position_loss,
     quaternion_regression_loss,
     relative_position_loss,
-    slack_loss_weights,
     soft_classification_loss,
     weighted_mean,
 )
 from pepso_lightning.pose.metrics import pose_metric_collection
 from pepso_lightning.pose.network import BACKBONES, PoseNet
-from pepso_lightning.pose.orientation import OrientationBinCoder, canonicalize_quaternion, normalize_quaternion
+from pepso_lightning.pose.orientation import OrientationBinCoder
+from pepso_lightning.pose.quaternion import canonical_quaternion, normalize_quaternion
+from pepso_lightning.pose.slack_modes import SLACK_COUPLINGS, SlackCoupling
 from pepso_lightning.pose.weights import load_backbone_weights
 
 __all__ = ["URSONet"]
 
-_SLACK_MODES = ("input", "loss_weight", "pixel_offset", "none")
+_SLACK_MODES = tuple(SLACK_COUPLINGS)
 _EVAL_SLACK = ("neutral", "batch")
 _ORIENTATIONS = ("soft_classification", "regression")
 _SCHEDULERS = ("none", "cosine", "step")
@@ -103,17 +92,6 @@ class EpochMeans(Metric):
 
     def compute(self) -> Tensor:
         return self.total / self.count
-
-
-def offset_intensities(image: Tensor, slack: Tensor) -> Tensor:
-    """``clamp(image + slack / 255, 0, 1)`` per image: ``image`` [B, C, H, W] in [0, 1], ``slack`` [B]
-    on the 0-255 scale (a brightness offset clipped to the pixel range, as adding to uint8 pixels does).
-
-    >>> offset_intensities(torch.full((2, 1, 1, 1), 0.5), torch.tensor([51.0, -255.0])).flatten()
-    tensor([0.7000, 0.0000])
-    """
-    shift = slack.to(image.dtype).reshape(-1, *([1] * (image.dim() - 1))) / 255.0
-    return (image + shift).clamp(0.0, 1.0)
 
 
 class URSONet(pl.LightningModule):
@@ -177,7 +155,7 @@ class URSONet(pl.LightningModule):
         bin_decoding: Literal["volume_weighted", "plain"] = "volume_weighted",
         position_weight: float = 1.0,
         orientation_weight: float = 1.0,
-        slack_mode: Literal["input", "loss_weight", "pixel_offset", "none"] = "input",
+        slack_mode: str = "input",
         slack_key: str = "pso_slack",
         slack_scale: float = 0.05,
         slack_temperature: float = 10.0,
@@ -236,7 +214,7 @@ class URSONet(pl.LightningModule):
             bottleneck_batch_norm=bottleneck_batch_norm,
             head_width=head_width,
             orientation_outputs=outputs,
-            slack_input=slack_mode == "input",
+            slack_input=SLACK_COUPLINGS[slack_mode].head_input,
             slack_scale=slack_scale,
             bottleneck_activation=bottleneck_activation,
             orientation_activation=orientation_activation,
@@ -266,21 +244,25 @@ class URSONet(pl.LightningModule):
         return self
 
     @property
+    def slack_coupling(self) -> SlackCoupling:
+        """What this model's ``slack_mode`` does with a slack (:mod:`.slack_modes`)."""
+        return SLACK_COUPLINGS[self.hp.slack_mode]
+
+    @property
     def hp(self) -> AttributeDict:
         """``self.hparams`` typed as what Lightning makes it (dot access to every argument)."""
         return cast(AttributeDict, self.hparams)
 
     def forward(self, image: Tensor, slack: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """Raw outputs: position ``[B, 3]`` and orientation logits ``[B, N**3]`` or quaternion ``[B, 4]``."""
-        if self.hp.slack_mode == "pixel_offset" and slack is not None:
-            image = offset_intensities(image, slack)
-        return self.net(image, slack if self.hp.slack_mode == "input" else None)
+        coupling = self.slack_coupling
+        return self.net(coupling.images(image, slack), coupling.head_slack(slack))
 
     def decode_orientation(self, orientation_output: Tensor) -> Tensor:
         """Unit quaternions ``[B, 4]`` (w >= 0) of the orientation head's output."""
         if self.coder is not None:
             return self.coder.decode_logits(orientation_output)
-        return canonicalize_quaternion(normalize_quaternion(orientation_output.float()))
+        return canonical_quaternion(normalize_quaternion(orientation_output.float()))
 
     @torch.no_grad()
     def predict_pose(self, image: Tensor, slack: Tensor | None = None) -> dict[str, Tensor]:
@@ -294,11 +276,11 @@ class URSONet(pl.LightningModule):
         """The batch key this model reads its slack from, ``None`` when it reads none (``slack_mode="none"``).
 
         A slack-producing callback (``PSOSlackCallback``) checks its own key against this one."""
-        return None if self.hp.slack_mode == "none" else self.hp.slack_key
+        return self.hp.slack_key if self.slack_coupling.reads_slack else None
 
     def batch_slack(self, batch: Mapping[str, Any], stage: str) -> Tensor | None:
         """The slack ``[B]`` this stage uses, or None for "neutral" (see the module docstring)."""
-        if self.hp.slack_mode == "none":
+        if not self.slack_coupling.reads_slack:
             return None
         if stage != "train" and self.hp.eval_slack == "neutral":
             return None
@@ -339,9 +321,7 @@ class URSONet(pl.LightningModule):
             per_sample_orientation = soft_classification_loss(self.coder.log_probabilities(orientation), targets)
         else:
             per_sample_orientation = quaternion_regression_loss(orientation.float(), quaternion_true)
-        weights = None
-        if self.hp.slack_mode == "loss_weight" and slack is not None:
-            weights = slack_loss_weights(slack, self.hp.slack_temperature)
+        weights = self.slack_coupling.loss_weights(slack, self.hp.slack_temperature)
         if self.hp.location_loss == "batch":
             loss_position = batch_relative_position_loss(position, position_true, weights)
         else:

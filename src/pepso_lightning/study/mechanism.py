@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from pepso_lightning.run_files import RESULT_FILE
 from pepso_lightning.study.report import PAPER_CHANGES, metric_by_metric
 from pepso_lightning.study.runner import RunSpec, _budget, _quote
 from pepso_lightning.study.stats import minimum_detectable_effect, paired_summary
@@ -224,7 +225,7 @@ def summarise_mechanism(preset: MechanismPreset, runs: Sequence[RunSpec], study_
     per_arm: dict[str, dict[int, dict[str, float]]] = {}
     missing = []
     for spec in runs:
-        path = Path(study_dir) / "runs" / spec.run_id / "result.json"
+        path = Path(study_dir) / "runs" / spec.run_id / RESULT_FILE
         if not path.is_file():
             missing.append(spec.run_id)
             continue
@@ -340,7 +341,7 @@ def write_mechanism_report(
     machine: str = "",
 ) -> Path:
     """Writes ``report.md`` and ``summary.json`` (with the invocation's wall time and run times)."""
-    from pepso_lightning.experiment import write_json_atomic, write_text_atomic
+    from pepso_lightning.run_files import write_json_atomic, write_text_atomic
 
     study = Path(study_dir)
     summary = summarise_mechanism(preset, runs, study)

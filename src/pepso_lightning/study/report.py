@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from pepso_lightning.run_files import RESULT_FILE, pso_history_path
 from pepso_lightning.study.presets import CASE_LABELS, StudyPreset
 from pepso_lightning.study.runner import RunSpec
 from pepso_lightning.study.stats import paired_summary
@@ -56,7 +57,7 @@ def load_results(runs: Sequence[RunSpec], study_dir: str | Path) -> dict[str, di
     """``{run_id: result.json contents}`` of the finished runs."""
     out = {}
     for spec in runs:
-        path = Path(study_dir) / "runs" / spec.run_id / "result.json"
+        path = Path(study_dir) / "runs" / spec.run_id / RESULT_FILE
         if path.is_file():
             out[spec.run_id] = json.loads(path.read_text())
     return out
@@ -350,7 +351,7 @@ def publish_report(study_dir: str | Path, page: str | Path, section: str = "tabl
     """
     import shutil
 
-    from pepso_lightning.experiment import write_text_atomic
+    from pepso_lightning.run_files import write_text_atomic
 
     study, page = Path(study_dir), Path(page)
     report = study / "report.md"
@@ -465,8 +466,8 @@ def write_report(
     machine: str = "",
 ) -> Path:
     """Writes ``summary.json``, the figures and ``report.md`` into ``study_dir``; returns the report path."""
-    from pepso_lightning.experiment import write_json_atomic, write_text_atomic
     from pepso_lightning.plots import plot_slack
+    from pepso_lightning.run_files import write_json_atomic, write_text_atomic
 
     study = Path(study_dir)
     results = load_results(runs, study)
@@ -573,7 +574,7 @@ def write_report(
     ]
     pso_case = "c3" if "c3" in preset.cases else next((c for c in preset.cases if c != "c1"), None)
     if pso_case and preset.inits:
-        history = study / "runs" / f"{preset.inits[0]}/{pso_case}/seed{preset.seeds[0]}" / "logs" / "pso_history.pt"
+        history = pso_history_path(study / "runs" / f"{preset.inits[0]}/{pso_case}/seed{preset.seeds[0]}")
         if history.is_file():
             plot_slack(history, figures / "fig5_slack.png")
             parts += [

@@ -23,6 +23,7 @@ from typing import Any
 import lightning.pytorch as pl
 import torch
 
+from pepso_lightning.run_files import RESULT_FILE
 from pepso_lightning.study.presets import StudyPreset
 
 __all__ = [
@@ -256,7 +257,7 @@ class BatchLossRecorder(pl.Callback):
         self.records.append(record)
 
     def on_fit_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        from pepso_lightning.experiment import write_json_atomic
+        from pepso_lightning.run_files import write_json_atomic
 
         write_json_atomic(self.path, {"records": self.records})
 
@@ -288,7 +289,7 @@ def _execute_spec(spec: RunSpec, study_dir: str, torch_threads: int) -> tuple[st
 
 def is_finished(spec: RunSpec, study_dir: str | os.PathLike[str]) -> bool:
     out = Path(study_dir) / "runs" / spec.run_id
-    done = (out / "result.json").is_file()
+    done = (out / RESULT_FILE).is_file()
     if spec.kind == "pretrain":
         done = done and (out / PRETRAINED_NAME).is_file()
     return done
