@@ -19,6 +19,81 @@ from .loader import ResumableDataLoader
 SPLIT_MODES = ("auto", "files", "random")
 
 
+def _check_arguments(
+    *,
+    batch_size: Any,
+    num_workers: Any,
+    split: Any,
+    split_fractions: Any,
+    num_folds: Any,
+    fold: Any,
+    train_batches: Any,
+    particle_key: Any,
+    cache: Any,
+    cache_dir: Any,
+    predict_split: Any,
+    speedplus_domain: Any,
+    image_size: Any,
+    data_dir: Any,
+    synthetic_n: Any,
+    synthetic_variant: Any,
+    synthetic_size: Any,
+    synthetic_max_angle_deg: Any,
+    synthetic_depth_range: Any,
+    **_: Any,
+) -> tuple[float, ...]:
+    """Raises a ValueError naming the first bad argument of :class:`SpacecraftDataModule` and what
+    was expected; returns ``split_fractions`` as floats. Takes all the arguments (``**locals()``)."""
+    if not isinstance(batch_size, int) or batch_size < 1:
+        raise ValueError(f"batch_size={batch_size!r}: expected a positive integer")
+    if not isinstance(num_workers, int) or num_workers < 0:
+        raise ValueError(f"num_workers={num_workers!r}: expected an integer >= 0")
+    if split not in SPLIT_MODES:
+        raise ValueError(f"split={split!r}: expected one of {SPLIT_MODES}")
+    fr = tuple(float(f) for f in split_fractions)
+    if len(fr) != 3 or min(fr) < 0 or abs(sum(fr) - 1.0) > 1e-6 or fr[0] == 0:
+        raise ValueError(
+            f"split_fractions={split_fractions!r}: expected 3 non-negative fractions "
+            "(train, val, test) summing to 1, train > 0"
+        )
+    if num_folds is not None and (not isinstance(num_folds, int) or num_folds < 2):
+        raise ValueError(f"num_folds={num_folds!r}: expected None or an integer >= 2")
+    if num_folds is not None and not (isinstance(fold, int) and 0 <= fold < num_folds):
+        raise ValueError(f"fold={fold!r}: expected an integer in [0, {num_folds - 1}] for num_folds={num_folds}")
+    if train_batches not in TRAIN_BATCH_MODES:
+        raise ValueError(f"train_batches={train_batches!r}: expected one of {TRAIN_BATCH_MODES}")
+    if not isinstance(particle_key, str) or not particle_key:
+        raise ValueError(f"particle_key={particle_key!r}: expected a non-empty batch key")
+    if cache not in CACHE_MODES:
+        raise ValueError(f"cache={cache!r}: expected one of {CACHE_MODES}")
+    if cache == "disk" and cache_dir is None:
+        raise ValueError("cache='disk' needs cache_dir")
+    if not isinstance(predict_split, str) or not predict_split:
+        raise ValueError(
+            f"predict_split={predict_split!r}: expected a split name ({', '.join(SPLITS)}, ...) "
+            "or an unlabelled list of the folder (e.g. 'real_test.json')"
+        )
+    from .formats import SPEEDPLUS_DOMAINS
+
+    if speedplus_domain not in SPEEDPLUS_DOMAINS:
+        raise ValueError(f"speedplus_domain={speedplus_domain!r}: expected one of {SPEEDPLUS_DOMAINS}")
+    if image_size is not None and (len(image_size) != 2 or min(int(s) for s in image_size) < 1):
+        raise ValueError(f"image_size={image_size!r}: expected None or (width, height)")
+    from .render import VARIANTS, check_depth_range
+
+    if data_dir is None:
+        if not isinstance(synthetic_n, int) or synthetic_n < 3:
+            raise ValueError(f"synthetic_n={synthetic_n!r}: expected an integer >= 3 (train, val and test)")
+        if synthetic_variant not in VARIANTS:
+            raise ValueError(f"synthetic_variant={synthetic_variant!r}: expected one of {VARIANTS}")
+        if synthetic_size is not None and (len(synthetic_size) != 2 or min(int(v) for v in synthetic_size) < 8):
+            raise ValueError(f"synthetic_size={synthetic_size!r}: expected None or (width, height), each >= 8")
+        if synthetic_max_angle_deg is not None and not 0 < synthetic_max_angle_deg <= 180:
+            raise ValueError(f"synthetic_max_angle_deg={synthetic_max_angle_deg!r}: expected None or in (0, 180]")
+        check_depth_range(synthetic_depth_range, "synthetic_depth_range")
+    return fr
+
+
 class SpacecraftDataModule(pl.LightningDataModule):
     """Spacecraft pose data for Lightning.
 
@@ -94,59 +169,13 @@ class SpacecraftDataModule(pl.LightningDataModule):
         particle_key: str = "pso_particle",
     ) -> None:
         super().__init__()
-        if not isinstance(batch_size, int) or batch_size < 1:
-            raise ValueError(f"batch_size={batch_size!r}: expected a positive integer")
-        if not isinstance(num_workers, int) or num_workers < 0:
-            raise ValueError(f"num_workers={num_workers!r}: expected an integer >= 0")
-        if split not in SPLIT_MODES:
-            raise ValueError(f"split={split!r}: expected one of {SPLIT_MODES}")
-        fr = tuple(float(f) for f in split_fractions)
-        if len(fr) != 3 or min(fr) < 0 or abs(sum(fr) - 1.0) > 1e-6 or fr[0] == 0:
-            raise ValueError(
-                f"split_fractions={split_fractions!r}: expected 3 non-negative fractions "
-                "(train, val, test) summing to 1, train > 0"
-            )
-        if num_folds is not None and (not isinstance(num_folds, int) or num_folds < 2):
-            raise ValueError(f"num_folds={num_folds!r}: expected None or an integer >= 2")
-        if num_folds is not None and not (isinstance(fold, int) and 0 <= fold < num_folds):
-            raise ValueError(f"fold={fold!r}: expected an integer in [0, {num_folds - 1}] for num_folds={num_folds}")
-        if train_batches not in TRAIN_BATCH_MODES:
-            raise ValueError(f"train_batches={train_batches!r}: expected one of {TRAIN_BATCH_MODES}")
-        if not isinstance(particle_key, str) or not particle_key:
-            raise ValueError(f"particle_key={particle_key!r}: expected a non-empty batch key")
-        if cache not in CACHE_MODES:
-            raise ValueError(f"cache={cache!r}: expected one of {CACHE_MODES}")
-        if cache == "disk" and cache_dir is None:
-            raise ValueError("cache='disk' needs cache_dir")
-        if not isinstance(predict_split, str) or not predict_split:
-            raise ValueError(
-                f"predict_split={predict_split!r}: expected a split name ({', '.join(SPLITS)}, ...) "
-                "or an unlabelled list of the folder (e.g. 'real_test.json')"
-            )
-        from .formats import SPEEDPLUS_DOMAINS
-
-        if speedplus_domain not in SPEEDPLUS_DOMAINS:
-            raise ValueError(f"speedplus_domain={speedplus_domain!r}: expected one of {SPEEDPLUS_DOMAINS}")
-        if image_size is not None and (len(image_size) != 2 or min(int(s) for s in image_size) < 1):
-            raise ValueError(f"image_size={image_size!r}: expected None or (width, height)")
-        from .render import VARIANTS, check_depth_range
-
-        if data_dir is None:
-            if not isinstance(synthetic_n, int) or synthetic_n < 3:
-                raise ValueError(f"synthetic_n={synthetic_n!r}: expected an integer >= 3 (train, val and test)")
-            if synthetic_variant not in VARIANTS:
-                raise ValueError(f"synthetic_variant={synthetic_variant!r}: expected one of {VARIANTS}")
-            if synthetic_size is not None and (len(synthetic_size) != 2 or min(int(v) for v in synthetic_size) < 8):
-                raise ValueError(f"synthetic_size={synthetic_size!r}: expected None or (width, height), each >= 8")
-            if synthetic_max_angle_deg is not None and not 0 < synthetic_max_angle_deg <= 180:
-                raise ValueError(f"synthetic_max_angle_deg={synthetic_max_angle_deg!r}: expected None or in (0, 180]")
-            check_depth_range(synthetic_depth_range, "synthetic_depth_range")
+        fr = _check_arguments(**locals())
         # Plain tuples before save_hyperparameters (which reads these locals): a Hydra ListConfig
         # would differ from the model's tuple image_size, and Lightning refuses differing hparams.
         image_size = None if image_size is None else (int(image_size[0]), int(image_size[1]))
         synthetic_size = None if synthetic_size is None else (int(synthetic_size[0]), int(synthetic_size[1]))
         synthetic_depth_range = (float(synthetic_depth_range[0]), float(synthetic_depth_range[1]))
-        split_fractions = fr
+        split_fractions = (fr[0], fr[1], fr[2])
         # Paths as str: checkpoints keep these hparams, and `fit(ckpt_path=...)` loads with
         # weights_only=True, which refuses pathlib objects (a resume would fail to load).
         data_dir = None if data_dir is None else str(data_dir)

@@ -14,7 +14,7 @@ import csv
 import difflib
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -273,6 +273,41 @@ def write_urso_poses(path: str | Path, positions: Sequence, quaternions: Sequenc
     return write_text_atomic(path, "\n".join([",".join(POSE_COLUMNS), *rows]) + "\n")
 
 
+def write_urso_folder_labels(
+    folder: str | Path,
+    positions: Poses,
+    quaternions: Poses,
+    splits: Mapping[str, Sequence[int] | np.ndarray],
+    camera_matrix: np.ndarray,
+    size: tuple[int, int],
+    camera_note: str = "",
+) -> Path:
+    """The label files of an URSO folder whose image ``i`` is ``<i>_rgb.png``: ``gt.csv``, per split
+    ``<split>_images.csv`` and ``<split>_poses_gt.csv`` (rows of ``gt.csv``, in index order), and
+    ``camera.json`` (``width``, ``height``, ``fx``, ``fy``, ``cx``, ``cy`` of ``camera_matrix``, OpenCV
+    frame). :func:`read_urso` reads them back as the same poses. Each file is written atomically."""
+    folder = Path(folder)
+    positions, quaternions = list(positions), list(quaternions)
+    write_urso_poses(folder / "gt.csv", positions, quaternions)
+    for name, ids in splits.items():
+        ids = sorted(int(i) for i in ids)
+        write_text_atomic(folder / f"{name}_images.csv", "".join(f"{i}_rgb.png\n" for i in ids))
+        write_urso_poses(folder / f"{name}_poses_gt.csv", [positions[i] for i in ids], [quaternions[i] for i in ids])
+    k = np.asarray(camera_matrix, dtype=np.float64)
+    camera: dict[str, Any] = {
+        "width": int(size[0]),
+        "height": int(size[1]),
+        "fx": float(k[0, 0]),
+        "fy": float(k[1, 1]),
+        "cx": float(k[0, 2]),
+        "cy": float(k[1, 2]),
+    }
+    if camera_note:
+        camera["note"] = camera_note
+    write_text_atomic(folder / "camera.json", json.dumps(camera, indent=1) + "\n")
+    return folder
+
+
 def _read_image_list(path: Path) -> list[tuple[str, int]]:
     out = []
     with path.open(newline="") as handle:
@@ -284,12 +319,8 @@ def _read_image_list(path: Path) -> list[tuple[str, int]]:
     return out
 
 
-def read_urso(root: str | Path, y_up: bool = True) -> DatasetIndex:
-    """Read an URSO-layout folder: ``gt.csv``, ``<id>_rgb.png``, optional split files and camera.json."""
-    root = Path(root)
-    gt = root / "gt.csv"
-    if not gt.is_file():
-        raise DatasetFormatError(f"{gt}: file not found; an URSO folder needs gt.csv (header {','.join(POSE_COLUMNS)})")
+def _urso_samples(root: Path, gt: Path, y_up: bool) -> list[PoseSample]:
+    """One sample per ``gt.csv`` row, the image ``<row>_rgb.png`` beside it."""
     samples = []
     for row, (t, q, line) in enumerate(read_urso_poses(gt, y_up)):
         image = root / f"{row}_rgb.png"
@@ -300,50 +331,71 @@ def read_urso(root: str | Path, y_up: bool = True) -> DatasetIndex:
         samples.append(PoseSample(str(row), image, t, q, _where(gt, line)))
     if not samples:
         raise DatasetFormatError(f"{gt}: no rows; expected one pose per image")
+    return samples
 
+
+def _check_follows_gt(sample: PoseSample, samples: list[PoseSample], where: str, listed_at: str) -> None:
+    """The split's pose of an image must be gt.csv's pose of it: catches split files out of step."""
+    if not (sample.sample_id.isdigit() and int(sample.sample_id) < len(samples)):
+        return
+    ref = samples[int(sample.sample_id)]
+    assert ref.position is not None and ref.quaternion is not None  # gt.csv rows are labelled
+    assert sample.position is not None and sample.quaternion is not None
+    same_t = np.allclose(sample.position, ref.position, rtol=1e-6, atol=1e-6)
+    same_q = abs(abs(float(np.dot(sample.quaternion, ref.quaternion))) - 1.0) < 1e-6
+    if not (same_t and same_q):
+        raise DatasetFormatError(
+            f"{where}: the pose of {sample.image_path.name} (listed at {listed_at}) differs from {ref.origin}; "
+            "expected the split files to follow gt.csv"
+        )
+
+
+def _urso_split(root: Path, split: str, samples: list[PoseSample], y_up: bool) -> list[PoseSample] | None:
+    """The samples of ``<split>_images.csv`` + ``<split>_poses_gt.csv``, None when the split has neither."""
+    images_csv, poses_csv = root / f"{split}_images.csv", root / f"{split}_poses_gt.csv"
+    if not images_csv.exists() and not poses_csv.exists():
+        return None
+    for p in (images_csv, poses_csv):
+        if not p.is_file():
+            raise DatasetFormatError(
+                f"{p}: file not found; the {split} split needs both {images_csv.name} and {poses_csv.name}"
+            )
+    names = _read_image_list(images_csv)
+    poses = read_urso_poses(poses_csv, y_up)
+    if not names:
+        raise DatasetFormatError(f"{images_csv}: empty split; expected one image file name per line")
+    if len(names) != len(poses):
+        raise DatasetFormatError(
+            f"{images_csv} lists {len(names)} images but {poses_csv} has {len(poses)} pose rows; "
+            "expected the same number (row i of one is row i of the other)"
+        )
+    out = []
+    for (name, line), (t, q, pose_line) in zip(names, poses, strict=True):
+        image = root / name
+        if not image.is_file():
+            raise DatasetFormatError(
+                f"{_where(images_csv, line)}: image {image} not found; expected an existing image file"
+            )
+        stem = Path(name).name
+        sample_id = stem[: -len("_rgb.png")] if stem.endswith("_rgb.png") else Path(name).stem
+        sample = PoseSample(sample_id, image, t, q, _where(poses_csv, pose_line))
+        _check_follows_gt(sample, samples, _where(poses_csv, pose_line), _where(images_csv, line))
+        out.append(sample)
+    return out
+
+
+def read_urso(root: str | Path, y_up: bool = True) -> DatasetIndex:
+    """Read an URSO-layout folder: ``gt.csv``, ``<id>_rgb.png``, optional split files and camera.json."""
+    root = Path(root)
+    gt = root / "gt.csv"
+    if not gt.is_file():
+        raise DatasetFormatError(f"{gt}: file not found; an URSO folder needs gt.csv (header {','.join(POSE_COLUMNS)})")
+    samples = _urso_samples(root, gt, y_up)
     splits: dict[str, list[PoseSample]] = {}
     for split in SPLITS:
-        images_csv, poses_csv = root / f"{split}_images.csv", root / f"{split}_poses_gt.csv"
-        if not images_csv.exists() and not poses_csv.exists():
-            continue
-        for p in (images_csv, poses_csv):
-            if not p.is_file():
-                raise DatasetFormatError(
-                    f"{p}: file not found; the {split} split needs both {images_csv.name} and {poses_csv.name}"
-                )
-        names = _read_image_list(images_csv)
-        poses = read_urso_poses(poses_csv, y_up)
-        if not names:
-            raise DatasetFormatError(f"{images_csv}: empty split; expected one image file name per line")
-        if len(names) != len(poses):
-            raise DatasetFormatError(
-                f"{images_csv} lists {len(names)} images but {poses_csv} has {len(poses)} pose rows; "
-                "expected the same number (row i of one is row i of the other)"
-            )
-        split_samples = []
-        for (name, line), (t, q, pose_line) in zip(names, poses, strict=True):
-            image = root / name
-            if not image.is_file():
-                raise DatasetFormatError(
-                    f"{_where(images_csv, line)}: image {image} not found; expected an existing image file"
-                )
-            stem = Path(name).name
-            sample_id = stem[: -len("_rgb.png")] if stem.endswith("_rgb.png") else Path(name).stem
-            # The split's pose must be gt.csv's pose of that image: catches split files out of step.
-            if sample_id.isdigit() and int(sample_id) < len(samples):
-                ref = samples[int(sample_id)]
-                assert ref.position is not None and ref.quaternion is not None  # gt.csv rows are labelled
-                if not (
-                    np.allclose(t, ref.position, rtol=1e-6, atol=1e-6)
-                    and abs(abs(float(np.dot(q, ref.quaternion))) - 1.0) < 1e-6
-                ):
-                    raise DatasetFormatError(
-                        f"{_where(poses_csv, pose_line)}: the pose of {name} (listed at {_where(images_csv, line)}) "
-                        f"differs from {ref.origin}; expected the split files to follow gt.csv"
-                    )
-            split_samples.append(PoseSample(sample_id, image, t, q, _where(poses_csv, pose_line)))
-        splits[split] = split_samples
-
+        split_samples = _urso_split(root, split, samples, y_up)
+        if split_samples is not None:
+            splits[split] = split_samples
     camera_json = root / "camera.json"
     if camera_json.is_file():
         k, size = _read_camera_json(camera_json)

@@ -29,7 +29,7 @@ import cv2
 import numpy as np
 
 from . import conventions as cv
-from .formats import POSE_COLUMNS, urso_pose_rows
+from .formats import write_urso_folder_labels
 from .mesh import TriangleMesh, soyuz_mesh
 
 #: 2: gt.csv in UrsoNet's rotation convention (1 wrote the inverse rotation), and the variant is part
@@ -379,9 +379,6 @@ def _render_one(index: int) -> tuple[int, np.ndarray, np.ndarray]:
 
 
 def _write_layout(tmp: Path, options: RenderOptions, poses: list[tuple[np.ndarray, np.ndarray]]) -> None:
-    header = ",".join(POSE_COLUMNS)
-    rows = urso_pose_rows([t for t, _ in poses], [q for _, q in poses])  # UrsoNet's convention
-    (tmp / "gt.csv").write_text("\n".join([header, *rows]) + "\n")
     rng = np.random.default_rng(np.random.SeedSequence(options.seed, spawn_key=(2**32 - 1,)))
     order = rng.permutation(options.n)
     n_train = int(round(SPLIT_FRACTIONS[0] * options.n))
@@ -390,22 +387,19 @@ def _write_layout(tmp: Path, options: RenderOptions, poses: list[tuple[np.ndarra
         n_train = min(max(n_train, 1), options.n - 2)
         n_val = min(max(n_val, 1), options.n - n_train - 1)
     groups = {"train": order[:n_train], "val": order[n_train : n_train + n_val], "test": order[n_train + n_val :]}
-    for name, ids in groups.items():
-        ids = np.sort(ids)
-        (tmp / f"{name}_images.csv").write_text("".join(f"{i}_rgb.png\n" for i in ids))
-        (tmp / f"{name}_poses_gt.csv").write_text("\n".join([header, *(rows[i] for i in ids)]) + "\n")
-    k = cv.urso_camera_matrix(options.size)
-    camera = {
-        "width": options.size[0],
-        "height": options.size[1],
-        "fx": k[0, 0],
-        "fy": k[1, 1],
-        "cx": k[0, 2],
-        "cy": k[1, 2],
-        "note": "OpenCV pixel convention (pixel centres at integers), fy > 0; gt.csv is in UrsoNet's "
-        "convention (se3lib.quat2SO3, camera y up as urso.Camera's negative fy)",
-    }
-    (tmp / "camera.json").write_text(json.dumps(camera, indent=1) + "\n")
+    note = (
+        "OpenCV pixel convention (pixel centres at integers), fy > 0; gt.csv is in UrsoNet's "
+        "convention (se3lib.quat2SO3, camera y up as urso.Camera's negative fy)"
+    )
+    write_urso_folder_labels(
+        tmp,
+        [t for t, _ in poses],
+        [q for _, q in poses],
+        groups,
+        cv.urso_camera_matrix(options.size),
+        options.size,
+        camera_note=note,
+    )
     (tmp / "dataset.json").write_text(json.dumps(options.metadata(), indent=1) + "\n")
 
 
