@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -20,7 +20,7 @@ from typing import Any
 from pepso_lightning.baseline import constant_guess
 from pepso_lightning.data.synth_cli import parse_depth_range, parse_size
 from pepso_lightning.plots import plot_slack
-from pepso_lightning.recipe import CpuRecipe
+from pepso_lightning.recipe import CpuRecipe, model_kwargs, pso_kwargs, trainer_kwargs
 
 CHECKPOINT_NAME = "final.ckpt"
 __all__ = ["DemoConfig", "constant_guess", "plot_slack", "run_demo", "main"]
@@ -150,17 +150,9 @@ def predict_test_split(checkpoint: Path, datamodule: Any, out_dir: Path, progres
     return writer.predictions
 
 
-def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> dict[str, Any]:
-    """Runs the whole demo; returns the table's numbers. Writes into ``out_dir``."""
-    from pepso_lightning import PSOSlackCallback
-    from pepso_lightning.data import SpacecraftDataModule
+def _dataset(cfg: DemoConfig, cache_dir: Path | None) -> Path:
     from pepso_lightning.data.cache import synthetic_dataset
-    from pepso_lightning.experiment import fit_and_test
-    from pepso_lightning.pose import URSONet
-    from pepso_lightning.run_files import pso_history_path, write_json_atomic, write_text_atomic
 
-    start = time.perf_counter()
-    out_dir.mkdir(parents=True, exist_ok=True)
     print(
         f"[1/4] dataset: {cfg.n_images} synthetic Soyuz images ({cfg.variant}, {cfg.image_size[0]}x"
         f"{cfg.image_size[1]}, {cfg.depth_range[0]:g}-{cfg.depth_range[1]:g} m away, attitudes within "
@@ -178,66 +170,29 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
         depth_range=cfg.depth_range,
     )
     print(f"      in {data_dir}", flush=True)
+    return data_dir
 
-    def datamodule() -> SpacecraftDataModule:
-        return SpacecraftDataModule(data_dir, image_size=cfg.image_size, batch_size=cfg.batch_size, seed=cfg.seed)
 
-    def model() -> URSONet:
-        return URSONet(
-            backbone=cfg.backbone,
-            image_size=cfg.image_size,
-            num_bins=cfg.num_bins,
-            beta=cfg.beta,
-            bottleneck_batch_norm=cfg.bottleneck_batch_norm,
-            position_weight=cfg.position_weight,
-            orientation_weight=cfg.orientation_weight,
-            lr=cfg.lr,
-            lr_scheduler=cfg.lr_scheduler,
-        )
+def _train_both(cfg: DemoConfig, datamodule: Callable[[], Any], out_dir: Path) -> list[Any]:
+    """The conventional method, then PE-PSO, same seed and budget; their RunResults."""
+    from pepso_lightning import PSOSlackCallback
+    from pepso_lightning.experiment import fit_and_test
+    from pepso_lightning.pose import URSONet
 
-    trainer_kwargs = dict(
-        accelerator="cpu",
-        devices=1,
-        max_epochs=cfg.max_epochs,
-        deterministic=True,
-        limit_train_batches=cfg.limit_train_batches,
-        enable_progress_bar=cfg.progress,
-        enable_model_summary=False,
-        enable_checkpointing=False,
-        log_every_n_steps=10,
-    )
-    baseline_dm = datamodule()
-    baseline = constant_guess(baseline_dm)
+    methods = [
+        ("conventional", "the conventional method", []),
+        ("pe-pso", f"PE-PSO (w = {cfg.omega:g}, w_damp = {cfg.omega_damp:g})", [PSOSlackCallback(**pso_kwargs(cfg))]),
+    ]
     runs = []
-    for step, (name, callbacks) in enumerate(
-        [
-            ("conventional", []),
-            (
-                "pe-pso",
-                [
-                    PSOSlackCallback(
-                        omega=cfg.omega,
-                        omega_damp=cfg.omega_damp,
-                        fitness_keys=("loss", "loss_position", "loss_orientation"),
-                    )
-                ],
-            ),
-        ],
-        start=2,
-    ):
-        label = (
-            "the conventional method"
-            if name == "conventional"
-            else f"PE-PSO (w = {cfg.omega:g}, w_damp = {cfg.omega_damp:g})"
-        )
+    for step, (name, label, callbacks) in enumerate(methods, start=2):
         print(f"[{step}/4] training {label}: {cfg.backbone}, {cfg.max_epochs} epochs, seed {cfg.seed}", flush=True)
         result = fit_and_test(
-            model,
+            lambda: URSONet(**model_kwargs(cfg)),
             datamodule(),
             out_dir=out_dir / name,
             seed=cfg.seed,
             callbacks=callbacks,
-            trainer_kwargs=trainer_kwargs,
+            trainer_kwargs=trainer_kwargs(cfg, cfg.progress),
             name=name,
             checkpoint_name=CHECKPOINT_NAME,
         )
@@ -247,7 +202,76 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
             f"{result.test['test/orientation_error_deg']:.2f} deg, fit {result.fit_time_s:.0f} s",
             flush=True,
         )
+    return runs
 
+
+def _summary(
+    cfg: DemoConfig,
+    data_dir: Path,
+    baseline: dict[str, float],
+    runs: list[Any],
+    picks: dict[str, list[tuple[str, Any]]],
+    start: float,
+) -> dict[str, Any]:
+    def gallery(name: str) -> dict[str, Any]:
+        return {
+            label: {
+                "image": p.image_name,
+                "esa_score": p.esa_score,
+                "position_error_m": p.position_error_m,
+                "orientation_error_deg": p.orientation_error_deg,
+            }
+            for label, p in picks[name]
+        }
+
+    return {
+        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
+        "dataset": str(data_dir),
+        "constant_guess": baseline,
+        "runs": {
+            r.name: {
+                "test": r.test,
+                "fit_time_s": r.fit_time_s,
+                "gallery": gallery(r.name),
+                "checkpoint": str(Path(r.out_dir) / CHECKPOINT_NAME),
+            }
+            for r in runs
+        },
+        "wall_time_s": time.perf_counter() - start,
+    }
+
+
+def _results_page(table: str, summary: dict[str, Any]) -> str:
+    gallery_rows = "\n".join(
+        f"| {name} | " + " | ".join(f"{g['image']} ({g['esa_score']:.3f})" for g in run["gallery"].values()) + " |"
+        for name, run in summary["runs"].items()
+    )
+    return (
+        f"# pepso demo\n\n{table}\n\nDataset: `{summary['dataset']}`. Total wall time "
+        f"{summary['wall_time_s']:.0f} s.\n\n"
+        "Each method's final checkpoint is `<method>/final.ckpt`, its test predictions "
+        "`<method>/predictions/predictions.csv` (URSO columns) and `errors.csv`.\n\n"
+        "`gallery.png` (one PNG each in `gallery/`): test images by ESA score (image, score), "
+        "the true pose in cyan, the predicted one in orange.\n\n"
+        "| method | best | median | worst |\n| --- | --- | --- | --- |\n" + gallery_rows + "\n"
+    )
+
+
+def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> dict[str, Any]:
+    """Runs the whole demo; returns the table's numbers. Writes into ``out_dir``."""
+    from pepso_lightning.data import SpacecraftDataModule
+    from pepso_lightning.run_files import pso_history_path, write_json_atomic, write_text_atomic
+
+    start = time.perf_counter()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    data_dir = _dataset(cfg, cache_dir)
+
+    def datamodule() -> SpacecraftDataModule:
+        return SpacecraftDataModule(data_dir, image_size=cfg.image_size, batch_size=cfg.batch_size, seed=cfg.seed)
+
+    baseline_dm = datamodule()
+    baseline = constant_guess(baseline_dm)
+    runs = _train_both(cfg, datamodule, out_dir)
     print("[4/4] table, figures, test predictions and gallery", flush=True)
     picks = {}
     for r in runs:
@@ -264,43 +288,9 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
     history = pso_history_path(out_dir / "pe-pso")
     if history.is_file():
         plot_slack(history, out_dir / "slack_trajectories.png")
-    summary: dict[str, Any] = {
-        "config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
-        "dataset": str(data_dir),
-        "constant_guess": baseline,
-        "runs": {
-            r.name: {
-                "test": r.test,
-                "fit_time_s": r.fit_time_s,
-                "checkpoint": str(Path(r.out_dir) / CHECKPOINT_NAME),
-                "gallery": {
-                    label: {
-                        "image": p.image_name,
-                        "esa_score": p.esa_score,
-                        "position_error_m": p.position_error_m,
-                        "orientation_error_deg": p.orientation_error_deg,
-                    }
-                    for label, p in picks[r.name]
-                },
-            }
-            for r in runs
-        },
-        "wall_time_s": time.perf_counter() - start,
-    }
+    summary = _summary(cfg, data_dir, baseline, runs, picks, start)
     write_json_atomic(out_dir / "results.json", summary)
-    gallery_rows = "\n".join(
-        f"| {name} | " + " | ".join(f"{g['image']} ({g['esa_score']:.3f})" for g in run["gallery"].values()) + " |"
-        for name, run in summary["runs"].items()
-    )
-    write_text_atomic(
-        out_dir / "results.md",
-        f"# pepso demo\n\n{table}\n\nDataset: `{data_dir}`. Total wall time {summary['wall_time_s']:.0f} s.\n\n"
-        "Each method's final checkpoint is `<method>/final.ckpt`, its test predictions "
-        "`<method>/predictions/predictions.csv` (URSO columns) and `errors.csv`.\n\n"
-        "`gallery.png` (one PNG each in `gallery/`): test images by ESA score (image, score), "
-        "the true pose in cyan, the predicted one in orange.\n\n"
-        "| method | best | median | worst |\n| --- | --- | --- | --- |\n" + gallery_rows + "\n",
-    )
+    write_text_atomic(out_dir / "results.md", _results_page(table, summary))
     print()
     print(table)
     print(

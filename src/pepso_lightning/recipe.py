@@ -9,9 +9,9 @@ from __future__ import annotations
 import dataclasses
 import inspect
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
-__all__ = ["CpuRecipe", "hydra_overrides"]
+__all__ = ["CpuRecipe", "EQ5_FITNESS_KEYS", "hydra_overrides", "model_kwargs", "pso_kwargs", "trainer_kwargs"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,46 @@ class CpuRecipe:
     omega: float = 0.3
     omega_damp: float = 0.5
     seed: int = 0
+
+
+#: Eq. 5 of the paper: a particle's fitness is the mean of the total, position and orientation losses.
+EQ5_FITNESS_KEYS = ("loss", "loss_position", "loss_orientation")
+_MODEL_FIELDS = (
+    "backbone",
+    "image_size",
+    "num_bins",
+    "beta",
+    "bottleneck_batch_norm",
+    "position_weight",
+    "orientation_weight",
+    "lr",
+    "lr_scheduler",
+)
+
+
+def model_kwargs(recipe: CpuRecipe) -> dict[str, Any]:
+    """``URSONet(**model_kwargs(recipe))`` is the recipe's model."""
+    return {name: getattr(recipe, name) for name in _MODEL_FIELDS}
+
+
+def pso_kwargs(recipe: CpuRecipe) -> dict[str, Any]:
+    """``PSOSlackCallback(**pso_kwargs(recipe))`` is the recipe's PE-PSO (Eq. 5 fitness)."""
+    return {"omega": recipe.omega, "omega_damp": recipe.omega_damp, "fitness_keys": EQ5_FITNESS_KEYS}
+
+
+def trainer_kwargs(recipe: CpuRecipe, progress: bool = True) -> dict[str, Any]:
+    """The recipe's ``Trainer`` arguments (CPU, deterministic, its budget; no checkpointing)."""
+    return dict(
+        accelerator="cpu",
+        devices=1,
+        max_epochs=recipe.max_epochs,
+        deterministic=True,
+        limit_train_batches=recipe.limit_train_batches,
+        enable_progress_bar=progress,
+        enable_model_summary=False,
+        enable_checkpointing=False,
+        log_every_n_steps=10,
+    )
 
 
 def hydra_overrides(recipe: CpuRecipe | None = None) -> tuple[str, ...]:

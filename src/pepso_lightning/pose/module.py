@@ -94,6 +94,52 @@ class EpochMeans(Metric):
         return self.total / self.count
 
 
+def _check_arguments(
+    *,
+    backbone: Any,
+    orientation: Any,
+    slack_mode: Any,
+    eval_slack: Any,
+    lr_scheduler: Any,
+    bin_decoding: Any,
+    bottleneck_activation: Any,
+    orientation_activation: Any,
+    location_loss: Any,
+    lr: Any,
+    slack_temperature: Any,
+    momentum: Any,
+    weight_decay: Any,
+    position_weight: Any,
+    orientation_weight: Any,
+    gradient_clip_val: Any,
+    bn_momentum: Any,
+    slack_key: Any,
+    **_: Any,
+) -> None:
+    """Raises a ValueError naming the first bad argument of :class:`URSONet` and the allowed values."""
+    _check_choice("backbone", backbone, BACKBONES)
+    _check_choice("orientation", orientation, _ORIENTATIONS)
+    _check_choice("slack_mode", slack_mode, _SLACK_MODES)
+    _check_choice("eval_slack", eval_slack, _EVAL_SLACK)
+    _check_choice("lr_scheduler", lr_scheduler, _SCHEDULERS)
+    _check_choice("bin_decoding", bin_decoding, ("volume_weighted", "plain"))
+    _check_choice("bottleneck_activation", bottleneck_activation, ("relu", "none"))
+    _check_choice("orientation_activation", orientation_activation, ("none", "relu"))
+    _check_choice("location_loss", location_loss, ("per_sample", "batch"))
+    _check_positive("lr", lr)
+    _check_positive("slack_temperature", slack_temperature)
+    _check_positive("momentum", momentum, allow_zero=True)
+    _check_positive("weight_decay", weight_decay, allow_zero=True)
+    _check_positive("position_weight", position_weight, allow_zero=True)
+    _check_positive("orientation_weight", orientation_weight, allow_zero=True)
+    if gradient_clip_val is not None:
+        _check_positive("gradient_clip_val", gradient_clip_val, allow_zero=True)
+    if bn_momentum is not None and not 0.0 < bn_momentum <= 1.0:
+        raise ValueError(f"bn_momentum must be None or in (0, 1], got {bn_momentum!r}")
+    if not isinstance(slack_key, str) or not slack_key:
+        raise ValueError(f"slack_key must be a non-empty str, got {slack_key!r}")
+
+
 class URSONet(pl.LightningModule):
     """URSONet-style spacecraft pose estimation (Proenca & Gao 2020) with PE-PSO slack support.
 
@@ -173,30 +219,10 @@ class URSONet(pl.LightningModule):
         log_train_metrics: bool = True,
     ) -> None:
         super().__init__()
-        _check_choice("backbone", backbone, BACKBONES)
-        _check_choice("orientation", orientation, _ORIENTATIONS)
-        _check_choice("slack_mode", slack_mode, _SLACK_MODES)
-        _check_choice("eval_slack", eval_slack, _EVAL_SLACK)
-        _check_choice("lr_scheduler", lr_scheduler, _SCHEDULERS)
-        _check_choice("bin_decoding", bin_decoding, ("volume_weighted", "plain"))
-        _check_choice("bottleneck_activation", bottleneck_activation, ("relu", "none"))
-        _check_choice("orientation_activation", orientation_activation, ("none", "relu"))
-        _check_choice("location_loss", location_loss, ("per_sample", "batch"))
+        _check_arguments(**locals())
         image_size = tuple(int(v) for v in image_size)  # type: ignore[assignment]
         if len(image_size) != 2 or min(image_size) < 1:
             raise ValueError(f"image_size must be (width, height) with positive ints, got {image_size!r}")
-        _check_positive("lr", lr)
-        _check_positive("slack_temperature", slack_temperature)
-        _check_positive("momentum", momentum, allow_zero=True)
-        _check_positive("weight_decay", weight_decay, allow_zero=True)
-        _check_positive("position_weight", position_weight, allow_zero=True)
-        _check_positive("orientation_weight", orientation_weight, allow_zero=True)
-        if gradient_clip_val is not None:
-            _check_positive("gradient_clip_val", gradient_clip_val, allow_zero=True)
-        if bn_momentum is not None and not 0.0 < bn_momentum <= 1.0:
-            raise ValueError(f"bn_momentum must be None or in (0, 1], got {bn_momentum!r}")
-        if not isinstance(slack_key, str) or not slack_key:
-            raise ValueError(f"slack_key must be a non-empty str, got {slack_key!r}")
         if weights is not None and not isinstance(weights, str):
             weights = str(weights)  # a Path in the hparams would make checkpoints refuse weights_only loading
         self.save_hyperparameters()

@@ -454,33 +454,22 @@ def plot_epochs(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str,
     plt.close(fig)
 
 
-def write_report(
+def _header(
     preset: StudyPreset,
     runs: Sequence[RunSpec],
-    study_dir: str | Path,
-    *,
-    baseline: dict[str, float] | None = None,
-    command: str = "",
-    wall_time_s: float | None = None,
-    run_times: dict[str, float] | None = None,
-    machine: str = "",
-) -> Path:
-    """Writes ``summary.json``, the figures and ``report.md`` into ``study_dir``; returns the report path."""
-    from pepso_lightning.plots import plot_slack
-    from pepso_lightning.run_files import write_json_atomic, write_text_atomic
-
-    study = Path(study_dir)
-    results = load_results(runs, study)
-    summary = summarise(preset, runs, results)
-    figures = study / "figures"
-    figures.mkdir(parents=True, exist_ok=True)
+    results: dict[str, Any],
+    summary: dict[str, Any],
+    command: str,
+    wall_time_s: float | None,
+    run_times: dict[str, float] | None,
+    machine: str,
+) -> list[str]:
     parts = [f"# PE-PSO study, preset `{preset.name}`", ""]
     if command:
         parts += [f"Command: `{command}`", ""]
+    missing = f"; missing: {', '.join(summary['missing'])}" if summary["missing"] else ""
     parts += [
-        f"Runs finished: {len(results)} of {len(runs)}"
-        + (f"; missing: {', '.join(summary['missing'])}" if summary["missing"] else "")
-        + ".",
+        f"Runs finished: {len(results)} of {len(runs)}{missing}.",
         f"Seeds: {', '.join(map(str, preset.seeds))}; {preset.epochs} epochs x "
         f"{preset.limit_train_batches or 'all'} batches; {preset.n_images} synthetic easy images "
         f"(hard pretraining: {preset.pretrain_epochs} epochs on the hard variant).",
@@ -490,19 +479,19 @@ def write_report(
     if machine:
         parts += [f"Machine: {machine}.", ""]
     if wall_time_s is not None:
-        parts += [
-            f"Wall time of the last invocation that made runs: {wall_time_s:.0f} s"
-            + (f" ({len(run_times)} runs made, {sum(run_times.values()):.0f} run-seconds)" if run_times else "")
-            + ".",
-            "",
-        ]
-    parts += [
+        made = f" ({len(run_times)} runs made, {sum(run_times.values()):.0f} run-seconds)" if run_times else ""
+        parts += [f"Wall time of the last invocation that made runs: {wall_time_s:.0f} s{made}.", ""]
+    return parts + [
         "Each case's value is the mean ± standard deviation over seeds; *change* is relative to case 1. "
         "Paired statistics: PE-PSO minus conventional per seed (or fold), mean difference, 95% t interval, "
         "two-sided sign-flip permutation p-value (exact; the smallest possible value with n pairs is "
         "2/2^n). Negative differences mean lower error for PE-PSO.",
         "",
     ]
+
+
+def _tables(preset: StudyPreset, summary: dict[str, Any], baseline: dict[str, float] | None) -> list[str]:
+    parts: list[str] = []
     table_no = {"user": (2, 5), "hard": (3, 6)}
     for init in preset.inits:
         per_case = summary["grid"].get(init, {})
@@ -534,27 +523,40 @@ def write_report(
         ]
         for (key, label), no in zip(KFOLD_KEYS, (7, 8, 9), strict=True):
             parts += [f"### Table {no} analogue: {label}", "", _kfold_table(summary["kfold"], key), ""]
-    if summary["paired"]:
-        parts += [
-            "## Paired statistics: PE-PSO minus conventional",
-            "",
-            _paired_table(summary["paired"]),
-            "",
-            "## Verdict (ESA score: test set, or held-out fold)",
-            "",
-            overall_verdict(summary["paired"]),
-            "",
-            *verdicts(summary["paired"]),
-            "",
-            "What the intervals show, metric by metric (PE-PSO minus conventional; a lower value is better "
-            "for every metric):",
-            "",
-            *metric_by_metric(summary["paired"]),
-            "",
-            PAPER_CHANGES,
-            "",
-        ]
-    parts += ["## Figures", ""]
+    return parts
+
+
+def _verdict(paired: list[dict[str, Any]]) -> list[str]:
+    if not paired:
+        return []
+    return [
+        "## Paired statistics: PE-PSO minus conventional",
+        "",
+        _paired_table(paired),
+        "",
+        "## Verdict (ESA score: test set, or held-out fold)",
+        "",
+        overall_verdict(paired),
+        "",
+        *verdicts(paired),
+        "",
+        "What the intervals show, metric by metric (PE-PSO minus conventional; a lower value is better "
+        "for every metric):",
+        "",
+        *metric_by_metric(paired),
+        "",
+        PAPER_CHANGES,
+        "",
+    ]
+
+
+def _figures(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str, Any], study: Path) -> list[str]:
+    """Draws Figures 3-5 into ``study/figures`` and returns the report's lines that show them."""
+    from pepso_lightning.plots import plot_slack
+
+    figures = study / "figures"
+    figures.mkdir(parents=True, exist_ok=True)
+    parts = ["## Figures", ""]
     if preset.inits and preset.seeds:
         init = preset.inits[0]
         if plot_first_epoch(runs, study, figures / "fig3_first_epoch_losses.png", init, preset.seeds[0]):
@@ -584,18 +586,38 @@ def write_report(
                 "![slack](figures/fig5_slack.png)",
                 "",
             ]
-    write_json_atomic(
-        study / "summary.json",
-        {
-            "preset": preset.name,
-            "summary": summary,
-            "baseline": baseline,
-            "run_times_s": run_times or {},
-            "wall_time_s": wall_time_s,
-            "machine": machine,
-            "command": command,
-        },
-    )
+    return parts
+
+
+def write_report(
+    preset: StudyPreset,
+    runs: Sequence[RunSpec],
+    study_dir: str | Path,
+    *,
+    baseline: dict[str, float] | None = None,
+    command: str = "",
+    wall_time_s: float | None = None,
+    run_times: dict[str, float] | None = None,
+    machine: str = "",
+) -> Path:
+    """Writes ``summary.json``, the figures and ``report.md`` into ``study_dir``; returns the report path."""
+    from pepso_lightning.run_files import write_json_atomic, write_text_atomic
+
+    study = Path(study_dir)
+    results = load_results(runs, study)
+    summary = summarise(preset, runs, results)
+    parts = _header(preset, runs, results, summary, command, wall_time_s, run_times, machine)
+    parts += _tables(preset, summary, baseline) + _verdict(summary["paired"]) + _figures(preset, runs, results, study)
+    recorded = {
+        "preset": preset.name,
+        "summary": summary,
+        "baseline": baseline,
+        "run_times_s": run_times or {},
+        "wall_time_s": wall_time_s,
+        "machine": machine,
+        "command": command,
+    }
+    write_json_atomic(study / "summary.json", recorded)
     report = study / "report.md"
     write_text_atomic(report, "\n".join(parts))
     return report
