@@ -1,4 +1,5 @@
-"""The CPU recipe: the data, model, PSO and budget that learn in minutes on a 2-core CPU.
+"""The CPU recipe: the data, model, PSO and budget that learn in minutes on a 2-core CPU, read from
+its one source, the packaged LightningCLI config ``configs/soyuz_cpu.yaml``.
 
 Read by ``pepso demo`` (:class:`~pepso_lightning.demo.DemoConfig` adds its own options) and by the
 ``cpu`` and ``mechanism`` study presets (:func:`hydra_overrides`), so that tuning it tunes both.
@@ -14,41 +15,55 @@ from typing import Any, Literal
 __all__ = ["CpuRecipe", "EQ5_FITNESS_KEYS", "hydra_overrides", "model_kwargs", "pso_kwargs", "trainer_kwargs"]
 
 
+RECIPE_CONFIG = "soyuz_cpu.yaml"
+
+
+def _recipe_file() -> dict[str, Any]:
+    """The packaged LightningCLI config :data:`RECIPE_CONFIG` (``pepso fit -c soyuz_cpu``), parsed."""
+    from importlib.resources import files
+
+    import yaml
+
+    return yaml.safe_load((files("pepso_lightning.configs") / RECIPE_CONFIG).read_text())
+
+
+_FILE = _recipe_file()
+_MODEL, _DATA, _TRAINER = _FILE["model"], _FILE["data"], _FILE["trainer"]
+_PSO = next(c["init_args"] for c in _TRAINER["callbacks"] if c["class_path"].endswith("PSOSlackCallback"))
+
+
 @dataclass(frozen=True)
 class CpuRecipe:
     """The CPU recipe: data, model, PSO and budget that learn in minutes on a 2-core CPU (the demo's,
-    the ``cpu`` study presets'). Defaults: measured to fit 10 minutes on a 2-core CPU."""
+    the ``cpu`` study presets'). The defaults are read from the packaged ``configs/soyuz_cpu.yaml``
+    (``conf/soyuz_cpu.yaml`` in the repository), which says why each value is what it is."""
 
-    n_images: int = 1200
-    image_size: tuple[int, int] = (128, 96)
-    max_angle_deg: float = 30.0
-    # Near enough that the 7.4 m spacecraft spans up to 32-95 of the image's 128 pixels (fx = 64 px).
-    depth_range: tuple[float, float] = (5.0, 15.0)
-    variant: str = "easy"
-    backbone: str = "resnet18_half"
-    bottleneck_batch_norm: bool = True
-    num_bins: int = 10
-    # A kernel half as wide as URSONet's 6: at beta = 6 with 10 bins the soft targets of attitudes
-    # within 30 deg barely differ (0.24 nats between the best constant guess and the floor) and the
-    # test orientation error barely moved in this budget (19.2 deg, constant guess 21.6); at 3 it
-    # learned (12.6 deg; docs/POSE.md).
-    beta: float = 3.0
-    position_weight: float = 1.0
-    orientation_weight: float = 1.0
-    lr: float = 2e-3
-    lr_scheduler: Literal["none", "cosine", "step"] = "cosine"
-    # Batch 8, not the paper's 4: about 1.6x the training images per second on a 2-core CPU
-    # (measured 52-64 img/s at batch 4, 85-101 at batch 8, two threads).
-    batch_size: int = 8
-    max_epochs: int = 16
-    limit_train_batches: int | float | None = None
-    omega: float = 0.3
-    omega_damp: float = 0.5
-    seed: int = 0
+    n_images: int = int(_DATA["synthetic_n"])
+    image_size: tuple[int, int] = (int(_MODEL["image_size"][0]), int(_MODEL["image_size"][1]))
+    max_angle_deg: float = float(_DATA["synthetic_max_angle_deg"])
+    depth_range: tuple[float, float] = (
+        float(_DATA["synthetic_depth_range"][0]),
+        float(_DATA["synthetic_depth_range"][1]),
+    )
+    variant: str = str(_DATA["synthetic_variant"])
+    backbone: str = str(_MODEL["backbone"])
+    bottleneck_batch_norm: bool = bool(_MODEL["bottleneck_batch_norm"])
+    num_bins: int = int(_MODEL["num_bins"])
+    beta: float = float(_MODEL["beta"])
+    position_weight: float = float(_MODEL["position_weight"])
+    orientation_weight: float = float(_MODEL["orientation_weight"])
+    lr: float = float(_MODEL["lr"])
+    lr_scheduler: Literal["none", "cosine", "step"] = _MODEL["lr_scheduler"]
+    batch_size: int = int(_DATA["batch_size"])
+    max_epochs: int = int(_TRAINER["max_epochs"])
+    limit_train_batches: int | float | None = _TRAINER.get("limit_train_batches")
+    omega: float = float(_PSO["omega"])
+    omega_damp: float = float(_PSO["omega_damp"])
+    seed: int = int(_FILE["seed_everything"])
 
 
 #: Eq. 5 of the paper: a particle's fitness is the mean of the total, position and orientation losses.
-EQ5_FITNESS_KEYS = ("loss", "loss_position", "loss_orientation")
+EQ5_FITNESS_KEYS = tuple(_PSO["fitness_keys"])
 _MODEL_FIELDS = (
     "backbone",
     "image_size",
