@@ -89,6 +89,18 @@ MUTATIONS = [
         'has_global_best=self.global_best_fitness < float("inf")',
         "has_global_best=torch.tensor(True)",
     ),
+    (
+        "merge keeps the worst global best",
+        S,
+        "best = torch.argmin(fitness)  # never nan",
+        "best = torch.argmax(fitness)  # never nan",
+    ),
+    (
+        "merge skips the evaluated flags",
+        S,
+        'PARTICLE_FIELDS = ("position", "velocity", "best_position", "best_fitness", "evaluated")',
+        'PARTICLE_FIELDS = ("position", "velocity", "best_position", "best_fitness")',
+    ),
     ("drop damping", S, "self.inertia *= self.config.omega_damp", "pass"),
     ("damping by omega instead", S, "self.inertia *= self.config.omega_damp", "self.inertia *= self.config.omega"),
     ("mirror not passed", S, "velocity_mirror=cfg.velocity_mirror,", "velocity_mirror=False,"),

@@ -175,3 +175,35 @@ def test_with_the_callback_slack_element_i_always_meets_the_same_image(easy_data
     assert len({e for e, _ in slack_of}) == 3
     # the slack moved between epochs, so each image met particle k's changing element, not a constant
     assert not torch.equal(slack_of[(0, 0)], slack_of[(2, 0)][: len(slack_of[(0, 0)])])
+
+
+@pytest.mark.slow
+@pytest.mark.distributed
+def test_under_ddp_ranks_serve_disjoint_fixed_batches_with_global_identities(easy_dataset, tmp_path):
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).with_name("ddp_fixed_batches.py")
+    env = {**os.environ, "PYTHONWARNINGS": "ignore", "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run(
+        [sys.executable, str(script), str(easy_dataset), str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    ranks = [torch.load(tmp_path / f"rank{r}.pt", weights_only=False) for r in range(2)]
+    n_train = len(SpacecraftDataModule(easy_dataset, batch_size=2).dataset("train"))
+    full = (n_train // 2) - (n_train // 2) % 2  # full batches of 2, a multiple of the 2 ranks
+    assert ranks[0]["particles"] == ranks[1]["particles"] == full  # one particle per global batch
+    samples_of: dict[int, list[str]] = {}
+    for epoch in range(3):
+        served = [[(k, ids) for e, k, ids in rank["steps"] if e == epoch] for rank in ranks]
+        assert len(served[0]) == len(served[1]) == full // 2
+        ids0, ids1 = {k for k, _ in served[0]}, {k for k, _ in served[1]}
+        assert not ids0 & ids1 and sorted(ids0 | ids1) == list(range(full))  # disjoint, global, complete
+        for k, ids in served[0] + served[1]:
+            assert samples_of.setdefault(k, ids) == ids  # batch k: the same samples on whichever rank
