@@ -83,11 +83,39 @@ def signature_config(path: str, instantiable: bool = True, exclude: Sequence[str
     return node
 
 
+def recipe_nodes() -> dict[tuple[str, str], dict[str, Any]]:
+    """``model=cpu``, ``data=default`` and ``trainer=cpu``: the constructor defaults with the CPU
+    recipe's values (:mod:`pepso_lightning.recipe`, read from ``configs/soyuz_cpu.yaml``), so that
+    `pepso sweep`'s defaults are the demo's recipe by construction."""
+    from pepso_lightning.recipe import CpuRecipe, model_kwargs, trainer_kwargs
+
+    recipe = CpuRecipe()
+    model = {**signature_config(*_SCHEMAS["model"][:2]), **{k: _plain(v) for k, v in model_kwargs(recipe).items()}}
+    data = signature_config(*_SCHEMAS["data"][:2])
+    data.update(
+        image_size="${model.image_size}",
+        batch_size=recipe.batch_size,
+        synthetic_n=recipe.n_images,
+        synthetic_variant=recipe.variant,
+        synthetic_max_angle_deg=recipe.max_angle_deg,
+        synthetic_depth_range=_plain(recipe.depth_range),
+    )
+    trainer = signature_config(*_SCHEMAS["trainer"])
+    budget = trainer_kwargs(recipe)
+    trainer.update(
+        {k: budget[k] for k in ("accelerator", "devices", "max_epochs", "deterministic", "log_every_n_steps")}
+    )
+    return {("model", "cpu"): model, ("data", "default"): data, ("trainer", "cpu"): trainer}
+
+
 def register_schemas() -> None:
-    """Stores ``schema/model``, ``schema/data``, ``schema/pso`` and ``schema/trainer`` for the YAML files."""
+    """Stores ``schema/model``, ``schema/data``, ``schema/pso`` and ``schema/trainer`` for the YAML
+    files, and the CPU recipe's groups (:func:`recipe_nodes`)."""
     store = ConfigStore.instance()
     for group, (path, instantiable, exclude) in _SCHEMAS.items():
         store.store(group="schema", name=group, node=signature_config(path, instantiable, exclude))
+    for (group, name), node in recipe_nodes().items():
+        store.store(group=group, name=name, node=node)
 
 
 def method_name(slack_callback: Any) -> str:

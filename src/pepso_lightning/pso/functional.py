@@ -48,7 +48,7 @@ def velocity_update(
     # w v + c1 r1 (pbest - x) + c2 [r2 * has_gbest] (gbest - x): two fused multiply-adds, so that one
     # particle's step is a handful of kernel launches (the global-best position is always finite,
     # so multiplying its term by a 0/1 flag drops it exactly).
-    new_velocity = torch.addcmul(velocity * omega, r1, position - personal_best, value=c1)
+    new_velocity = torch.addcmul(velocity * omega, r1, personal_best - position, value=c1)
     new_velocity = torch.addcmul(new_velocity, r2 * has_global_best, global_best - position, value=c2)
     return new_velocity.clamp_(-max_velocity, max_velocity)
 
