@@ -110,6 +110,8 @@ def test_verdict_counts_comparisons_and_states_power():
         p_value=0.0078,
         mde=0.012,
         mde_relative=0.0375,
+        mean_control=0.32,
+        sd_difference=0.011,
     )
     lines = "\n".join(
         mechanism_verdict(
@@ -118,7 +120,11 @@ def test_verdict_counts_comparisons_and_states_power():
     )
     assert "2 comparisons" in lines and "p < 0.025" in lines and "cannot go below p = 0.00781" in lines
     assert "pso_pixel worse than conventional" in lines and "includes zero" in lines
-    assert "3.8% of its control's score; the design aimed at 3%: not met" in lines
+    assert "run from 2.0% to 3.8% of the control's score; the design aimed at 3%: not met" in lines
+    # sd 0.011 against 3% of 0.32 = 0.0096: (t(.975, n-1) + t(.8, n-1)) * 0.011 / sqrt(n) <= 0.0096 first at n = 13
+    # (n = 12: (2.201 + 0.876) * 0.011 / 3.464 = 0.00977; n = 13: (2.179 + 0.873) * 0.011 / 3.606 = 0.00931)
+    assert "3% would need 13 pairs at this spread" in lines
+    assert "largest improvement any interval still allows is 3.1%" in lines  # -(-0.01) / 0.32
 
 
 def test_tiny_mechanism_study_end_to_end(tmp_path):

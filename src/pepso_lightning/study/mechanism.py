@@ -315,18 +315,68 @@ def mechanism_verdict(preset: MechanismPreset, summary: dict[str, Any]) -> list[
             f"{_fmt(r['mean_difference'])} ({_pct(r['relative_change'])}), 95% CI "
             f"[{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}], p = {_fmt(r['p_value'], 3)}; "
             f"{_interval_reading(r, True)}. Minimum detectable effect {_fmt(r['mde'])} "
-            f"({100 * r['mde_relative']:.1f}% of the control's score)."
+            f"({100 * r['mde_relative']:.1f}% of the control's score); "
+            f"{_pairs_for_target(r, preset.mde_target)}."
         )
     worst = max(r["mde_relative"] for r in rows)
+    best = min(r["mde_relative"] for r in rows)
     target = preset.mde_target
+    allowed = max(-r["ci_low"] / r["mean_control"] for r in rows if r["mean_control"])
     lines += [
         "",
-        f"Power: the largest minimum detectable effect on the ESA score (80% power, two-sided 5%, paired, "
-        f"from the measured spread of each comparison's differences) is {100 * worst:.1f}% of its control's "
-        f"score; the design aimed at {100 * target:.0f}%: "
-        + ("met." if worst <= target else "not met; more seeds would be needed."),
+        f"Power: the minimum detectable effects on the ESA score (80% power, two-sided 5%, paired, from the "
+        f"measured spread of each comparison's differences) run from {100 * best:.1f}% to {100 * worst:.1f}% of "
+        f"the control's score; the design aimed at {100 * target:.0f}%: "
+        + (
+            "met."
+            if worst <= target
+            else "not met at this number of seeds (the pairs each comparison would need at its measured "
+            "spread are given above)."
+        )
+        + f" The largest improvement any interval still allows is {100 * max(allowed, 0.0):.1f}% of the "
+        "control's score.",
     ]
     return lines
+
+
+def _pairs_for_target(row: dict[str, Any], target: float) -> str:
+    """How many pairs the measured spread would need for a minimum detectable effect of ``target``."""
+    from pepso_lightning.study.stats import pairs_needed
+
+    if not row["mean_control"] or not row["sd_difference"] > 0:
+        return "the spread is zero"
+    try:
+        n = pairs_needed(row["sd_difference"], target * row["mean_control"])
+    except ValueError:
+        return f"{100 * target:.0f}% would need more than 10000 pairs at this spread"
+    return f"{100 * target:.0f}% would need {n} pairs at this spread"
+
+
+def plot_arms(preset: MechanismPreset, per_arm: dict[str, dict[int, dict[str, float]]], path: Path) -> bool:
+    """Test ESA score of every run, one column per arm, one line per seed (the pairing); False when
+    there is nothing to draw."""
+    arms = [a for a in preset.arms if per_arm.get(a)]
+    if not arms:
+        return False
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(1.5 + 1.3 * len(arms), 3.8))
+    for seed in preset.seeds:
+        points = [(i, per_arm[a][seed]["test/esa_score"]) for i, a in enumerate(arms) if seed in per_arm[a]]
+        if points:
+            ax.plot(*zip(*points, strict=True), marker="o", ms=4, lw=0.8, alpha=0.7, label=f"seed {seed}")
+    ax.set_xticks(range(len(arms)), arms, rotation=25, ha="right", fontsize=8)
+    ax.set_ylabel("test ESA score (lower is better)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=6, ncol=2)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return True
 
 
 def write_mechanism_report(
@@ -400,6 +450,13 @@ def write_mechanism_report(
             f"{_fmt(r['ci_high'])}] | {_pct(r['relative_change'])} | {_fmt(r['p_value'], 3)} | "
             f"{_fmt(r['mde'])} ({100 * r['mde_relative']:.1f}%) |"
         )
+    if plot_arms(preset, summary["per_arm"], study / "figures" / "mechanism_esa_by_seed.png"):
+        lines += [
+            "",
+            "Test ESA score of every run, one line per seed (the pairing):",
+            "",
+            "![ESA score by arm and seed](figures/mechanism_esa_by_seed.png)",
+        ]
     lines += [
         "",
         "## Verdict",
