@@ -482,6 +482,7 @@ def write_mechanism_report(
             "wall_time_s": wall_time_s,
             "run_times_s": run_times,
             "machine": machine,
+            "baseline": baseline,
             "command": command,
         },
     )
@@ -531,7 +532,9 @@ def run_mechanism_study(
     else:
         times = run_all(runs, study, jobs=preset.jobs, torch_threads=preset.torch_threads, log=log)
         wall = time.perf_counter() - start
-    baseline = constant_guess(instantiate(compose_run_config(runs[0].overrides).data))
+    # The constant guess of the data the runs saw: recorded by the invocation that made them (a later
+    # rebuild on another machine, or after the cache changed, would otherwise compute it on other data).
+    baseline = recorded.get("baseline") or constant_guess(instantiate(compose_run_config(runs[0].overrides).data))
     report = write_mechanism_report(
         preset, runs, study, baseline=baseline, command=command, wall_time_s=wall, run_times=times, machine=machine
     )
