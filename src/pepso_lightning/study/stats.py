@@ -11,6 +11,7 @@ one. With ``n`` pairs the smallest possible p-value is ``2 / 2**n`` (0.25 for 3 
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 import random
@@ -58,6 +59,7 @@ def t_cdf(x: float, df: float) -> float:
     return 0.5 + total * h / 3
 
 
+@functools.lru_cache(maxsize=4096)
 def t_quantile(p: float, df: float) -> float:
     """Inverse CDF of Student's t (e.g. ``t_quantile(0.975, n - 1)`` for a 95% interval).
 
@@ -176,14 +178,22 @@ def minimum_detectable_effect(sd_difference: float, n: int, *, alpha: float = 0.
 def pairs_needed(
     sd_difference: float, effect: float, *, alpha: float = 0.05, power: float = 0.8, max_n: int = 10_000
 ) -> int:
-    """The fewest pairs whose :func:`minimum_detectable_effect` is at most ``effect``.
+    """The fewest pairs whose :func:`minimum_detectable_effect` is at most ``effect`` (a bisection:
+    the minimum detectable effect falls as ``n`` grows).
 
     >>> pairs_needed(1.0, 0.995)
     10
     """
     if not effect > 0:
         raise ValueError(f"effect must be > 0, got {effect!r}")
-    for n in range(2, max_n + 1):
-        if minimum_detectable_effect(sd_difference, n, alpha=alpha, power=power) <= effect:
-            return n
-    raise ValueError(f"more than {max_n} pairs needed for effect {effect!r} at SD {sd_difference!r}")
+
+    def enough(n: int) -> bool:
+        return minimum_detectable_effect(sd_difference, n, alpha=alpha, power=power) <= effect
+
+    if not enough(max_n):
+        raise ValueError(f"more than {max_n} pairs needed for effect {effect!r} at SD {sd_difference!r}")
+    lo, hi = 1, max_n  # enough(hi); lo is not (one pair detects nothing)
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        lo, hi = (lo, mid) if enough(mid) else (mid, hi)
+    return hi
