@@ -39,22 +39,36 @@ def test_cpu_config_fast_dev_run_with_pso(tmp_path):
     assert any((tmp_path / "cache").iterdir())  # the synthetic set was rendered into the cache
 
 
-def test_cpu_configs_hold_the_demo_settings():
-    # conf/soyuz_cpu.yaml and the Hydra model=cpu group say they are the demo's model: keep them so.
+def test_the_cpu_recipe_is_read_from_soyuz_cpu_yaml():
+    # conf/soyuz_cpu.yaml is the recipe's one source: the demo's DemoConfig (a CpuRecipe) reads it.
     from dataclasses import asdict
 
     from pepso_lightning.demo import DemoConfig
 
     demo = asdict(DemoConfig())
     cpu = yaml.safe_load((ROOT / "conf" / "soyuz_cpu.yaml").read_text())
-    group = yaml.safe_load((ROOT / "src" / "pepso_lightning" / "conf" / "model" / "cpu.yaml").read_text())
-    for model in (cpu["model"], group):
-        for key in ("backbone", "bottleneck_batch_norm", "num_bins", "beta", "lr", "lr_scheduler"):
-            assert model[key] == demo[key], key
-        assert model["image_size"] == list(demo["image_size"])
-    assert cpu["data"]["batch_size"] == demo["batch_size"] and cpu["trainer"]["max_epochs"] == demo["max_epochs"]
-    assert cpu["data"]["synthetic_depth_range"] == list(demo["depth_range"])
-    assert cpu["data"]["synthetic_max_angle_deg"] == demo["max_angle_deg"]
+    model, data = cpu["model"], cpu["data"]
+    for key in (
+        "backbone",
+        "bottleneck_batch_norm",
+        "num_bins",
+        "beta",
+        "lr",
+        "lr_scheduler",
+        "position_weight",
+        "orientation_weight",
+    ):
+        assert model[key] == demo[key], key
+    assert model["image_size"] == list(demo["image_size"])
+    assert data["batch_size"] == demo["batch_size"] and cpu["trainer"]["max_epochs"] == demo["max_epochs"]
+    assert data["synthetic_depth_range"] == list(demo["depth_range"]) and data["synthetic_n"] == demo["n_images"]
+    assert data["synthetic_max_angle_deg"] == demo["max_angle_deg"] and data["synthetic_variant"] == demo["variant"]
+    (pso,) = [c["init_args"] for c in cpu["trainer"]["callbacks"] if c["class_path"].endswith("PSOSlackCallback")]
+    assert (pso["omega"], pso["omega_damp"]) == (demo["omega"], demo["omega_damp"])
+    assert cpu["seed_everything"] == demo["seed"]
+    # and no YAML of the Hydra groups repeats it: they are built from the recipe (sweep.recipe_nodes)
+    conf = ROOT / "src" / "pepso_lightning" / "conf"
+    assert not (conf / "model" / "cpu.yaml").exists() and not (conf / "data" / "default.yaml").exists()
 
 
 def test_print_config_shows_the_callback_and_links_image_size(capsys):

@@ -31,7 +31,16 @@ def _hydra(tmp_path, monkeypatch):
 
 
 def options(group: str) -> list[str]:
-    return sorted(p.stem for p in (CONF / group).glob("*.yaml"))
+    """The group's options: its YAML files and the recipe's nodes (model=cpu, data=default, trainer=cpu)."""
+    from pepso_lightning.sweep import recipe_nodes
+
+    stored = {name for g, name in recipe_nodes() if g == group}
+    return sorted({p.stem for p in (CONF / group).glob("*.yaml")} | stored)
+
+
+def test_every_group_has_its_options():
+    assert options("model") == ["cpu", "resnet50"] and options("trainer") == ["cpu", "gpu"]
+    assert options("data") == ["default"] and options("pso") == ["off", "on", "random"]
 
 
 def test_schemas_hold_the_constructor_defaults():
