@@ -489,7 +489,7 @@ class PSOSlackCallback(Callback):
         """Merges the ranks' swarms: each particle from the rank that owns it, the best global best."""
         swarm = self.swarm
         assert swarm is not None and self._epoch_fitness is not None and self._nonfinite_at_epoch_start is not None
-        strategy, _world = trainer.strategy, trainer.world_size
+        strategy = trainer.strategy
         # Each particle from the rank that scored it this epoch (batch k of rank r is particle k*world + r,
         # or the batch's identity); one nobody scored was moved identically everywhere, so rank 0's copy.
         scored = strategy.all_gather(self._scored(trainer).to(torch.uint8))  # [world, N]

@@ -8,7 +8,6 @@ Read by ``pepso demo`` (:class:`~pepso_lightning.demo.DemoConfig` adds its own o
 from __future__ import annotations
 
 import dataclasses
-import inspect
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -104,10 +103,7 @@ def trainer_kwargs(recipe: CpuRecipe, progress: bool = True) -> dict[str, Any]:
 
 def hydra_overrides(recipe: CpuRecipe | None = None) -> tuple[str, ...]:
     """Hydra overrides (``pepso sweep``'s groups) that reproduce the recipe's model and data."""
-    from pepso_lightning.pose import URSONet
-
     recipe = recipe if recipe is not None else CpuRecipe()
-    model_args = set(inspect.signature(URSONet.__init__).parameters) - {"self"}
     out = []
     for f in dataclasses.fields(recipe):
         value = getattr(recipe, f.name)
@@ -119,6 +115,6 @@ def hydra_overrides(recipe: CpuRecipe | None = None) -> tuple[str, ...]:
             out.append(f"data.synthetic_depth_range=[{value[0]},{value[1]}]")
         elif f.name == "batch_size":
             out.append(f"data.batch_size={value}")
-        elif f.name in model_args:
+        elif f.name in _MODEL_FIELDS:
             out.append(f"model.{f.name}={'null' if value is None else value}")
     return tuple(out)

@@ -123,9 +123,9 @@ class FixedBatchSampler(DistributedSampler):
         order = self.epoch_order(self.epoch)
         g = torch.Generator()
         g.manual_seed((self.seed * 1_000_003 + self.epoch) % (2**63) + 1)
-        keys = [(index, 0, k) for k in order for index in self.batches[k]]
-        seeds = torch.randint(0, 2**62, (len(keys),), generator=g).tolist()
-        keys = [(index, s, k) for (index, _, k), s in zip(keys, seeds, strict=True)]
+        slots = [(index, k) for k in order for index in self.batches[k]]
+        seeds = torch.randint(0, 2**62, (len(slots),), generator=g).tolist()
+        keys = [(index, seed, k) for (index, k), seed in zip(slots, seeds, strict=True)]
         self.epoch += 1
         skip, self._skip = self._skip, 0
         return iter(keys[skip:])

@@ -159,9 +159,8 @@ def run_study(
     With ``report_only`` the wall time, run times, machine and command recorded by the invocation
     that made the runs (``summary.json``) are kept. ``publish`` also copies the report and its
     figures to that page (:func:`~pepso_lightning.study.report.publish_report`)."""
-    import json
 
-    from pepso_lightning.study.report import machine_description, publish_report, write_report
+    from pepso_lightning.study.report import publish_report, recorded_invocation, write_report
     from pepso_lightning.study.runner import compose_run_config, plan_runs, run_all
 
     if preset_name in MECHANISM_PRESETS:
@@ -182,24 +181,18 @@ def run_study(
     study = Path(out)
     study.mkdir(parents=True, exist_ok=True)
     runs = plan_runs(preset, study, cache_dir=cache_dir)
-    recorded: dict = {}
-    if report_only and (study / "summary.json").is_file():
-        recorded = json.loads((study / "summary.json").read_text())
-    machine = recorded.get("machine") or machine_description() + (
-        " (described when this report was rebuilt, not during the runs)"
-        if report_only
-        else " (load average at the start of the runs)"
-    )
-    command = recorded.get("command") or command
+    recorded = recorded_invocation(study, report_only)
+    machine, command = recorded["machine"], recorded.get("command") or command
     start = time.perf_counter()
     log(f"study '{preset.name}': {len(runs)} runs into {study.resolve()} ({preset.jobs} worker process(es))")
     if report_only:
         times, wall_time = recorded.get("run_times_s") or {}, recorded.get("wall_time_s")
     else:
         times, wall_time = run_all(runs, study, jobs=preset.jobs, torch_threads=preset.torch_threads, log=log), None
-    baseline = None
+    # The constant guess of the data the runs saw, as recorded by the invocation that made them.
+    baseline = recorded.get("baseline")
     grid = next((s for s in runs if s.kind == "grid"), None)
-    if grid is not None:
+    if baseline is None and grid is not None:
         from hydra.utils import instantiate
 
         from pepso_lightning.baseline import constant_guess

@@ -24,7 +24,6 @@ holds complete pairs; it resumes like the Table 1 study.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 import statistics
 from collections.abc import Sequence
@@ -32,8 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pepso_lightning.run_files import RESULT_FILE
-from pepso_lightning.study.report import PAPER_CHANGES, metric_by_metric
+from pepso_lightning.study.report import PAPER_CHANGES, _fmt, _mean_sd, _num, load_results, metric_by_metric
 from pepso_lightning.study.runner import RunSpec, _budget, _quote
 from pepso_lightning.study.stats import minimum_detectable_effect, paired_summary
 
@@ -214,25 +212,18 @@ def plan_mechanism_runs(
     return runs
 
 
-def _value(result: dict[str, Any], key: str) -> float:
-    value = result.get("test", {}).get(key)
-    return math.nan if value is None else float(value)
-
-
 def summarise_mechanism(preset: MechanismPreset, runs: Sequence[RunSpec], study_dir: str | Path) -> dict[str, Any]:
     """Per arm and seed the test errors, ESA score and fit time; per comparison the paired statistics
     and the minimum detectable effect (80% power, two-sided 5%) from the spread of its differences."""
     per_arm: dict[str, dict[int, dict[str, float]]] = {}
-    missing = []
+    results = load_results(runs, study_dir)
+    missing = [spec.run_id for spec in runs if spec.run_id not in results]
     for spec in runs:
-        path = Path(study_dir) / "runs" / spec.run_id / RESULT_FILE
-        if not path.is_file():
-            missing.append(spec.run_id)
-            continue
-        result = json.loads(path.read_text())
-        values = {k: _value(result, k) for k, _ in MECHANISM_KEYS}
-        values["fit_time_s"] = float(result.get("fit_time_s") or math.nan)
-        per_arm.setdefault(spec.case, {})[spec.seed] = values
+        if spec.run_id in results:
+            result = results[spec.run_id]
+            values = {k: _num(result["test"].get(k)) for k, _ in MECHANISM_KEYS}
+            values["fit_time_s"] = _num(result.get("fit_time_s"))
+            per_arm.setdefault(spec.case, {})[spec.seed] = values
     paired = []
     for treatment, control, question in preset.comparisons:
         a, b = per_arm.get(control, {}), per_arm.get(treatment, {})
@@ -260,10 +251,6 @@ def summarise_mechanism(preset: MechanismPreset, runs: Sequence[RunSpec], study_
     return {"per_arm": per_arm, "paired": paired, "missing": missing}
 
 
-def _fmt(value: float, digits: int = 4) -> str:
-    return "-" if value is None or math.isnan(value) else f"{value:.{digits}g}"
-
-
 def _pct(value: float) -> str:
     return "-" if math.isnan(value) else f"{100 * value:+.1f}%"
 
@@ -277,9 +264,7 @@ def _arm_table(preset: MechanismPreset, per_arm: dict[str, dict[int, dict[str, f
             continue
         cells = []
         for key, _ in [*MECHANISM_KEYS, ("fit_time_s", "")]:
-            values = [v[key] for v in by_seed.values() if not math.isnan(v[key])]
-            mean = statistics.fmean(values) if values else math.nan
-            sd = statistics.stdev(values) if len(values) > 1 else math.nan
+            mean, sd = _mean_sd([v[key] for v in by_seed.values()])
             cells.append(f"{_fmt(mean, 3)}" if key == "fit_time_s" else f"{_fmt(mean)} ± {_fmt(sd, 2)}")
         lines.append(f"| {ARMS[name].label} (`{name}`, n={len(by_seed)}) | " + " | ".join(cells) + " |")
     return lines
@@ -510,21 +495,14 @@ def run_mechanism_study(
     from hydra.utils import instantiate
 
     from pepso_lightning.baseline import constant_guess
-    from pepso_lightning.study.report import machine_description
+    from pepso_lightning.study.report import recorded_invocation
     from pepso_lightning.study.runner import compose_run_config, run_all
 
     study = Path(out)
     study.mkdir(parents=True, exist_ok=True)
     runs = plan_mechanism_runs(preset, study, cache_dir=cache_dir)
-    recorded: dict[str, Any] = {}
-    if report_only and (study / "summary.json").is_file():
-        recorded = json.loads((study / "summary.json").read_text())
-    machine = recorded.get("machine") or machine_description() + (
-        " (described when this report was rebuilt, not during the runs)"
-        if report_only
-        else " (load average at the start of the runs)"
-    )
-    command = recorded.get("command") or command
+    recorded = recorded_invocation(study, report_only)
+    machine, command = recorded["machine"], recorded.get("command") or command
     log(f"study '{preset.name}': {len(runs)} runs into {study.resolve()} ({preset.jobs} worker process(es))")
     start = time.perf_counter()
     if report_only:

@@ -286,6 +286,20 @@ PAPER_CHANGES = (
 )
 
 
+def recorded_invocation(study_dir: str | Path, report_only: bool) -> dict[str, Any]:
+    """What ``summary.json`` recorded of the invocation that made the runs (wall time, run times,
+    command, machine, constant guess) when only the report is rebuilt, else nothing; ``"machine"`` is
+    always set (recorded, or described now and said to be so)."""
+    path = Path(study_dir) / "summary.json"
+    recorded: dict[str, Any] = json.loads(path.read_text()) if report_only and path.is_file() else {}
+    recorded["machine"] = recorded.get("machine") or machine_description() + (
+        " (described when this report was rebuilt, not during the runs)"
+        if report_only
+        else " (load average at the start of the runs)"
+    )
+    return recorded
+
+
 def machine_description() -> str:
     """One line naming the machine: CPU model and cores, memory, load average, library versions."""
     import os
