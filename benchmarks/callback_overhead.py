@@ -24,7 +24,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 
 from pepso_lightning import PSOSlackCallback
-from pepso_lightning.data.synth_cli import parse_size
+from pepso_lightning.data.render import parse_size
 
 
 def load() -> str:
@@ -112,9 +112,9 @@ def demo_model(size: tuple[int, int]) -> pl.LightningModule:
     import inspect
 
     from pepso_lightning.pose import URSONet
-    from pepso_lightning.recipe import CpuRecipe
+    from pepso_lightning.runs.recipe import CpuRecipe
 
-    demo = CpuRecipe()
+    demo = CpuRecipe.load()
     names = set(inspect.signature(URSONet.__init__).parameters) - {"self"}
     kwargs = {f.name: getattr(demo, f.name) for f in dataclasses.fields(demo) if f.name in names}
     return URSONet(**{**kwargs, "image_size": size})

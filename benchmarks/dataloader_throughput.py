@@ -22,7 +22,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pepso_lightning.data.synth_cli import parse_size  # noqa: E402
+from pepso_lightning.data.render import parse_size  # noqa: E402
 from pipeline_efficiency import bare_images_per_s, demo_model_kwargs, load, make_model  # noqa: E402
 
 

@@ -21,7 +21,7 @@ from pathlib import Path
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from pepso_lightning.data.synth_cli import parse_size  # noqa: E402
+from pepso_lightning.data.render import parse_size  # noqa: E402
 from pipeline_efficiency import bare_images_per_s, dataset_for, lightning_images_per_s, load, make_model  # noqa: E402
 
 PAPER_IMAGES_PER_S = 400_000 / 59_131.978  # Table 2, case 1: 100 epochs x 1000 batches x 4 images

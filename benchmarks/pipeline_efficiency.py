@@ -32,7 +32,7 @@ import lightning.pytorch as pl
 import torch
 from lightning.pytorch.callbacks import Callback
 
-from pepso_lightning.data.synth_cli import parse_size
+from pepso_lightning.data.render import parse_size
 
 
 class EpochStepTimer(Callback):
@@ -79,14 +79,14 @@ class ChannelsLast(Callback):
 
 
 def demo_model_kwargs() -> dict[str, Any]:
-    """The demo's model settings (pepso_lightning.recipe.CpuRecipe, read now)."""
+    """The demo's model settings (pepso_lightning.runs.recipe.CpuRecipe, read now)."""
     import dataclasses
     import inspect
 
     from pepso_lightning.pose import URSONet
-    from pepso_lightning.recipe import CpuRecipe
+    from pepso_lightning.runs.recipe import CpuRecipe
 
-    demo = CpuRecipe()
+    demo = CpuRecipe.load()
     names = set(inspect.signature(URSONet.__init__).parameters) - {"self"}
     return {f.name: getattr(demo, f.name) for f in dataclasses.fields(demo) if f.name in names}
 

@@ -25,7 +25,8 @@ from collections.abc import Callable
 import torch
 
 from pepso_lightning.pose import URSONet
-from pepso_lightning.pose.orientation import OrientationBinCoder, quaternion_angle_deg, random_quaternions
+from pepso_lightning.pose.orientation import OrientationBinCoder
+from pepso_lightning.pose.quaternion import quaternion_angle_deg, random_quaternions
 
 
 def make_training_step(

@@ -1,8 +1,9 @@
 """pepso-lightning: PE-PSO for PyTorch Lightning pose models.
 
-The PSO maths lives in :mod:`pepso_lightning.pso` (no Lightning import), the Lightning glue in
-:mod:`pepso_lightning.callback` (its random-slack control in :mod:`pepso_lightning.random_slack`),
-the spacecraft pose network in :mod:`pepso_lightning.pose` and the data in :mod:`pepso_lightning.data`.
+The PSO maths lives in :mod:`pepso_lightning.pso` (no Lightning import), the Lightning callbacks in
+:mod:`pepso_lightning.callbacks`, the spacecraft pose network in :mod:`pepso_lightning.pose`, the data
+in :mod:`pepso_lightning.data`, runs in :mod:`pepso_lightning.runs`, the study in
+:mod:`pepso_lightning.study` and the commands in :mod:`pepso_lightning.cli` (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations
@@ -16,12 +17,8 @@ __all__ = ["PSOSlackCallback", "RandomSlackCallback", "__version__"]
 
 def __getattr__(name: str) -> Any:
     # Lazy, so that `import pepso_lightning.data` (the renderer's worker processes) does not import Lightning.
-    if name == "PSOSlackCallback":
-        from pepso_lightning.callback import PSOSlackCallback
+    if name in ("PSOSlackCallback", "RandomSlackCallback"):
+        from pepso_lightning import callbacks
 
-        return PSOSlackCallback
-    if name == "RandomSlackCallback":
-        from pepso_lightning.random_slack import RandomSlackCallback
-
-        return RandomSlackCallback
+        return getattr(callbacks, name)
     raise AttributeError(f"module 'pepso_lightning' has no attribute {name!r}")

@@ -1,10 +1,10 @@
-"""The error that means "bad input, not a bug": the console script prints its message as one line
-(``pepso <command>: error: ...``) and exits with status 2, as for a dataset that fails its checks
-(:class:`~pepso_lightning.data.formats.DatasetFormatError`)."""
+"""Bad input, not a bug: :class:`InputError` and its subclasses (the dataset readers'
+:class:`~pepso_lightning.data.formats.DatasetFormatError` among them). The commands print such an
+error as one line, ``pepso <command>: error: ...``, with exit status 2 (:mod:`pepso_lightning.cli`)."""
 
 from __future__ import annotations
 
-__all__ = ["InputError", "download_failure"]
+__all__ = ["InputError", "as_input_error", "download_failure"]
 
 
 class InputError(ValueError):
@@ -30,3 +30,14 @@ def download_failure(error: BaseException) -> InputError | None:
         seen.add(id(current))
         current = current.__cause__ or current.__context__
     return None
+
+
+def as_input_error(error: BaseException) -> InputError | None:
+    """``error`` itself when it is bad input, the message of a failed weights download, else None.
+
+    >>> as_input_error(InputError("x: not found")), as_input_error(RuntimeError("bug"))
+    (InputError('x: not found'), None)
+    """
+    if isinstance(error, InputError):
+        return error
+    return download_failure(error)

@@ -95,21 +95,6 @@ def test_exact_resume_is_still_bit_identical_and_silent(tmp_path):
     assert torch.equal(model.net.weight, model_full.net.weight)
 
 
-def test_a_checkpoint_keyed_by_the_old_hyperparameter_key_is_adopted(tmp_path):
-    path, before = checkpoint_after_two_epochs(tmp_path)
-    raw = torch.load(path, weights_only=True)
-    state = raw["callbacks"].pop(PSOSlackCallback().state_key)
-    old_key = (
-        "PSOSlackCallback{'omega': 0.3, 'omega_damp': 0.5, 'c1': 1.5, 'c2': 2.0, 'lower': -20.0, "
-        "'upper': 20.0, 'velocity_fraction': 0.1, 'fitness_keys': ('loss',), 'slack_key': 'pso_slack'}"
-    )
-    raw["callbacks"][old_key] = state
-    torch.save(raw, tmp_path / "old.ckpt")
-    pso, _, _, lost = resume(tmp_path / "old.ckpt", tmp_path)
-    assert lost == []
-    assert torch.equal(pso.history()["positions"][:2], before.history()["positions"])
-
-
 def test_nonfinite_count_of_an_epoch_survives_a_mid_epoch_resume(tmp_path):
     class NaNAtBatch1(RecordingModel):
         def training_step(self, batch, batch_idx):

@@ -43,9 +43,9 @@ def test_the_cpu_recipe_is_read_from_soyuz_cpu_yaml():
     # conf/soyuz_cpu.yaml is the recipe's one source: the demo's DemoConfig (a CpuRecipe) reads it.
     from dataclasses import asdict
 
-    from pepso_lightning.demo import DemoConfig
+    from pepso_lightning.runs.demo import DemoConfig
 
-    demo = asdict(DemoConfig())
+    demo = asdict(DemoConfig.load())
     cpu = yaml.safe_load((ROOT / "conf" / "soyuz_cpu.yaml").read_text())
     model, data = cpu["model"], cpu["data"]
     for key in (
@@ -67,7 +67,7 @@ def test_the_cpu_recipe_is_read_from_soyuz_cpu_yaml():
     assert (pso["omega"], pso["omega_damp"]) == (demo["omega"], demo["omega_damp"])
     assert cpu["seed_everything"] == demo["seed"]
     # and no YAML of the Hydra groups repeats it: they are built from the recipe (sweep.recipe_nodes)
-    conf = ROOT / "src" / "pepso_lightning" / "conf"
+    conf = ROOT / "src" / "pepso_lightning" / "configs" / "hydra"
     assert not (conf / "model" / "cpu.yaml").exists() and not (conf / "data" / "default.yaml").exists()
 
 
@@ -82,7 +82,7 @@ def test_print_config_shows_the_callback_and_links_image_size(capsys):
     assert config["seed_everything"] == 0
     plugins = config["trainer"]["plugins"]
     plugins = plugins if isinstance(plugins, list) else [plugins]
-    assert [p["class_path"] for p in plugins] == ["pepso_lightning.checkpoint.AtomicCheckpointIO"]
+    assert [p["class_path"] for p in plugins] == ["pepso_lightning.runs.checkpoint.AtomicCheckpointIO"]
 
 
 def test_unknown_key_is_named(capsys):

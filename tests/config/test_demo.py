@@ -7,7 +7,7 @@ import json
 import pytest
 
 from pepso_lightning import cli
-from pepso_lightning.demo import format_table
+from pepso_lightning.runs.demo import format_table
 
 
 def test_demo_runs_end_to_end_at_toy_size(tmp_path, capsys):

@@ -14,9 +14,9 @@ from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
 
-from pepso_lightning import sweep
+from pepso_lightning.runs import hydra as sweep
 
-CONF = Path(sweep.__file__).parent / "conf"
+CONF = Path(sweep.__file__).parents[1] / "configs" / "hydra"
 TINY = ["data.synthetic_n=24", "data.synthetic_size=[64,48]", "model.image_size=[64,48]", "trainer.max_epochs=1"]
 
 
@@ -32,7 +32,7 @@ def _hydra(tmp_path, monkeypatch):
 
 def options(group: str) -> list[str]:
     """The group's options: its YAML files and the recipe's nodes (model=cpu, data=default, trainer=cpu)."""
-    from pepso_lightning.sweep import recipe_nodes
+    from pepso_lightning.runs.hydra import recipe_nodes
 
     stored = {name for g, name in recipe_nodes() if g == group}
     return sorted({p.stem for p in (CONF / group).glob("*.yaml")} | stored)
@@ -47,7 +47,7 @@ def test_schemas_hold_the_constructor_defaults():
     cfg = compose("config")
     from pepso_lightning import PSOSlackCallback
 
-    assert cfg.pso._target_ == "pepso_lightning.callback.PSOSlackCallback"
+    assert cfg.pso._target_ == "pepso_lightning.callbacks.pso_slack.PSOSlackCallback"
     assert cfg.pso.omega == 0.3 and cfg.pso.omega_damp == 0.5 and cfg.pso.c1 == 1.5
     assert isinstance(OmegaConf.to_object(cfg.pso), dict)
     assert set(cfg.pso) - {"_target_"} == set(inspect.signature(PSOSlackCallback).parameters)
@@ -122,7 +122,7 @@ def test_table1_multirun_each_case_in_its_own_folder(tmp_path):
     cmd = [
         sys.executable,
         "-m",
-        "pepso_lightning.sweep",
+        "pepso_lightning.runs.hydra",
         "experiment=table1",
         f"hydra.sweep.dir={tmp_path / 'multi'}",
         *TINY,
@@ -142,12 +142,12 @@ def test_table1_multirun_each_case_in_its_own_folder(tmp_path):
 
 
 def omega_sweep(tmp_path, *launcher_args: str) -> None:
-    """``pso.omega=0.5,0.3`` at toy size through ``python -m pepso_lightning.sweep -m`` into tmp_path/multi."""
+    """``pso.omega=0.5,0.3`` at toy size through ``python -m pepso_lightning.cli sweep -m`` into tmp_path/multi."""
     env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
     cmd = [
         sys.executable,
         "-m",
-        "pepso_lightning.sweep",
+        "pepso_lightning.runs.hydra",
         "-m",
         "pso.omega=0.5,0.3",
         *launcher_args,
@@ -187,9 +187,9 @@ def test_data_dir_reads_a_folder(tmp_path):
 def test_default_sweep_is_the_demos_recipe():
     from dataclasses import asdict
 
-    from pepso_lightning.demo import DemoConfig
+    from pepso_lightning.runs.demo import DemoConfig
 
-    demo = asdict(DemoConfig())
+    demo = asdict(DemoConfig.load())
     cfg = compose("config")
     for key in ("backbone", "bottleneck_batch_norm", "num_bins", "beta", "lr", "lr_scheduler"):
         assert cfg.model[key] == demo[key], key
@@ -257,7 +257,7 @@ def test_optuna_sweeper_two_trials_minimise_the_monitor(tmp_path):
     cmd = [
         sys.executable,
         "-m",
-        "pepso_lightning.sweep",
+        "pepso_lightning.runs.hydra",
         "experiment=optuna_omega",
         "hydra.sweeper.n_trials=2",
         f"hydra.sweep.dir={tmp_path / 'multi'}",

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from pepso_lightning.data import DatasetFormatError, SeededEpochSampler, SpacecraftDataModule, UrsoDataModule
+from pepso_lightning.data import DatasetFormatError, SeededEpochSampler, SpacecraftDataModule
 from pepso_lightning.data import conventions as cv
 from pepso_lightning.data import dataset as dataset_mod
 
@@ -54,7 +54,7 @@ def _trainer(**kw):
 
 
 def test_fit_validate_test_predict(easy_dataset):
-    dm = UrsoDataModule(easy_dataset, image_size=(32, 24), batch_size=4, augment=True, seed=1)
+    dm = SpacecraftDataModule(easy_dataset, image_size=(32, 24), batch_size=4, augment=True, seed=1)
     model = _TinyPoseModel()
     trainer = _trainer(max_epochs=2)
     trainer.fit(model, datamodule=dm)

@@ -5,9 +5,9 @@ import numpy as np
 import pytest
 
 from pepso_lightning import cli
+from pepso_lightning.cli.synth import main as synth_main
 from pepso_lightning.data import conventions as cv
 from pepso_lightning.data import open_dataset
-from pepso_lightning.data.synth_cli import main as synth_main
 
 
 def test_pepso_synth_via_cli_dispatch(tmp_path, capsys):
@@ -47,7 +47,7 @@ def test_pepso_synth_refuses_bad_arguments(tmp_path, capsys):
     out = tmp_path / "d"
     out.mkdir()
     (out / "x").write_text("keep")
-    assert synth_main(["--out", str(out), "--n", "2", "--quiet"]) == 2
+    assert cli.main(["synth", "--out", str(out), "--n", "2", "--quiet"]) == 2
     assert "not empty" in capsys.readouterr().err
     for bad in (
         ["--size", "320"],

@@ -14,7 +14,7 @@ from pepso_lightning.pose import URSONet
 onnx = pytest.importorskip("onnx", reason="the deploy extra (onnx, onnxruntime) is not installed")
 ort = pytest.importorskip("onnxruntime", reason="the deploy extra (onnx, onnxruntime) is not installed")
 
-from pepso_lightning.export import decode_scatter, export_onnx  # noqa: E402
+from pepso_lightning.runs.export import decode_scatter, export_onnx  # noqa: E402
 
 
 @pytest.fixture(scope="module")

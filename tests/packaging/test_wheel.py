@@ -31,8 +31,8 @@ def test_wheel_runs_the_readme_commands_from_an_empty_folder(tmp_path):
     for packaged in (
         "pepso_lightning/configs/soyuz.yaml",
         "pepso_lightning/configs/soyuz_cpu.yaml",
-        "pepso_lightning/conf/config.yaml",
-        "pepso_lightning/conf/experiment/optuna_omega.yaml",
+        "pepso_lightning/configs/hydra/config.yaml",
+        "pepso_lightning/configs/hydra/experiment/optuna_omega.yaml",
     ):
         assert packaged in names, packaged
     venv = tmp_path / "venv"

@@ -6,7 +6,7 @@ import pytest
 import torch
 from torch.utils.data import Dataset
 
-from pepso_lightning.pose.orientation import quaternion_from_euler
+from pepso_lightning.pose.quaternion import quaternion_from_euler
 
 # Four well separated attitudes (yaw, pitch, roll in degrees); each has its own blob colour.
 ATTITUDES_DEG = ((0.0, 0.0, 0.0), (90.0, 20.0, 0.0), (-60.0, -30.0, 45.0), (150.0, 10.0, -120.0))

@@ -11,7 +11,7 @@ from pepso_lightning.pose.metrics import (
     PositionError,
     pose_metric_collection,
 )
-from pepso_lightning.pose.orientation import quaternion_from_euler
+from pepso_lightning.pose.quaternion import quaternion_from_euler
 
 S = math.sqrt(0.5)
 # Two batches, hand-made: rotations about z by 0, 90 and 60 deg against identity / 30 deg.

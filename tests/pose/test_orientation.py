@@ -5,17 +5,19 @@ import torch
 
 from pepso_lightning.pose.orientation import (
     OrientationBinCoder,
-    canonicalize_quaternion,
     duplicate_bin_mask,
     euler_bin_quaternions,
     euler_bin_volumes,
+    soft_bin_targets,
+    soft_bin_variance,
+)
+from pepso_lightning.pose.quaternion import (
+    canonical_quaternion,
     quaternion_angle_deg,
     quaternion_from_euler,
     quaternion_multiply,
     quaternion_to_matrix,
     random_quaternions,
-    soft_bin_targets,
-    soft_bin_variance,
     weighted_quaternion_average,
 )
 
@@ -63,7 +65,7 @@ def test_random_quaternions_are_unit_canonical_and_seeded():
 
 def test_canonicalize_keeps_rotation_and_sets_w_nonnegative():
     q = torch.tensor([[0.1, -0.2, 0.3, -0.9]])
-    c = canonicalize_quaternion(q)
+    c = canonical_quaternion(q)
     assert c[0, 3] > 0 and torch.allclose(c, -q)
 
 

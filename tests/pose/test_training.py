@@ -1,7 +1,5 @@
 """Behaviour: a short training run on the generated blob data lowers both pose errors."""
 
-import importlib.util
-
 import lightning.pytorch as pl
 import pytest
 import torch
@@ -63,10 +61,9 @@ def test_training_is_deterministic(blob_dataset_factory):
     assert a == b
 
 
-@pytest.mark.skipif(importlib.util.find_spec("pepso_lightning.callback") is None, reason="callback not written yet")
 @pytest.mark.parametrize("slack_mode", ["input", "loss_weight"])
 def test_training_with_pso_slack_callback(blob_dataset_factory, slack_mode):
-    from pepso_lightning.callback import PSOSlackCallback
+    from pepso_lightning.callbacks.pso_slack import PSOSlackCallback
 
     callback = PSOSlackCallback(
         omega=0.3, omega_damp=0.5, fitness_keys=("loss", "loss_position", "loss_orientation"), seed=0, history_file=None

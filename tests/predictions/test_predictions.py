@@ -20,7 +20,7 @@ from pepso_lightning.data.formats import read_speed, read_urso_poses
 from pepso_lightning.data.mesh import soyuz_mesh
 from pepso_lightning.data.render import render_image
 from pepso_lightning.pose import URSONet
-from pepso_lightning.predictions import PosePredictionWriter, draw_pose_overlay, write_pose_file
+from pepso_lightning.runs.predictions import PosePredictionWriter, draw_pose_overlay, write_pose_file
 
 TINY_MODEL = dict(backbone="mobilenet_v3_small", image_size=(64, 48), num_bins=4, head_width=16, bottleneck_width=8)
 

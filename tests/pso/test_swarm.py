@@ -217,12 +217,11 @@ def test_bad_indices_and_fitness_shapes():
         swarm.tell(torch.zeros(2))
 
 
-def test_omega_is_a_deprecated_name_of_the_current_inertia():
+def test_inertia_is_the_current_weight_and_config_omega_the_initial_one():
     swarm = Swarm(2, 1, SwarmConfig(omega=0.4, omega_damp=0.5), seed=0)
     swarm.end_epoch()
     assert swarm.inertia == pytest.approx(0.2) and swarm.config.omega == 0.4  # current vs initial
-    with pytest.warns(DeprecationWarning, match="Swarm.inertia"):
-        assert swarm.omega == swarm.inertia
+    assert not hasattr(swarm, "omega")
 
 
 def test_merge_takes_each_particle_row_and_the_best_global_best():

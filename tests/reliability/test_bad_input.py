@@ -20,10 +20,11 @@ import pytest
 from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 
-from pepso_lightning import PSOSlackCallback, cli, sweep
+from pepso_lightning import PSOSlackCallback, cli
 from pepso_lightning.data import DatasetFormatError, SpacecraftDataModule, ensure_dataset, open_dataset
-from pepso_lightning.experiment import fit_and_test
 from pepso_lightning.pose import URSONet
+from pepso_lightning.runs import hydra as sweep
+from pepso_lightning.runs.experiment import fit_and_test
 
 ROOT = Path(__file__).parents[2]
 CPU_CONFIG = ROOT / "conf" / "soyuz_cpu.yaml"

@@ -17,8 +17,8 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 from toys import DictData, RecordingModel, loader, make_trainer
 
 from pepso_lightning import PSOSlackCallback
-from pepso_lightning.checkpoint import AtomicCheckpointIO, atomic_torch_save
-from pepso_lightning.experiment import fit_and_test
+from pepso_lightning.runs.checkpoint import AtomicCheckpointIO, atomic_torch_save
+from pepso_lightning.runs.experiment import fit_and_test
 
 
 class FailingWriter:
@@ -49,7 +49,7 @@ def test_a_failed_write_keeps_the_previous_file_and_leaves_no_temp(tmp_path, mon
 
 KILLED_WRITER = textwrap.dedent("""
     import io, os, signal, sys, torch
-    from pepso_lightning.checkpoint import AtomicCheckpointIO
+    from pepso_lightning.runs.checkpoint import AtomicCheckpointIO
     real = torch.save
     def half_then_die(obj, f, *args, **kwargs):
         buffer = io.BytesIO(); real(obj, buffer); data = buffer.getvalue()
@@ -143,7 +143,7 @@ def test_the_run_layer_writes_checkpoints_atomically(tmp_path):
 def test_atomic_writes_get_the_mode_of_a_plain_write(tmp_path):
     """mkstemp makes 0o600 files; the atomic writers give results the usual 0o666 & ~umask."""
 
-    from pepso_lightning.run_files import atomic_torch_save, write_text_atomic
+    from pepso_lightning.files import atomic_torch_save, write_text_atomic
 
     umask = os.umask(0o022)
     try:

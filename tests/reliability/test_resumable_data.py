@@ -14,10 +14,10 @@ from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 from torch.utils.data import DataLoader
 
 from pepso_lightning import PSOSlackCallback
-from pepso_lightning.checkpoint import AtomicCheckpointIO
 from pepso_lightning.data import SeededEpochSampler, SpacecraftDataModule
 from pepso_lightning.data.loader import ResumableDataLoader
 from pepso_lightning.pose import URSONet
+from pepso_lightning.runs.checkpoint import AtomicCheckpointIO
 
 
 def datamodule(root: Path, **kwargs) -> SpacecraftDataModule:

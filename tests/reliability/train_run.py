@@ -32,9 +32,9 @@ import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
 from pepso_lightning import PSOSlackCallback
-from pepso_lightning.checkpoint import AtomicCheckpointIO
 from pepso_lightning.data import SpacecraftDataModule
 from pepso_lightning.pose import URSONet
+from pepso_lightning.runs.checkpoint import AtomicCheckpointIO
 
 HOOKS = ("batch_start", "batch_end", "epoch_end", "validation", "save")
 

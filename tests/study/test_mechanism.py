@@ -9,9 +9,9 @@ import pytest
 from hydra.utils import instantiate
 
 from pepso_lightning import PSOSlackCallback
+from pepso_lightning.callbacks.random_slack import RandomSlackCallback
+from pepso_lightning.cli.study import main
 from pepso_lightning.errors import InputError
-from pepso_lightning.random_slack import RandomSlackCallback
-from pepso_lightning.study.cli import main
 from pepso_lightning.study.mechanism import (
     ARMS,
     DEFAULT_ARMS,

@@ -6,10 +6,11 @@ import json
 
 import pytest
 
+from pepso_lightning.cli.study import main
 from pepso_lightning.errors import InputError
-from pepso_lightning.study import get_preset, main, plan_runs, run_study
-from pepso_lightning.study.cli import configured_preset
+from pepso_lightning.study import get_preset, plan_runs, run_study
 from pepso_lightning.study.presets import StudyPreset
+from pepso_lightning.study.protocol import configured_preset
 from pepso_lightning.study.runner import compose_run_config
 
 
@@ -40,9 +41,9 @@ def test_plan_enumerates_the_protocol(tmp_path):
 
 
 def test_cpu_preset_follows_the_demo_config():
-    from pepso_lightning.demo import DemoConfig
+    from pepso_lightning.runs.demo import DemoConfig
 
-    demo = DemoConfig()
+    demo = DemoConfig.load()
     preset = get_preset("cpu")
     cfg = compose_run_config(plan_runs(preset, "/tmp/unused")[1].overrides)
     assert cfg.model.backbone == demo.backbone and cfg.model.num_bins == demo.num_bins
@@ -187,7 +188,7 @@ def test_print_commands_lists_every_run_as_a_sweep_command(tmp_path, capsys):
     runs = plan_runs(get_preset("tiny").replace(seeds=(0, 1, 2)), tmp_path)
     assert len(lines) == len(runs)
     folders = [line.rsplit("hydra.run.dir=", 1)[1] for line in lines]
-    assert all(line.startswith("python -m pepso_lightning.sweep ") for line in lines)
+    assert all(line.startswith("python -m pepso_lightning.cli sweep ") for line in lines)
     assert sorted(folders) == sorted(str(tmp_path.resolve() / "runs" / s.run_id) for s in runs)
     # Two phases: the runs that load hard_pretrained.ckpt come after a comment that says to wait, and
     # the pretraining run (in phase 1) is the one that writes it.

@@ -35,12 +35,11 @@ from .mesh import TriangleMesh, soyuz_mesh
 from .render import NOMINAL_ATTITUDE, ensure_dataset, render_dataset, render_image
 
 if TYPE_CHECKING:
-    from .datamodule import SpacecraftDataModule, UrsoDataModule
+    from .datamodule import SpacecraftDataModule
     from .dataset import SeededEpochSampler, SpacecraftPoseDataset
 
 _LAZY = {
     "SpacecraftDataModule": "datamodule",
-    "UrsoDataModule": "datamodule",
     "SpacecraftPoseDataset": "dataset",
     "SeededEpochSampler": "dataset",
 }
@@ -55,7 +54,6 @@ __all__ = [
     "SpacecraftPoseDataset",
     "TriangleMesh",
     "URSONetAugment",
-    "UrsoDataModule",
     "canonical_quaternion",
     "distort_normalized",
     "ensure_dataset",

@@ -269,7 +269,3 @@ def project_points(
         xy = distort_normalized(xy, dist_coeffs)
     uvw = np.concatenate([xy, np.ones((len(xy), 1))], axis=1) @ k.T
     return uvw[:, :2] / uvw[:, 2:3]
-
-
-#: The former name of :func:`quaternion_angle_deg` (the pose side's name for the same angle).
-rotation_angle_deg = quaternion_angle_deg

@@ -367,7 +367,3 @@ class SpacecraftDataModule(pl.LightningDataModule):
 
     def predict_dataloader(self) -> DataLoader:
         return self._loader(self.predict_split, train=False)
-
-
-#: The issue's name for it; URSO and SPEED folders alike.
-UrsoDataModule = SpacecraftDataModule

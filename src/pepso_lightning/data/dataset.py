@@ -19,7 +19,7 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset, Sampler
 
-from ..run_files import atomic_path
+from ..files import atomic_path
 from . import conventions as cv
 from .augment import URSONetAugment
 from .formats import DatasetFormatError, PoseSample

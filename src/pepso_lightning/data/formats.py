@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from ..run_files import write_text_atomic
+from ..errors import InputError
+from ..files import write_text_atomic
 from . import conventions as cv
 
 SPLITS = ("train", "val", "test")
@@ -51,7 +52,7 @@ SPEED_QUATERNION_KEYS = ("q_vbs2tango", "q_vbs2tango_true")
 SPEED_POSITION_KEY = "r_Vo2To_vbs_true"
 
 
-class DatasetFormatError(ValueError):
+class DatasetFormatError(InputError):
     """A dataset file does not hold what its format requires (the message says where and what)."""
 
 

@@ -358,6 +358,21 @@ def check_depth_range(value: Sequence[float] | Sequence[str], name: str = "depth
     return lo, hi
 
 
+def parse_size(text: str, minimum: int = 8) -> tuple[int, int]:
+    """``"320x240"`` -> ``(320, 240)``; a ValueError names the text and what is expected.
+
+    >>> parse_size("128x96")
+    (128, 96)
+    """
+    try:
+        w, h = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"{text!r}: expected WIDTHxHEIGHT, e.g. 320x240") from None
+    if w < minimum or h < minimum:
+        raise ValueError(f"{text!r}: expected each side >= {minimum} pixels")
+    return w, h
+
+
 _WORKER: dict = {}
 
 

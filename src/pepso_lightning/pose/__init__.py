@@ -38,7 +38,6 @@ from pepso_lightning.pose.network import BACKBONES, PoseNet, build_backbone
 from pepso_lightning.pose.orientation import OrientationBinCoder
 from pepso_lightning.pose.quaternion import (
     canonical_quaternion,
-    canonicalize_quaternion,
     quaternion_angle_deg,
     quaternion_from_euler,
     quaternion_to_matrix,
@@ -58,7 +57,6 @@ __all__ = [
     "URSONet",
     "build_backbone",
     "canonical_quaternion",
-    "canonicalize_quaternion",
     "esa_score",
     "load_backbone_weights",
     "orientation_error_deg",

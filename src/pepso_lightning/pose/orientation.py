@@ -1,5 +1,5 @@
 """The Euler-bin soft classification coding of orientations (the quaternion algebra it uses is
-:mod:`pepso_lightning.pose.quaternion`, re-exported here).
+:mod:`pepso_lightning.pose.quaternion`).
 
 The soft classification coding (URSONet, Proenca & Gao 2020) discretises each of the three
 Euler angles of the aerospace sequence (yaw about z, pitch about y, roll about x, applied as
@@ -20,27 +20,9 @@ import math
 import torch
 from torch import Tensor
 
-from pepso_lightning.pose.quaternion import (  # re-exported: their home was here
-    canonical_quaternion,
-    canonicalize_quaternion,
-    normalize_quaternion,
-    quaternion_angle_deg,
-    quaternion_from_euler,
-    quaternion_multiply,
-    quaternion_to_matrix,
-    random_quaternions,
-    weighted_quaternion_average,
-)
+from pepso_lightning.pose.quaternion import normalize_quaternion, quaternion_from_euler, weighted_quaternion_average
 
 __all__ = [
-    "canonical_quaternion",
-    "canonicalize_quaternion",
-    "normalize_quaternion",
-    "quaternion_multiply",
-    "quaternion_from_euler",
-    "quaternion_to_matrix",
-    "random_quaternions",
-    "quaternion_angle_deg",
     "euler_bin_quaternions",
     "duplicate_bin_representatives",
     "duplicate_bin_mask",
@@ -190,6 +172,7 @@ class OrientationBinCoder(torch.nn.Module):
         duplicate_tol: ``|q_i . q_j| > 1 - duplicate_tol`` marks bin ``j`` as a repeat of ``i``.
 
     >>> coder = OrientationBinCoder(num_bins=10)
+    >>> from pepso_lightning.pose.quaternion import quaternion_angle_deg, random_quaternions
     >>> q = random_quaternions(3, generator=torch.Generator().manual_seed(1))
     >>> bool((quaternion_angle_deg(coder.decode(coder.encode(q)), q) < 1.0).all())
     True

@@ -15,7 +15,6 @@ from torch import Tensor
 
 __all__ = [
     "canonical_quaternion",
-    "canonicalize_quaternion",
     "normalize_quaternion",
     "quaternion_multiply",
     "quaternion_from_euler",
@@ -157,7 +156,3 @@ def weighted_quaternion_average(weights: Tensor, quaternions: Tensor) -> Tensor:
         # eigh sorts eigenvalues ascending: the last column is the top eigenvector.
         _, vectors = torch.linalg.eigh(scatter)
         return canonical_quaternion(normalize_quaternion(vectors[..., -1]))
-
-
-#: The former name of :func:`canonical_quaternion`.
-canonicalize_quaternion = canonical_quaternion

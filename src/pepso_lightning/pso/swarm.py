@@ -98,16 +98,6 @@ class Swarm:
         self.evaluated = torch.zeros(num_particles, dtype=torch.bool, device=self.device)
         self.nonfinite_count = torch.zeros((), dtype=torch.int64, device=self.device)
 
-    @property
-    def omega(self) -> float:
-        """Deprecated name of :attr:`inertia` (the current inertia weight; ``config.omega`` is the initial one)."""
-        warnings.warn(
-            "Swarm.omega is deprecated: use Swarm.inertia (the current inertia weight)",
-            DeprecationWarning,
-            stacklevel=2,
-        )
-        return self.inertia
-
     def merge(self, take_rows: Callable[[Tensor], Tensor], global_bests: tuple[Tensor, Tensor] | None = None) -> None:
         """Combines copies of this swarm (e.g. one per DDP rank) in place: every per-particle field
         (:data:`PARTICLE_FIELDS`) becomes ``take_rows(field)``, and given candidate global bests

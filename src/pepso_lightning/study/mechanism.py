@@ -376,7 +376,7 @@ def write_mechanism_report(
     machine: str = "",
 ) -> Path:
     """Writes ``report.md`` and ``summary.json`` (with the invocation's wall time and run times)."""
-    from pepso_lightning.run_files import write_json_atomic, write_text_atomic
+    from pepso_lightning.files import write_json_atomic, write_text_atomic
 
     study = Path(study_dir)
     summary = summarise_mechanism(preset, runs, study)
@@ -494,7 +494,7 @@ def run_mechanism_study(
 
     from hydra.utils import instantiate
 
-    from pepso_lightning.baseline import constant_guess
+    from pepso_lightning.runs.baseline import constant_guess
     from pepso_lightning.study.report import recorded_invocation
     from pepso_lightning.study.runner import compose_run_config, run_all
 

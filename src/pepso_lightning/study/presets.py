@@ -1,7 +1,7 @@
 """Study presets: which runs the study makes, and at what size.
 
 ``tiny`` is for tests (seconds). ``cpu`` takes the demo's model settings (read from
-:class:`pepso_lightning.recipe.CpuRecipe` when the preset is built, so that tuning the demo tunes the
+:class:`pepso_lightning.runs.recipe.CpuRecipe` when the preset is built, so that tuning the demo tunes the
 study) with 8 epochs of 100 batches per run: 45 minutes on 2 cores (:data:`CPU_BUDGET_NOTE`).
 ``paper`` is the paper's budget for a GPU.
 """
@@ -96,7 +96,7 @@ class StudyPreset:
 
 def _demo_overrides() -> tuple[str, ...]:
     """Hydra overrides that reproduce the CPU recipe's model and data (whatever it holds now)."""
-    from pepso_lightning.recipe import hydra_overrides
+    from pepso_lightning.runs.recipe import hydra_overrides
 
     return hydra_overrides()
 

@@ -13,7 +13,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from pepso_lightning.run_files import RESULT_FILE, pso_history_path
+from pepso_lightning.runs.layout import RESULT_FILE, pso_history_path
 from pepso_lightning.study.presets import CASE_LABELS, StudyPreset
 from pepso_lightning.study.runner import RunSpec
 from pepso_lightning.study.stats import paired_summary
@@ -365,7 +365,7 @@ def publish_report(study_dir: str | Path, page: str | Path, section: str = "tabl
     """
     import shutil
 
-    from pepso_lightning.run_files import write_text_atomic
+    from pepso_lightning.files import write_text_atomic
 
     study, page = Path(study_dir), Path(page)
     report = study / "report.md"
@@ -566,7 +566,7 @@ def _verdict(paired: list[dict[str, Any]]) -> list[str]:
 
 def _figures(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str, Any], study: Path) -> list[str]:
     """Draws Figures 3-5 into ``study/figures`` and returns the report's lines that show them."""
-    from pepso_lightning.plots import plot_slack
+    from pepso_lightning.runs.figures import plot_slack
 
     figures = study / "figures"
     figures.mkdir(parents=True, exist_ok=True)
@@ -615,7 +615,7 @@ def write_report(
     machine: str = "",
 ) -> Path:
     """Writes ``summary.json``, the figures and ``report.md`` into ``study_dir``; returns the report path."""
-    from pepso_lightning.run_files import write_json_atomic, write_text_atomic
+    from pepso_lightning.files import write_json_atomic, write_text_atomic
 
     study = Path(study_dir)
     results = load_results(runs, study)

@@ -2,7 +2,7 @@
 (the same ones ``pepso sweep`` uses), executed one folder each, and skipped when already finished.
 
 A run is finished when its folder holds ``result.json`` (written atomically by
-:func:`pepso_lightning.experiment.fit_and_test` after the test); an unfinished folder from an
+:func:`pepso_lightning.runs.experiment.fit_and_test` after the test); an unfinished folder from an
 interrupted study is removed and the run made again, so a study resumes where it stopped.
 Runs go to ``jobs`` worker processes (one torch thread each by default); the hard pretraining runs
 first, the runs that start from its checkpoint after it.
@@ -23,7 +23,7 @@ from typing import Any
 import lightning.pytorch as pl
 import torch
 
-from pepso_lightning.run_files import RESULT_FILE
+from pepso_lightning.runs.layout import RESULT_FILE
 from pepso_lightning.study.presets import StudyPreset
 
 __all__ = [
@@ -175,7 +175,7 @@ def plan_runs(
 
 
 def sweep_commands(runs: Sequence[RunSpec], study_dir: str | os.PathLike[str], report_command: str = "") -> list[str]:
-    """Each run as a ``python -m pepso_lightning.sweep`` command writing into the run's folder, for
+    """Each run as a ``python -m pepso_lightning.cli sweep`` command writing into the run's folder, for
     launching elsewhere (a cluster's job array), in two phases: the runs of phase 2 start from the
     checkpoint that phase 1's pretraining run writes (``save_weights=...``), so a launcher must finish
     phase 1 first. Lines starting with ``#`` say so (a shell skips them); ``report_command`` (e.g.
@@ -188,7 +188,7 @@ def sweep_commands(runs: Sequence[RunSpec], study_dir: str | os.PathLike[str], r
     def line(spec: RunSpec) -> str:
         return " ".join(
             [
-                "python -m pepso_lightning.sweep",
+                "python -m pepso_lightning.cli sweep",
                 *(shlex.quote(o) for o in spec.overrides),
                 shlex.quote(f"hydra.run.dir={study / 'runs' / spec.run_id}"),
             ]
@@ -220,7 +220,7 @@ def compose_run_config(overrides: Sequence[str]) -> Any:
     from hydra import compose, initialize_config_module
     from hydra.core.global_hydra import GlobalHydra
 
-    from pepso_lightning.sweep import CONFIG_MODULE, register_schemas
+    from pepso_lightning.runs.hydra import CONFIG_MODULE, register_schemas
 
     register_schemas()
     if GlobalHydra.instance().is_initialized():
@@ -257,7 +257,7 @@ class BatchLossRecorder(pl.Callback):
         self.records.append(record)
 
     def on_fit_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        from pepso_lightning.run_files import write_json_atomic
+        from pepso_lightning.files import write_json_atomic
 
         write_json_atomic(self.path, {"records": self.records})
 
@@ -265,10 +265,10 @@ class BatchLossRecorder(pl.Callback):
 def execute_run(
     overrides: Sequence[str], out_dir: str | os.PathLike[str], torch_threads: int | None = 1
 ) -> dict[str, Any]:
-    """Composes and runs one config into ``out_dir`` (:func:`pepso_lightning.sweep.fit_config`, as
+    """Composes and runs one config into ``out_dir`` (:func:`pepso_lightning.runs.hydra.fit_config`, as
     ``pepso sweep`` does, plus the per-batch loss record; the pretraining run's ``save_weights``
     override writes its checkpoint). Returns the result's dict."""
-    from pepso_lightning.sweep import fit_config
+    from pepso_lightning.runs.hydra import fit_config
 
     if torch_threads:
         torch.set_num_threads(int(torch_threads))

@@ -1,7 +1,7 @@
 """A control for PE-PSO: the same slack contract, with slack drawn at random instead of by a swarm.
 
 ``RandomSlackCallback`` writes a slack vector into every training batch exactly as
-:class:`~pepso_lightning.callback.PSOSlackCallback` does (same key, float32, one value per
+:class:`~pepso_lightning.callbacks.pso_slack.PSOSlackCallback` does (same key, float32, one value per
 sample), but each value is drawn uniformly in ``[lower, upper]`` at every step from the callback's
 own seeded generator. Beside the conventional method (no slack) and PE-PSO it tells "the slack
 chosen by the swarm" apart from "any slack, acting as noise".
@@ -17,8 +17,8 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.utilities import rank_zero_warn
 from typing_extensions import override
 
+from pepso_lightning.callbacks.contract import batch_size, check_slack_contract, require_dict_batch, write_slack
 from pepso_lightning.pso.config import check_bounds
-from pepso_lightning.slack import batch_size, check_slack_contract, require_dict_batch, write_slack
 
 _STATE_VERSION = 1
 

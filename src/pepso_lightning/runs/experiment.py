@@ -16,12 +16,9 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.loggers import CSVLogger
 from lightning.pytorch.plugins.io import CheckpointIO
 
-from pepso_lightning.checkpoint import AtomicCheckpointIO
-from pepso_lightning.run_files import LOGS_DIR, RESULT_FILE
-
-# Re-exported: their home was here before pepso_lightning.run_files.
-from pepso_lightning.run_files import write_json_atomic as write_json_atomic
-from pepso_lightning.run_files import write_text_atomic as write_text_atomic
+from pepso_lightning.files import write_json_atomic
+from pepso_lightning.runs.checkpoint import AtomicCheckpointIO
+from pepso_lightning.runs.layout import LOGS_DIR, RESULT_FILE
 
 # Trainer arguments that the run sets itself.
 RESERVED_TRAINER_ARGS = ("callbacks", "logger", "default_root_dir")

@@ -1,14 +1,11 @@
-"""Run files: the one way this package writes a file (atomically), and the names of a run's folder.
+"""The one way this package writes a file: atomically.
 
 Every file is written to a temporary file beside its target (``.<name>.XXXX.tmp``, mode as a plain
 ``open`` would give) and renamed onto it with ``os.replace``, so that a kill at any point leaves the
 target as it was or complete and new, never partial; a failed write removes its temporary file.
 :func:`atomic_path` is the primitive (for writers that want a path, such as the ONNX exporter or
 ``numpy.lib.format.open_memmap``); the others write bytes, text, JSON or a ``torch.save``.
-
-A run folder (:func:`pepso_lightning.experiment.fit_and_test`) holds ``result.json`` (written last:
-its presence marks the run finished), ``logs/metrics.csv`` (Lightning's CSV logger) and, with a
-PSO callback, ``logs/pso_history.pt``: :data:`RESULT_FILE`, :data:`LOGS_DIR`, :data:`PSO_HISTORY_FILE`.
+What a run folder holds, and under which names, is :mod:`pepso_lightning.runs.layout`'s business.
 """
 
 from __future__ import annotations
@@ -23,29 +20,16 @@ from pathlib import Path
 from typing import Any
 
 __all__ = [
-    "LOGS_DIR",
-    "PSO_HISTORY_FILE",
-    "RESULT_FILE",
     "TEMP_SUFFIX",
     "atomic_path",
     "atomic_torch_save",
     "default_file_mode",
-    "pso_history_path",
     "write_bytes_atomic",
     "write_json_atomic",
     "write_text_atomic",
 ]
 
-#: A run's files (see the module docstring).
-RESULT_FILE = "result.json"
-LOGS_DIR = "logs"
-PSO_HISTORY_FILE = "pso_history.pt"
 TEMP_SUFFIX = ".tmp"
-
-
-def pso_history_path(run_dir: str | os.PathLike[str]) -> Path:
-    """Where a run's PSO history is: ``<run_dir>/logs/pso_history.pt``."""
-    return Path(run_dir) / LOGS_DIR / PSO_HISTORY_FILE
 
 
 def _temp_prefix(path: Path) -> str:

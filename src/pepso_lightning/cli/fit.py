@@ -7,7 +7,7 @@
 
 ``PSOSlackCallback`` is configured under ``trainer.callbacks`` like any Lightning callback; leave it
 out for the conventional method. ``predict`` writes the poses in the dataset's own format through
-:class:`~pepso_lightning.predictions.PosePredictionWriter` (options ``--predictions.*``).
+:class:`~pepso_lightning.runs.predictions.PosePredictionWriter` (options ``--predictions.*``).
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
 from pepso_lightning.data import SpacecraftDataModule
 from pepso_lightning.errors import InputError
 from pepso_lightning.pose import URSONet
-from pepso_lightning.predictions import PosePredictionWriter
+from pepso_lightning.runs.predictions import PosePredictionWriter
 
 
 def default_loggers() -> list[dict[str, Any]]:
@@ -59,7 +59,7 @@ class PepsoCLI(LightningCLI):
         try:
             super().instantiate_classes()
         except (ValueError, TypeError) as error:
-            if isinstance(error, InputError) or type(error).__name__ == "DatasetFormatError":
+            if isinstance(error, InputError):  # the dataset errors too
                 raise
             # A value a constructor refuses (its message names the argument): bad input, one line.
             raise InputError(" ".join(str(error).split())) from error
@@ -129,7 +129,7 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
         save_config_kwargs={"overwrite": True},
         trainer_defaults={
             # Checkpoints are written beside their target and renamed: a kill mid-write keeps the previous one.
-            "plugins": [{"class_path": "pepso_lightning.checkpoint.AtomicCheckpointIO"}],
+            "plugins": [{"class_path": "pepso_lightning.runs.checkpoint.AtomicCheckpointIO"}],
             "logger": default_loggers(),
         },
         parser_kwargs=parser_kwargs,
@@ -158,7 +158,3 @@ def expand_packaged_configs(args: list[str]) -> list[str]:
                 if path is not None:
                     out[i] = f"--config={path}"
     return out
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

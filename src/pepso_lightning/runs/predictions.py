@@ -37,7 +37,7 @@ from pepso_lightning.data.formats import (
     urso_pose_rows,
     write_speed_labels,
 )
-from pepso_lightning.run_files import write_bytes_atomic, write_text_atomic
+from pepso_lightning.files import write_bytes_atomic, write_text_atomic
 
 __all__ = [
     "PosePrediction",

@@ -19,10 +19,12 @@ from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from torch import Tensor
 from typing_extensions import override
 
+from pepso_lightning.callbacks.contract import batch_size, check_slack_contract, require_dict_batch, write_slack
+from pepso_lightning.files import atomic_torch_save
 from pepso_lightning.pso import Swarm, SwarmConfig
-from pepso_lightning.run_files import PSO_HISTORY_FILE, atomic_torch_save
-from pepso_lightning.slack import batch_size, check_slack_contract, require_dict_batch, write_slack
 
+#: Where, in the run's log directory, the per-epoch record of the swarm goes (``history_file``).
+HISTORY_FILE = "pso_history.pt"
 _STATE_VERSION = 2  # 2: the tuning arguments are saved with the swarm (`arguments`)
 NONFINITE_POLICIES = ("continue", "raise")
 # The arguments whose change on resume takes effect from then on (and is warned about).
@@ -108,7 +110,7 @@ class PSOSlackCallback(Callback):
         particle_key: str | None = "pso_particle",
         seed: int | None = None,
         dimension: int | None = None,
-        history_file: str | None = PSO_HISTORY_FILE,
+        history_file: str | None = HISTORY_FILE,
         log_slack_stats: bool = True,
         on_nonfinite: str = "continue",
     ) -> None:
@@ -177,25 +179,6 @@ class PSOSlackCallback(Callback):
     def _arguments(self) -> dict[str, Any]:
         """The tuning arguments as saved in the state (numbers as floats, keys as a list)."""
         return {**self.config.to_dict(), "fitness_keys": list(self.fitness_keys)}
-
-    @override
-    def on_load_checkpoint(
-        self, trainer: pl.Trainer, pl_module: pl.LightningModule, checkpoint: dict[str, Any]
-    ) -> None:
-        # Checkpoints of version 1 keyed the state by every hyper-parameter; adopt such a state when it
-        # is the only PSOSlackCallback state with our slack key (Lightning loads states right after).
-        states = checkpoint.get("callbacks", {})
-        if self.state_key in states:
-            return
-        legacy = [
-            k
-            for k in states
-            if isinstance(k, str)
-            and k.startswith(f"{type(self).__qualname__}{{")
-            and f"'slack_key': {self.slack_key!r}" in k
-        ]
-        if len(legacy) == 1:
-            states[self.state_key] = states[legacy[0]]
 
     # ------------------------------------------------------------------ set-up
     @override

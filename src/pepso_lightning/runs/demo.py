@@ -1,4 +1,4 @@
-"""``pepso demo``: PE-PSO against the conventional method on a fresh machine, with no data.
+"""The demo (``pepso demo``): PE-PSO against the conventional method on a fresh machine, with no data.
 
 Renders (or reuses) a small synthetic Soyuz set, trains the conventional method and PE-PSO with the
 same seed and budget, tests both, and prints a table beside a constant-guess baseline (mean training
@@ -9,26 +9,28 @@ trajectories, each method's final checkpoint and test predictions, and a gallery
 
 from __future__ import annotations
 
-import argparse
-import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pepso_lightning.baseline import constant_guess
-from pepso_lightning.data.synth_cli import parse_depth_range, parse_size
-from pepso_lightning.plots import plot_slack
-from pepso_lightning.recipe import CpuRecipe, model_kwargs, pso_kwargs, trainer_kwargs
+from pepso_lightning.runs.baseline import constant_guess
+from pepso_lightning.runs.figures import plot_slack
+from pepso_lightning.runs.layout import (
+    DEMO_RESULTS_FILE,
+    DEMO_RESULTS_PAGE,
+    FINAL_CHECKPOINT,
+    PREDICTIONS_DIR,
+)
+from pepso_lightning.runs.recipe import CpuRecipe, model_kwargs, pso_kwargs, trainer_kwargs
 
-CHECKPOINT_NAME = "final.ckpt"
-__all__ = ["DemoConfig", "constant_guess", "plot_slack", "run_demo", "main"]
+__all__ = ["DemoConfig", "run_demo"]
 
 
 @dataclass(frozen=True)
 class DemoConfig(CpuRecipe):
-    """The CPU recipe (:class:`~pepso_lightning.recipe.CpuRecipe`) and the demo's own options."""
+    """The CPU recipe (:class:`~pepso_lightning.runs.recipe.CpuRecipe`) and the demo's own options."""
 
     progress: bool = True
 
@@ -104,7 +106,7 @@ def write_gallery(
     import matplotlib.pyplot as plt
 
     from pepso_lightning.data.mesh import soyuz_mesh
-    from pepso_lightning.predictions import render_prediction, write_png
+    from pepso_lightning.runs.predictions import render_prediction, write_png
 
     folder = out_dir / "gallery"
     folder.mkdir(parents=True, exist_ok=True)
@@ -133,7 +135,7 @@ def predict_test_split(checkpoint: Path, datamodule: Any, out_dir: Path, progres
     import lightning.pytorch as pl
 
     from pepso_lightning.pose import URSONet
-    from pepso_lightning.predictions import PosePredictionWriter
+    from pepso_lightning.runs.predictions import PosePredictionWriter
 
     model = URSONet.load_from_checkpoint(checkpoint, weights=None, map_location="cpu")
     writer = PosePredictionWriter(output_dir=out_dir, verbose=False)
@@ -176,8 +178,8 @@ def _dataset(cfg: DemoConfig, cache_dir: Path | None) -> Path:
 def _train_both(cfg: DemoConfig, datamodule: Callable[[], Any], out_dir: Path) -> list[Any]:
     """The conventional method, then PE-PSO, same seed and budget; their RunResults."""
     from pepso_lightning import PSOSlackCallback
-    from pepso_lightning.experiment import fit_and_test
     from pepso_lightning.pose import URSONet
+    from pepso_lightning.runs.experiment import fit_and_test
 
     methods = [
         ("conventional", "the conventional method", []),
@@ -194,7 +196,7 @@ def _train_both(cfg: DemoConfig, datamodule: Callable[[], Any], out_dir: Path) -
             callbacks=callbacks,
             trainer_kwargs=trainer_kwargs(cfg, cfg.progress),
             name=name,
-            checkpoint_name=CHECKPOINT_NAME,
+            checkpoint_name=FINAL_CHECKPOINT,
         )
         runs.append(result)
         print(
@@ -233,7 +235,7 @@ def _summary(
                 "test": r.test,
                 "fit_time_s": r.fit_time_s,
                 "gallery": gallery(r.name),
-                "checkpoint": str(Path(r.out_dir) / CHECKPOINT_NAME),
+                "checkpoint": str(Path(r.out_dir) / FINAL_CHECKPOINT),
             }
             for r in runs
         },
@@ -260,7 +262,8 @@ def _results_page(table: str, summary: dict[str, Any]) -> str:
 def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> dict[str, Any]:
     """Runs the whole demo; returns the table's numbers. Writes into ``out_dir``."""
     from pepso_lightning.data import SpacecraftDataModule
-    from pepso_lightning.run_files import pso_history_path, write_json_atomic, write_text_atomic
+    from pepso_lightning.files import write_json_atomic, write_text_atomic
+    from pepso_lightning.runs.layout import pso_history_path
 
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -276,7 +279,7 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
     picks = {}
     for r in runs:
         predictions = predict_test_split(
-            Path(r.out_dir) / CHECKPOINT_NAME, baseline_dm, Path(r.out_dir) / "predictions", cfg.progress
+            Path(r.out_dir) / FINAL_CHECKPOINT, baseline_dm, Path(r.out_dir) / PREDICTIONS_DIR, cfg.progress
         )
         picks[r.name] = gallery_picks(predictions)
     test_set = baseline_dm.dataset("test")
@@ -289,8 +292,8 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
     if history.is_file():
         plot_slack(history, out_dir / "slack_trajectories.png")
     summary = _summary(cfg, data_dir, baseline, runs, picks, start)
-    write_json_atomic(out_dir / "results.json", summary)
-    write_text_atomic(out_dir / "results.md", _results_page(table, summary))
+    write_json_atomic(out_dir / DEMO_RESULTS_FILE, summary)
+    write_text_atomic(out_dir / DEMO_RESULTS_PAGE, _results_page(table, summary))
     print()
     print(table)
     print(
@@ -298,70 +301,3 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
         f"test predictions and gallery.png in {out_dir.resolve()}"
     )
     return summary
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    defaults = DemoConfig()
-    parser = argparse.ArgumentParser(prog="pepso demo", description=__doc__.split("\n\n")[0])
-    parser.add_argument(
-        "--out", type=Path, default=None, help="results folder (default: runs/demo-<date>-<time> in the current folder)"
-    )
-    parser.add_argument(
-        "--cache-dir",
-        type=Path,
-        default=None,
-        help="where the synthetic dataset is kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)",
-    )
-    parser.add_argument("--n", type=int, default=defaults.n_images, help="images to render")
-    parser.add_argument(
-        "--size",
-        type=lambda text: parse_size(text, minimum=16),
-        default=defaults.image_size,
-        help="image and model input WxH",
-    )
-    parser.add_argument(
-        "--max-angle",
-        type=float,
-        default=defaults.max_angle_deg,
-        help="attitudes within this many degrees of the nominal one",
-    )
-    parser.add_argument(
-        "--depth-range",
-        type=parse_depth_range,
-        default=defaults.depth_range,
-        metavar="MIN,MAX",
-        help="distance of the spacecraft along the optical axis, metres",
-    )
-    parser.add_argument("--epochs", type=int, default=defaults.max_epochs, help="epochs per method")
-    parser.add_argument("--limit-train-batches", type=int, default=None, help="batches per epoch (default: all)")
-    parser.add_argument("--backbone", default=defaults.backbone)
-    parser.add_argument("--omega", type=float, default=defaults.omega)
-    parser.add_argument("--omega-damp", type=float, default=defaults.omega_damp)
-    parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
-    args = parser.parse_args(None if argv is None else list(argv))
-    for name in ("n", "epochs"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
-    if not 0 < args.max_angle <= 180 or not math.isfinite(args.max_angle):
-        parser.error(f"--max-angle must be in (0, 180], got {args.max_angle}")
-    cfg = DemoConfig(
-        n_images=args.n,
-        image_size=args.size,
-        max_angle_deg=args.max_angle,
-        max_epochs=args.epochs,
-        depth_range=args.depth_range,
-        limit_train_batches=args.limit_train_batches,
-        backbone=args.backbone,
-        omega=args.omega,
-        omega_damp=args.omega_damp,
-        seed=args.seed,
-        progress=not args.no_progress,
-    )
-    out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
-    run_demo(cfg, out, args.cache_dir)
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -1,30 +1,18 @@
-"""``pepso study``: the paper's protocol on synthetic Soyuz data, in one command.
-
-    pepso study --preset tiny --out runs/study-tiny            # seconds: a check
-    pepso study --preset cpu --out runs/study-cpu              # under an hour on 2 cores
-    pepso study --preset paper --out runs/study-paper          # the paper's budget, on a GPU
-    pepso study --preset cpu --out runs/study-cpu --seeds 0 1 2 3 --jobs 2
-    pepso study --preset cpu --out runs/study-cpu -- model.weights=IMAGENET1K_V1   # any Hydra override
-
-Re-running the same command resumes: finished runs (those with ``result.json``) are skipped, and
-the report is rebuilt from every run folder. ``--report-only`` only rebuilds the report;
-``--publish docs/RESULTS.md`` also copies it, with its figures, to a page.
-"""
+"""A study as the user asks for it: a preset with the user's seeds, jobs, cases or arms and Hydra
+overrides (keys the study varies itself are refused, naming the option that sets them), run or
+resumed into a folder, or listed as one command per run (``pepso study`` is the command)."""
 
 from __future__ import annotations
 
-import argparse
-import shlex
-import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 from pepso_lightning.errors import InputError
-from pepso_lightning.study.mechanism import ARM_KEYS, ARMS, MECHANISM_PRESETS, MechanismPreset, get_mechanism_preset
-from pepso_lightning.study.presets import CASE_LABELS, PRESETS, StudyPreset, get_preset
+from pepso_lightning.study.mechanism import ARM_KEYS, MECHANISM_PRESETS, MechanismPreset, get_mechanism_preset
+from pepso_lightning.study.presets import StudyPreset, get_preset
 
-__all__ = ["main", "run_study"]
+__all__ = ["configured_mechanism_preset", "configured_preset", "run_study", "split_overrides", "study_commands"]
 
 
 #: Override keys the study sets itself, per run: a user value would silently make the runs equal.
@@ -195,7 +183,7 @@ def run_study(
     if baseline is None and grid is not None:
         from hydra.utils import instantiate
 
-        from pepso_lightning.baseline import constant_guess
+        from pepso_lightning.runs.baseline import constant_guess
 
         baseline = constant_guess(instantiate(compose_run_config(grid.overrides).data))
     if not report_only:
@@ -209,117 +197,27 @@ def run_study(
     return report
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="pepso study", description=__doc__.split("\n\n")[0])
-    parser.add_argument(
-        "--preset",
-        choices=sorted(PRESETS) + sorted(MECHANISM_PRESETS),
-        default="cpu",
-        help="which study and size (default: cpu; 'mechanism': the PE-PSO mechanism study)",
-    )
-    parser.add_argument("--out", type=Path, required=True, help="study folder (runs/, figures/, report.md)")
-    parser.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds of the case grid (default: preset's)")
-    parser.add_argument(
-        "--cases",
-        nargs="+",
-        choices=sorted(CASE_LABELS),
-        default=None,
-        help="Table 1 cases (must include c1; default: preset's)",
-    )
-    parser.add_argument(
-        "--arms",
-        nargs="+",
-        choices=sorted(ARMS),
-        default=None,
-        help="arms of a mechanism preset (must include conventional; default: preset's)",
-    )
-    parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: preset's)")
-    parser.add_argument(
-        "--cache-dir",
-        type=Path,
-        default=None,
-        help="where the synthetic sets are kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)",
-    )
-    parser.add_argument(
-        "overrides",
-        nargs="*",
-        metavar="KEY=VALUE",
-        help="Hydra overrides for every run, e.g. model.weights=IMAGENET1K_V1 (after `--`)",
-    )
-    parser.add_argument("--report-only", action="store_true", help="rebuild report.md from the run folders")
-    parser.add_argument(
-        "--publish",
-        type=Path,
-        default=None,
-        metavar="PAGE",
-        help="also copy the report to PAGE (e.g. docs/RESULTS.md), its figures beside it",
-    )
-    parser.add_argument(
-        "--print-commands",
-        action="store_true",
-        help="print each run as a `python -m pepso_lightning.sweep` command and exit",
-    )
-    args = parser.parse_args(None if argv is None else list(argv))
-    if args.jobs is not None and args.jobs < 1:
-        parser.error(f"--jobs must be >= 1, got {args.jobs}")
-    if args.seeds is not None and len(set(args.seeds)) != len(args.seeds):
-        parser.error(f"--seeds must be distinct, got {args.seeds}")
-    if args.arms is not None and "conventional" not in args.arms:
-        parser.error(f"--arms must include conventional (the control), got {args.arms}")
-    if args.cases is not None and "c1" not in args.cases:
-        parser.error(f"--cases must include c1 (the conventional method, the control), got {args.cases}")
-    if args.out.exists() and not args.out.is_dir():
-        raise InputError(f"--out {args.out}: is a file; expected a study folder (made if missing)")
-    # The command that makes these runs (without the report-only, publishing and printing flags).
-    given = list(argv if argv is not None else sys.argv[1:])
-    kept = [
-        a
-        for i, a in enumerate(given)
-        if a not in ("--report-only", "--publish", "--print-commands")
-        and not (i > 0 and given[i - 1] == "--publish")
-        and not a.startswith("--publish=")
-    ]
-    command = "pepso study " + " ".join(shlex.quote(a) for a in kept)
-    from pepso_lightning.sweep import input_error
+def study_commands(
+    preset_name: str,
+    out: str | Path,
+    *,
+    seeds: Sequence[int] | None = None,
+    cases: Sequence[str] | None = None,
+    arms: Sequence[str] | None = None,
+    overrides: Sequence[str] = (),
+    cache_dir: str | Path | None = None,
+    report_command: str = "",
+) -> list[str]:
+    """Each run of the study as a ``pepso sweep`` command, in launch order (``--print-commands``)."""
+    from pepso_lightning.study.runner import compose_run_config, plan_runs, sweep_commands
 
-    try:
-        if args.print_commands:
-            from pepso_lightning.study.runner import compose_run_config, plan_runs, sweep_commands
+    if preset_name in MECHANISM_PRESETS:
+        from pepso_lightning.study.mechanism import plan_mechanism_runs
 
-            if args.preset in MECHANISM_PRESETS:
-                from pepso_lightning.study.mechanism import plan_mechanism_runs
-
-                mechanism = configured_mechanism_preset(
-                    args.preset, seeds=args.seeds, arms=args.arms, overrides=args.overrides
-                )
-                runs = plan_mechanism_runs(mechanism, args.out, cache_dir=args.cache_dir)
-            else:
-                preset = configured_preset(args.preset, seeds=args.seeds, cases=args.cases, overrides=args.overrides)
-                runs = plan_runs(preset, args.out, cache_dir=args.cache_dir)
-            compose_run_config(runs[-1].overrides)  # an override Hydra refuses is named now, not by each job
-            for line in sweep_commands(runs, args.out, report_command=command.strip() + " --report-only"):
-                print(line)
-            return 0
-        run_study(
-            args.preset,
-            args.out,
-            seeds=args.seeds,
-            jobs=args.jobs,
-            cases=args.cases,
-            overrides=args.overrides,
-            cache_dir=args.cache_dir,
-            report_only=args.report_only,
-            command=command.strip(),
-            publish=args.publish,
-            arms=args.arms,
-        )
-    except Exception as error:
-        bad = input_error(error)  # a config, override or data folder the user got wrong: one line, exit 2
-        if bad is None:
-            raise
-        raise bad from None
-    return 0
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())
+        mechanism = configured_mechanism_preset(preset_name, seeds=seeds, arms=arms, overrides=overrides)
+        runs = plan_mechanism_runs(mechanism, out, cache_dir=cache_dir)
+    else:
+        preset = configured_preset(preset_name, seeds=seeds, cases=cases, overrides=overrides)
+        runs = plan_runs(preset, out, cache_dir=cache_dir)
+    compose_run_config(runs[-1].overrides)  # an override Hydra refuses is named now, not by each job
+    return sweep_commands(runs, out, report_command=report_command)

@@ -1,10 +1,5 @@
-"""Hydra entry point: compose model, data, PSO and trainer configs, train, test, return the metric.
-
-    pepso sweep                                           # one run, the CPU defaults
-    pepso sweep pso=off                                   # the conventional method
-    pepso sweep -m pso.omega=0.5,0.3,0.2,0.1 pso.omega_damp=0.5
-    pepso sweep experiment=table1                         # the paper's five Table 1 cases
-    pepso sweep -m experiment=table1 hydra/launcher=joblib hydra.launcher.n_jobs=2
+"""Hydra runs: the configs' schemas, one composed config trained and tested into its folder, and
+the one-line messages of configs and overrides a user got wrong (``pepso sweep`` is the command).
 
 Every run writes its own folder (Hydra's output dir) with ``config.yaml``, ``logs/metrics.csv``,
 ``result.json`` and the PSO history. The defaults of each group are the constructor signatures of
@@ -16,26 +11,23 @@ Every run writes its own folder (Hydra's output dir) with ``config.yaml``, ``log
 from __future__ import annotations
 
 import inspect
-import os
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, cast
 
-import hydra
 from hydra.core.config_store import ConfigStore
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import MISSING, DictConfig, OmegaConf
 
-from pepso_lightning.errors import InputError
+from pepso_lightning.errors import InputError, as_input_error
 
 if TYPE_CHECKING:
     from lightning.pytorch.callbacks import Callback
 
-    from pepso_lightning.experiment import RunResult
+    from pepso_lightning.runs.experiment import RunResult
 
-CONFIG_MODULE = "pepso_lightning.conf"
+CONFIG_MODULE = "pepso_lightning.configs.hydra"
 FAST_DEV_RUN_NOTE = (
     "trainer.fast_dev_run: one batch of each stage as a check; Lightning logs nothing and "
     "the run measures nothing (value null, result.json's test empty)"
@@ -45,7 +37,7 @@ FAST_DEV_RUN_NOTE = (
 _SCHEMAS: dict[str, tuple[str, bool, tuple[str, ...]]] = {
     "model": ("pepso_lightning.pose.URSONet", True, ()),
     "data": ("pepso_lightning.data.SpacecraftDataModule", True, ()),
-    "pso": ("pepso_lightning.callback.PSOSlackCallback", True, ()),
+    "pso": ("pepso_lightning.callbacks.pso_slack.PSOSlackCallback", True, ()),
     "trainer": (
         "lightning.pytorch.Trainer",
         False,
@@ -70,9 +62,9 @@ def _plain(value: Any) -> Any:
 def signature_config(path: str, instantiable: bool = True, exclude: Sequence[str] = ()) -> dict[str, Any]:
     """A config node holding the constructor defaults of ``path`` (``???`` where there is none).
 
-    >>> node = signature_config("pepso_lightning.callback.PSOSlackCallback")
+    >>> node = signature_config("pepso_lightning.callbacks.pso_slack.PSOSlackCallback")
     >>> node["_target_"], node["omega"], node["fitness_keys"]
-    ('pepso_lightning.callback.PSOSlackCallback', 0.3, ['loss'])
+    ('pepso_lightning.callbacks.pso_slack.PSOSlackCallback', 0.3, ['loss'])
     """
     target = _import(path)
     node: dict[str, Any] = {"_target_": path} if instantiable else {}
@@ -85,11 +77,11 @@ def signature_config(path: str, instantiable: bool = True, exclude: Sequence[str
 
 def recipe_nodes() -> dict[tuple[str, str], dict[str, Any]]:
     """``model=cpu``, ``data=default`` and ``trainer=cpu``: the constructor defaults with the CPU
-    recipe's values (:mod:`pepso_lightning.recipe`, read from ``configs/soyuz_cpu.yaml``), so that
+    recipe's values (:mod:`pepso_lightning.runs.recipe`, read from ``configs/soyuz_cpu.yaml``), so that
     `pepso sweep`'s defaults are the demo's recipe by construction."""
-    from pepso_lightning.recipe import CpuRecipe, model_kwargs, trainer_kwargs
+    from pepso_lightning.runs.recipe import CpuRecipe, model_kwargs, trainer_kwargs
 
-    recipe = CpuRecipe()
+    recipe = CpuRecipe.load()
     model = {**signature_config(*_SCHEMAS["model"][:2]), **{k: _plain(v) for k, v in model_kwargs(recipe).items()}}
     data = signature_config(*_SCHEMAS["data"][:2])
     data.update(
@@ -122,7 +114,7 @@ def method_name(slack_callback: Any) -> str:
     """The run's method, as result.json names it: "conventional", "pe-pso" or "random-slack"."""
     if slack_callback is None:
         return "conventional"
-    from pepso_lightning.random_slack import RandomSlackCallback
+    from pepso_lightning.callbacks.random_slack import RandomSlackCallback
 
     return "random-slack" if isinstance(slack_callback, RandomSlackCallback) else "pe-pso"
 
@@ -135,7 +127,7 @@ def pso_enabled(cfg: DictConfig) -> bool:
 def fit_config(cfg: DictConfig, out_dir: str | Path, extra_callbacks: Sequence[Callback] = ()) -> RunResult:
     """Trains and tests one composed config into ``out_dir`` (which gets ``config.yaml``, the logs and
     ``result.json``); ``extra_callbacks`` join the PSO callback. Shared by :func:`run` and the study."""
-    from pepso_lightning.experiment import SaveWeights, fit_and_test
+    from pepso_lightning.runs.experiment import SaveWeights, fit_and_test
 
     seed = cfg.get("seed")
     if isinstance(seed, bool) or not isinstance(seed, int):
@@ -165,7 +157,7 @@ def fit_config(cfg: DictConfig, out_dir: str | Path, extra_callbacks: Sequence[C
 
 def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
     """Trains and tests one composed config; returns the metric named by ``cfg.monitor``."""
-    from pepso_lightning.run_files import write_json_atomic
+    from pepso_lightning.files import write_json_atomic
 
     if out_dir is None:
         out_dir = HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else "outputs/run"
@@ -182,23 +174,9 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
     return value
 
 
-class _JobInputError(BaseException):
-    """Carries a run's input error out of Hydra (which reports and re-wraps every ``Exception``)."""
-
-
-@hydra.main(version_base="1.3", config_path="conf", config_name="config")
-def _hydra_main(cfg: DictConfig) -> float:
-    try:
-        return run(cfg)
-    except Exception as error:
-        bad = input_error(error)
-        if bad is None:
-            raise
-        raise _JobInputError(str(bad)) from None
-
-
 def input_error(error: BaseException) -> InputError | None:
-    """The one-line message of a config or override the user got wrong (None: not such an error)."""
+    """The one-line message of a config, override or input the user got wrong, Hydra's and OmegaConf's
+    errors included (None: not such an error, a bug)."""
     from hydra.errors import (
         ConfigCompositionException,
         InstantiationException,
@@ -207,14 +185,9 @@ def input_error(error: BaseException) -> InputError | None:
     )
     from omegaconf.errors import OmegaConfBaseException
 
-    from pepso_lightning.data.formats import DatasetFormatError
-    from pepso_lightning.errors import download_failure
-
-    if isinstance(error, (DatasetFormatError, InputError)):
-        return InputError(str(error))
-    failure = download_failure(error)
-    if failure is not None:
-        return failure
+    found = as_input_error(error)
+    if found is not None:
+        return found
     if isinstance(error, InstantiationException):
         cause = error.__cause__ or error.__context__
         key = next(
@@ -232,37 +205,3 @@ def input_error(error: BaseException) -> InputError | None:
             text += f" ({' '.join(str(cause).split())})"
         return InputError(text)
     return None
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``pepso sweep [hydra overrides]``. A config, override or data folder the user got wrong raises
-    :class:`~pepso_lightning.errors.InputError` (the console script prints it as one line, exit 2)."""
-    register_schemas()
-    saved_argv, saved_env = sys.argv, os.environ.get("HYDRA_FULL_ERROR")
-    if argv is not None:
-        sys.argv = ["pepso sweep", *argv]
-    # Hydra prints an error and exits 1 itself unless HYDRA_FULL_ERROR is set; set, the exception
-    # comes here, where input errors become one line and anything else stays a traceback.
-    os.environ["HYDRA_FULL_ERROR"] = "1"
-    try:
-        _hydra_main()
-    except _JobInputError as error:
-        raise InputError(str(error)) from None
-    except Exception as error:
-        bad = input_error(error)
-        if bad is None:
-            raise
-        raise bad from None
-    finally:
-        sys.argv = saved_argv
-        if saved_env is None:
-            os.environ.pop("HYDRA_FULL_ERROR", None)
-        else:
-            os.environ["HYDRA_FULL_ERROR"] = saved_env
-    return 0
-
-
-if __name__ == "__main__":  # python -m pepso_lightning.sweep = pepso sweep (same messages and exit codes)
-    from pepso_lightning.cli import main as pepso
-
-    raise SystemExit(pepso(["sweep", *sys.argv[1:]]))

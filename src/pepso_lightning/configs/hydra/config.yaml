@@ -1,6 +1,6 @@
-# Hydra entry config of `pepso sweep` / `python -m pepso_lightning.sweep`.
+# Hydra entry config of `pepso sweep` / `python -m pepso_lightning.cli sweep`.
 # Each group's defaults come from the constructor signatures (registered as schema/<group> by
-# pepso_lightning.sweep); the files here only say what differs from them.
+# pepso_lightning.runs.hydra); the files here only say what differs from them.
 defaults:
   - model: cpu
   - data: default

@@ -21,9 +21,9 @@ from lightning.fabric.utilities.types import _PATH
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from typing_extensions import override
 
-from pepso_lightning.run_files import atomic_torch_save, default_file_mode
+from pepso_lightning.files import atomic_torch_save
 
-__all__ = ["AtomicCheckpointIO", "atomic_torch_save", "default_file_mode"]
+__all__ = ["AtomicCheckpointIO"]
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
