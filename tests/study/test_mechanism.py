@@ -56,13 +56,14 @@ def test_plan_pairs_every_arm_by_seed_in_seed_major_order(tmp_path):
 @pytest.mark.parametrize(
     "arm, callback, slack_mode, train_batches, particle_key",
     [
-        ("conventional", None, "input", "fixed", None),
+        ("conventional", None, "pixel_offset", "fixed", None),
+        ("conventional_input", None, "input", "fixed", None),
         ("pso_pixel", PSOSlackCallback, "pixel_offset", "fixed", "pso_particle"),
         ("pso_pixel_unbound", PSOSlackCallback, "pixel_offset", "fixed", None),
         ("random_pixel", RandomSlackCallback, "pixel_offset", "fixed", None),
         ("pso_input", PSOSlackCallback, "input", "fixed", "pso_particle"),
         ("pso_loss_weight", PSOSlackCallback, "loss_weight", "fixed", "pso_particle"),
-        ("conventional_reshuffled", None, "input", "reshuffled", None),
+        ("conventional_reshuffled", None, "pixel_offset", "reshuffled", None),
         ("pso_pixel_reshuffled", PSOSlackCallback, "pixel_offset", "reshuffled", "pso_particle"),
     ],
 )

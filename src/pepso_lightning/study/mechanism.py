@@ -65,7 +65,10 @@ class Arm:
 ARMS: dict[str, Arm] = {
     a.name: a
     for a in (
-        Arm("conventional", "conventional, fixed batches", ("pso=off", _FIXED)),
+        # The controls have their treatment's network and no slack: a pixel-offset (or loss-weight)
+        # URSONet without slack sees the images unchanged, a head-input one gets the neutral 0.
+        Arm("conventional", "conventional, fixed batches", ("model.slack_mode=pixel_offset", "pso=off", _FIXED)),
+        Arm("conventional_input", "conventional, head-input network", ("model.slack_mode=input", "pso=off", _FIXED)),
         Arm("pso_pixel", "PE-PSO, pixel offset, bound", ("model.slack_mode=pixel_offset", _FIXED, _EQ5, *_W)),
         Arm("random_pixel", "random slack, pixel offset", ("pso=random", "model.slack_mode=pixel_offset", _FIXED)),
         Arm(
@@ -75,7 +78,11 @@ ARMS: dict[str, Arm] = {
         ),
         Arm("pso_input", "PE-PSO, head input, bound", ("model.slack_mode=input", _FIXED, _EQ5, *_W)),
         Arm("pso_loss_weight", "PE-PSO, loss weight, bound", ("model.slack_mode=loss_weight", _FIXED, _EQ5, *_W)),
-        Arm("conventional_reshuffled", "conventional, reshuffled", ("pso=off", "data.train_batches=reshuffled")),
+        Arm(
+            "conventional_reshuffled",
+            "conventional, reshuffled",
+            ("model.slack_mode=pixel_offset", "pso=off", "data.train_batches=reshuffled"),
+        ),
         Arm(
             "pso_pixel_reshuffled",
             "PE-PSO, pixel offset, reshuffled",
@@ -84,10 +91,19 @@ ARMS: dict[str, Arm] = {
     )
 }
 
-#: The preset's arms: 6 x 8 seeds fit about 100 minutes on 2 cores. The binding question is asked by
+#: The preset's arms (7 x 8 seeds; the 6-arm preset before conventional_input took 6,194 s for 48 runs on
+#: 2 cores). The binding question is asked by
 #: ``pso_pixel_unbound`` (the same batches in the same order, only the particle map differs) rather
 #: than by the reshuffled pair, which also changes the batches; ``--arms`` adds those two.
-DEFAULT_ARMS = ("conventional", "pso_pixel", "random_pixel", "pso_pixel_unbound", "pso_input", "pso_loss_weight")
+DEFAULT_ARMS = (
+    "conventional",
+    "pso_pixel",
+    "random_pixel",
+    "pso_pixel_unbound",
+    "conventional_input",
+    "pso_input",
+    "pso_loss_weight",
+)
 
 #: (treatment, control, the question it answers). Differences are treatment - control.
 COMPARISONS: tuple[tuple[str, str, str], ...] = (
@@ -96,7 +112,7 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = (
     ("random_pixel", "conventional", "does random slack (brightness noise) change the result?"),
     ("pso_pixel", "pso_pixel_unbound", "does binding particles to batches matter?"),
     ("pso_pixel_reshuffled", "conventional_reshuffled", "does PE-PSO change the result on reshuffled batches?"),
-    ("pso_input", "conventional", "does PE-PSO (head input) change the result?"),
+    ("pso_input", "conventional_input", "does PE-PSO (head input) change the result?"),
     ("pso_loss_weight", "conventional", "does PE-PSO (loss weight) change the result?"),
 )
 

@@ -1,0 +1,67 @@
+"""The two arms of every comparison of the mechanism study start equal: built through the study's own
+run path (``runs.hydra.fit_config`` on the composed overrides), they begin training with the same
+initial weights (same names, shapes and values) and see the same batches (the same images, the same
+samples, in the same order, in every epoch). So a pair differs in one thing only: the slack."""
+
+from __future__ import annotations
+
+import lightning.pytorch as pl
+import pytest
+import torch
+
+from pepso_lightning.runs.hydra import fit_config
+from pepso_lightning.study.mechanism import ARMS, COMPARISONS, get_mechanism_preset, plan_mechanism_runs
+from pepso_lightning.study.runner import compose_run_config
+
+
+class StartRecorder(pl.Callback):
+    """The model's weights when training starts and, per step, the batch's sample ids and images."""
+
+    def __init__(self) -> None:
+        self.initial: dict[str, torch.Tensor] = {}
+        self.batches: list[tuple[int, list[str], torch.Tensor]] = []
+
+    def on_train_start(self, trainer, pl_module):
+        self.initial = {k: v.detach().clone() for k, v in pl_module.state_dict().items()}
+
+    def on_train_batch_start(self, trainer, pl_module, batch, batch_idx):
+        self.batches.append((trainer.current_epoch, list(batch["sample_id"]), batch["image"].clone()))
+
+
+@pytest.fixture(scope="module")
+def arm_starts(tmp_path_factory):
+    """Every arm of the study at its tiny size, seed 5: what each run started from."""
+    root = tmp_path_factory.mktemp("arms")
+    preset = get_mechanism_preset("mechanism-tiny").replace(arms=tuple(ARMS), seeds=(5,))
+    starts = {}
+    for spec in plan_mechanism_runs(preset, root, cache_dir=root / "cache"):
+        recorder = StartRecorder()
+        fit_config(compose_run_config(spec.overrides), root / spec.run_id, [recorder])
+        starts[spec.case] = recorder
+    return starts
+
+
+@pytest.mark.parametrize("treatment, control", [(t, c) for t, c, _ in COMPARISONS], ids=lambda a: a)
+def test_the_arms_of_a_comparison_start_from_the_same_weights_and_batches(arm_starts, treatment, control):
+    a, b = arm_starts[treatment], arm_starts[control]
+    assert list(a.initial) == list(b.initial)  # the same tensors, in the same order
+    for name in a.initial:
+        assert a.initial[name].shape == b.initial[name].shape, name
+        assert torch.equal(a.initial[name], b.initial[name]), name
+    assert len(a.batches) == len(b.batches) > 0
+    assert {epoch for epoch, _, _ in a.batches} == {0, 1}  # the order is compared in more than one epoch
+    for (epoch_a, ids_a, images_a), (epoch_b, ids_b, images_b) in zip(a.batches, b.batches, strict=True):
+        assert (epoch_a, ids_a) == (epoch_b, ids_b)
+        assert torch.equal(images_a, images_b)
+
+
+def test_the_controls_have_their_treatments_network():
+    # The head-input network has one more input feature per head; its control must have it too.
+    seeds = get_mechanism_preset("mechanism-tiny")
+    for treatment, control, _ in COMPARISONS:
+        modes = []
+        for arm in (treatment, control):
+            spec = next(r for r in plan_mechanism_runs(seeds.replace(arms=(arm, "conventional")), "x") if r.case == arm)
+            modes.append(compose_run_config(spec.overrides).model.slack_mode)
+        head_input = [mode == "input" for mode in modes]
+        assert head_input[0] == head_input[1], (treatment, control, modes)
