@@ -162,12 +162,18 @@ def _pair(pred: Tensor, true: Tensor, names: tuple[str, str], width: int) -> tup
     return pred.detach().to(torch.float64), true.detach().to(torch.float64)
 
 
-def _same_batch(position: Tensor, quaternion: Tensor) -> None:
-    if position.shape[0] != quaternion.shape[0]:
+def _pose_pairs(
+    position_pred: Tensor, position_true: Tensor, quaternion_pred: Tensor, quaternion_true: Tensor
+) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """The four inputs of a pose metric in float64, each pair checked by :func:`_pair` and the
+    positions and quaternions checked to be of one batch."""
+    t_pred, t_true = _pair(position_pred, position_true, _POS, 3)
+    q_pred, q_true = _pair(quaternion_pred, quaternion_true, _QUAT, 4)
+    if t_pred.shape[0] != q_pred.shape[0]:
         raise ValueError(
-            f"positions and quaternions must have the same batch size, got {position.shape[0]} and "
-            f"{quaternion.shape[0]}"
+            f"positions and quaternions must have the same batch size, got {t_pred.shape[0]} and {q_pred.shape[0]}"
         )
+    return t_pred, t_true, q_pred, q_true
 
 
 _POS = ("position_pred", "position_true")
@@ -248,13 +254,19 @@ class ESAScore(_MeanPoseError):
     def update(
         self, position_pred: Tensor, position_true: Tensor, quaternion_pred: Tensor, quaternion_true: Tensor
     ) -> None:
-        t_pred, t_true = _pair(position_pred, position_true, _POS, 3)
-        q_pred, q_true = _pair(quaternion_pred, quaternion_true, _QUAT, 4)
-        _same_batch(t_pred, q_pred)
-        self._accumulate(esa_score(t_pred, t_true, q_pred, q_true, self.speed_plus_thresholds))
+        poses = _pose_pairs(position_pred, position_true, quaternion_pred, quaternion_true)
+        self._accumulate(esa_score(*poses, self.speed_plus_thresholds))
 
 
-class PaperOrientationError(_MeanPoseError):
+class _PaperError(_MeanPoseError):
+    """A mean of one of the paper's errors; ``sign_invariant``: Eq. 11 as ``min(||q_hat - q||, ||q_hat + q||)``."""
+
+    def __init__(self, sign_invariant: bool = False, **kwargs: Any) -> None:
+        super().__init__(**kwargs)
+        self.sign_invariant = bool(sign_invariant)
+
+
+class PaperOrientationError(_PaperError):
     """Mean of the paper's Eq. 11, ``||q_hat - q||`` (see the module note).
 
     >>> metric = PaperOrientationError()
@@ -263,17 +275,13 @@ class PaperOrientationError(_MeanPoseError):
     1.4142
     """
 
-    def __init__(self, sign_invariant: bool = False, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self.sign_invariant = bool(sign_invariant)
-
     def update(self, quaternion_pred: Tensor, quaternion_true: Tensor) -> None:
         self._accumulate(
             paper_orientation_error(*_pair(quaternion_pred, quaternion_true, _QUAT, 4), self.sign_invariant)
         )
 
 
-class PaperTotalError(_MeanPoseError):
+class PaperTotalError(_PaperError):
     """Mean of the paper's Eq. 12, position error (m) + Eq. 11 quaternion distance.
 
     >>> metric = PaperTotalError()
@@ -283,17 +291,11 @@ class PaperTotalError(_MeanPoseError):
     2.0
     """
 
-    def __init__(self, sign_invariant: bool = False, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self.sign_invariant = bool(sign_invariant)
-
     def update(
         self, position_pred: Tensor, position_true: Tensor, quaternion_pred: Tensor, quaternion_true: Tensor
     ) -> None:
-        t_pred, t_true = _pair(position_pred, position_true, _POS, 3)
-        q_pred, q_true = _pair(quaternion_pred, quaternion_true, _QUAT, 4)
-        _same_batch(t_pred, q_pred)
-        self._accumulate(paper_total_error(t_pred, t_true, q_pred, q_true, self.sign_invariant))
+        poses = _pose_pairs(position_pred, position_true, quaternion_pred, quaternion_true)
+        self._accumulate(paper_total_error(*poses, self.sign_invariant))
 
 
 def pose_metric_collection(

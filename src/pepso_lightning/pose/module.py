@@ -225,41 +225,47 @@ class URSONet(pl.LightningModule):
             raise ValueError(f"image_size must be (width, height) with positive ints, got {image_size!r}")
         if weights is not None and not isinstance(weights, str):
             weights = str(weights)  # a Path in the hparams would make checkpoints refuse weights_only loading
-        self.save_hyperparameters()
-
+        self.save_hyperparameters()  # of the values as checked and converted above
         self.coder: OrientationBinCoder | None = None
         if orientation == "soft_classification":
             self.coder = OrientationBinCoder(num_bins=num_bins, beta=beta, decoding=bin_decoding)
-            outputs = self.coder.total_bins
-        else:
-            outputs = 4
-        self.net = PoseNet(
-            backbone=backbone,
-            image_size=image_size,
-            bottleneck_width=bottleneck_width,
-            bottleneck_batch_norm=bottleneck_batch_norm,
-            head_width=head_width,
-            orientation_outputs=outputs,
-            slack_input=SLACK_COUPLINGS[slack_mode].head_input,
-            slack_scale=slack_scale,
-            bottleneck_activation=bottleneck_activation,
-            orientation_activation=orientation_activation,
-        )
+        self.net = self._build_network()
         self.loaded_weights = load_backbone_weights(self.net.backbone, weights, backbone)
         if weights is not None:
             rank_zero_info(f"URSONet backbone weights: {self.loaded_weights}")
-        if bn_momentum is not None:
-            for module in self.net.batch_norm_modules():
-                module.momentum = bn_momentum
-        if freeze_bn:
-            for module in self.net.batch_norm_modules():
-                for parameter in module.parameters():
-                    parameter.requires_grad_(False)
-                module.eval()
+        self._set_up_batch_norm(bn_momentum, freeze_bn)
         self.train_metrics = pose_metric_collection("train/", speed_plus_thresholds)
         self.train_losses = EpochMeans(_LOSS_NAMES)
         self.val_metrics = pose_metric_collection("val/", speed_plus_thresholds)
         self.test_metrics = pose_metric_collection("test/", speed_plus_thresholds)
+
+    def _build_network(self) -> PoseNet:
+        """The backbone and heads the hyperparameters describe (initial weights not loaded yet)."""
+        hp = self.hp
+        return PoseNet(
+            backbone=hp.backbone,
+            image_size=hp.image_size,
+            bottleneck_width=hp.bottleneck_width,
+            bottleneck_batch_norm=hp.bottleneck_batch_norm,
+            head_width=hp.head_width,
+            orientation_outputs=4 if self.coder is None else self.coder.total_bins,
+            slack_input=SLACK_COUPLINGS[hp.slack_mode].head_input,
+            slack_scale=hp.slack_scale,
+            bottleneck_activation=hp.bottleneck_activation,
+            orientation_activation=hp.orientation_activation,
+        )
+
+    def _set_up_batch_norm(self, momentum: float | None, freeze: bool) -> None:
+        """The backbone's BatchNorm momentum (None: torchvision's) and, with ``freeze``, its layers
+        frozen in eval mode (:meth:`train` keeps them there)."""
+        if momentum is not None:
+            for module in self.net.batch_norm_modules():
+                module.momentum = momentum
+        if freeze:
+            for module in self.net.batch_norm_modules():
+                for parameter in module.parameters():
+                    parameter.requires_grad_(False)
+                module.eval()
 
     # ------------------------------------------------------------------------- model
     def train(self, mode: bool = True) -> URSONet:

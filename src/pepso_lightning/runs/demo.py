@@ -16,12 +16,17 @@ from pathlib import Path
 from typing import Any
 
 from pepso_lightning.runs.baseline import constant_guess
-from pepso_lightning.runs.figures import plot_slack
+from pepso_lightning.runs.figures import figure, plot_slack
 from pepso_lightning.runs.layout import (
+    DEMO_ERRORS_FIGURE,
+    DEMO_GALLERY_DIR,
+    DEMO_GALLERY_PAGE,
     DEMO_RESULTS_FILE,
     DEMO_RESULTS_PAGE,
+    DEMO_SLACK_FIGURE,
     FINAL_CHECKPOINT,
     PREDICTIONS_DIR,
+    pso_history_path,
 )
 from pepso_lightning.runs.recipe import CpuRecipe, model_kwargs, pso_kwargs, trainer_kwargs
 
@@ -51,29 +56,22 @@ def format_table(rows: list[tuple[str, dict[str, float], float | None]]) -> str:
 
 
 def plot_epochs(results: Sequence[Any], path: Path) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    """Validation errors per epoch, one panel per error, one line per method."""
     keys = [
         ("val/position_error_m", "validation position error (m)"),
         ("val/orientation_error_deg", "validation orientation error (deg)"),
         ("val/esa_score", "validation ESA score"),
     ]
-    fig, axes = plt.subplots(1, len(keys), figsize=(4.2 * len(keys), 3.4))
-    for ax, (key, label) in zip(axes, keys, strict=True):
-        for result in results:
-            points = [(r["epoch"], r[key]) for r in result.epochs if key in r]
-            if points:
-                ax.plot(*zip(*points, strict=True), marker="o", ms=3, label=result.name)
-        ax.set_xlabel("epoch")
-        ax.set_title(label, fontsize=10)
-        ax.grid(alpha=0.3)
-    axes[0].legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    with figure(path, ncols=len(keys), figsize=(4.2 * len(keys), 3.4)) as (_, axes):
+        for ax, (key, label) in zip(axes, keys, strict=True):
+            for result in results:
+                points = [(r["epoch"], r[key]) for r in result.epochs if key in r]
+                if points:
+                    ax.plot(*zip(*points, strict=True), marker="o", ms=3, label=result.name)
+            ax.set_xlabel("epoch")
+            ax.set_title(label, fontsize=10)
+            ax.grid(alpha=0.3)
+        axes[0].legend()
 
 
 GALLERY_PICKS = ("best", "median", "worst")
@@ -100,32 +98,23 @@ def write_gallery(
     """One overlay PNG per pick in ``out_dir/gallery/`` and all of them on one page, ``gallery.png``
     (a row per method: best, median, worst)."""
     import cv2
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     from pepso_lightning.data.mesh import soyuz_mesh
     from pepso_lightning.runs.predictions import render_prediction, write_png
 
-    folder = out_dir / "gallery"
-    folder.mkdir(parents=True, exist_ok=True)
+    folder = out_dir / DEMO_GALLERY_DIR
     triangles = soyuz_mesh().triangles
-    fig, axes = plt.subplots(
-        len(picks), len(GALLERY_PICKS), figsize=(4.0 * len(GALLERY_PICKS), 3.3 * len(picks)), squeeze=False
-    )
-    for row, (method, chosen) in enumerate(picks.items()):
-        for col, (label, p) in enumerate(chosen):
-            image = render_prediction(p, camera_matrix, image_size, triangles, None, axis_length=2.0, width=width)
-            write_png(folder / f"{method}_{label}_{Path(p.image_name).stem}.png", image)
-            ax = axes[row][col]
-            ax.imshow(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
-            ax.set_title(f"{method}, {label}: ESA {p.esa_score:.3f}", fontsize=10)
-            ax.axis("off")
-    fig.tight_layout()
-    path = out_dir / "gallery.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    path = out_dir / DEMO_GALLERY_PAGE
+    size = (4.0 * len(GALLERY_PICKS), 3.3 * len(picks))
+    with figure(path, dpi=110, nrows=len(picks), ncols=len(GALLERY_PICKS), figsize=size, squeeze=False) as (_, axes):
+        for row, (method, chosen) in enumerate(picks.items()):
+            for col, (label, p) in enumerate(chosen):
+                image = render_prediction(p, camera_matrix, image_size, triangles, None, axis_length=2.0, width=width)
+                write_png(folder / f"{method}_{label}_{Path(p.image_name).stem}.png", image)
+                ax = axes[row][col]
+                ax.imshow(cv2.cvtColor(image, cv2.COLOR_BGR2RGB))
+                ax.set_title(f"{method}, {label}: ESA {p.esa_score:.3f}", fontsize=10)
+                ax.axis("off")
     return path
 
 
@@ -251,9 +240,9 @@ def _results_page(table: str, summary: dict[str, Any]) -> str:
     return (
         f"# pepso demo\n\n{table}\n\nDataset: `{summary['dataset']}`. Total wall time "
         f"{summary['wall_time_s']:.0f} s.\n\n"
-        "Each method's final checkpoint is `<method>/final.ckpt`, its test predictions "
-        "`<method>/predictions/predictions.csv` (URSO columns) and `errors.csv`.\n\n"
-        "`gallery.png` (one PNG each in `gallery/`): test images by ESA score (image, score), "
+        f"Each method's final checkpoint is `<method>/{FINAL_CHECKPOINT}`, its test predictions "
+        f"`<method>/{PREDICTIONS_DIR}/predictions.csv` (URSO columns) and `errors.csv`.\n\n"
+        f"`{DEMO_GALLERY_PAGE}` (one PNG each in `{DEMO_GALLERY_DIR}/`): test images by ESA score (image, score), "
         "the true pose in cyan, the predicted one in orange.\n\n"
         "| method | best | median | worst |\n| --- | --- | --- | --- |\n" + gallery_rows + "\n"
     )
@@ -263,7 +252,6 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
     """Runs the whole demo; returns the table's numbers. Writes into ``out_dir``."""
     from pepso_lightning.data import SpacecraftDataModule
     from pepso_lightning.files import write_json_atomic, write_text_atomic
-    from pepso_lightning.runs.layout import pso_history_path
 
     start = time.perf_counter()
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -287,17 +275,17 @@ def run_demo(cfg: DemoConfig, out_dir: Path, cache_dir: Path | None = None) -> d
     rows: list[tuple[str, dict[str, float], float | None]] = [("constant guess", baseline, None)]
     rows += [(r.name, r.test, r.fit_time_s) for r in runs]
     table = format_table(rows)
-    plot_epochs(runs, out_dir / "errors_per_epoch.png")
+    plot_epochs(runs, out_dir / DEMO_ERRORS_FIGURE)
     history = pso_history_path(out_dir / "pe-pso")
     if history.is_file():
-        plot_slack(history, out_dir / "slack_trajectories.png")
+        plot_slack(history, out_dir / DEMO_SLACK_FIGURE)
     summary = _summary(cfg, data_dir, baseline, runs, picks, start)
     write_json_atomic(out_dir / DEMO_RESULTS_FILE, summary)
     write_text_atomic(out_dir / DEMO_RESULTS_PAGE, _results_page(table, summary))
     print()
     print(table)
     print(
-        f"\nwall time {summary['wall_time_s']:.0f} s; results, plots, checkpoints (<method>/final.ckpt), "
-        f"test predictions and gallery.png in {out_dir.resolve()}"
+        f"\nwall time {summary['wall_time_s']:.0f} s; results, plots, checkpoints (<method>/{FINAL_CHECKPOINT}), "
+        f"test predictions and {DEMO_GALLERY_PAGE} in {out_dir.resolve()}"
     )
     return summary

@@ -132,42 +132,14 @@ def export_onnx(
     if isinstance(opset, bool) or not isinstance(opset, int) or not 13 <= opset <= 23:
         raise InputError(f"--opset {opset!r}: expected an integer from 13 to 23 (default {DEFAULT_OPSET})")
     model = load_pose_model(checkpoint)
-    module = _torch_module(model)
     width, height = model.hparams.image_size
     example = torch.rand(batch, 3, height, width, generator=torch.Generator().manual_seed(seed))
     target = Path(out)
     if target.is_dir():
         raise InputError(f"--out {target}: is a folder; expected the path of the .onnx file to write")
     with atomic_path(target) as tmp:
-        with torch.no_grad():
-            program = torch.onnx.export(
-                module,
-                (example,),
-                dynamo=True,
-                opset_version=opset,
-                input_names=[INPUT_NAME],
-                output_names=list(OUTPUT_NAMES),
-                dynamic_shapes={"image": {0: torch.export.Dim("batch")}},
-                verbose=False,
-                report=False,
-            )
-        assert program is not None
-        proto = program.model_proto
-        hp = model.hparams
-        metadata = {
-            "producer": "pepso-lightning",
-            "checkpoint": str(Path(checkpoint).name),
-            "image": f"float32 [batch, 3, {height}, {width}] RGB in [0, 1]",
-            "position": "metres, camera frame x right, y down, z forward",
-            "orientation_scatter": "top eigenvector = quaternion (x, y, z, w), body -> camera, w >= 0",
-            "orientation": str(hp.orientation),
-            "num_bins": str(hp.num_bins),
-            "beta": str(hp.beta),
-            "bin_decoding": str(hp.bin_decoding),
-            "backbone": str(hp.backbone),
-            "slack": "neutral (0)",
-        }
-        for key, value in metadata.items():
+        proto = _onnx_program(_torch_module(model), example, opset).model_proto
+        for key, value in _metadata(model, checkpoint).items():
             entry = proto.metadata_props.add()
             entry.key, entry.value = key, value
         onnx.checker.check_model(proto)
@@ -176,6 +148,45 @@ def export_onnx(
     if verify:
         report.update(compare_with_torch(model, target, example))
     return report
+
+
+def _onnx_program(module: Any, example: Any, opset: int) -> Any:
+    """torch's dynamo export of ``module`` on ``example`` with a dynamic batch axis."""
+    import torch
+
+    with torch.no_grad():
+        program = torch.onnx.export(
+            module,
+            (example,),
+            dynamo=True,
+            opset_version=opset,
+            input_names=[INPUT_NAME],
+            output_names=list(OUTPUT_NAMES),
+            dynamic_shapes={"image": {0: torch.export.Dim("batch")}},
+            verbose=False,
+            report=False,
+        )
+    assert program is not None
+    return program
+
+
+def _metadata(model: Any, checkpoint: str | os.PathLike[str]) -> dict[str, str]:
+    """The ONNX model's metadata: what its inputs and outputs mean and the pose model's settings."""
+    hp = model.hparams
+    width, height = hp.image_size
+    return {
+        "producer": "pepso-lightning",
+        "checkpoint": str(Path(checkpoint).name),
+        "image": f"float32 [batch, 3, {height}, {width}] RGB in [0, 1]",
+        "position": "metres, camera frame x right, y down, z forward",
+        "orientation_scatter": "top eigenvector = quaternion (x, y, z, w), body -> camera, w >= 0",
+        "orientation": str(hp.orientation),
+        "num_bins": str(hp.num_bins),
+        "beta": str(hp.beta),
+        "bin_decoding": str(hp.bin_decoding),
+        "backbone": str(hp.backbone),
+        "slack": "neutral (0)",
+    }
 
 
 def compare_with_torch(model: Any, onnx_path: str | os.PathLike[str], images: Any) -> dict[str, float]:

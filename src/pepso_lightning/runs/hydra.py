@@ -21,6 +21,8 @@ from hydra.utils import instantiate
 from omegaconf import MISSING, DictConfig, OmegaConf
 
 from pepso_lightning.errors import InputError, as_input_error
+from pepso_lightning.files import write_json_atomic, write_text_atomic
+from pepso_lightning.runs.layout import CONFIG_FILE, MONITOR_FILE
 
 if TYPE_CHECKING:
     from lightning.pytorch.callbacks import Callback
@@ -134,7 +136,7 @@ def fit_config(cfg: DictConfig, out_dir: str | Path, extra_callbacks: Sequence[C
         raise InputError(f"seed={seed!r}: expected an integer (e.g. seed=0)")
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg, resolve=True))
+    write_text_atomic(out / CONFIG_FILE, OmegaConf.to_yaml(cfg, resolve=True))
     datamodule = instantiate(cfg.data)
     pso = [instantiate(cfg.pso)] if pso_enabled(cfg) else []
     trainer_kwargs = OmegaConf.to_container(cfg.trainer, resolve=True)
@@ -157,8 +159,6 @@ def fit_config(cfg: DictConfig, out_dir: str | Path, extra_callbacks: Sequence[C
 
 def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
     """Trains and tests one composed config; returns the metric named by ``cfg.monitor``."""
-    from pepso_lightning.files import write_json_atomic
-
     if out_dir is None:
         out_dir = HydraConfig.get().runtime.output_dir if HydraConfig.initialized() else "outputs/run"
     result = fit_config(cfg, out_dir)
@@ -166,11 +166,11 @@ def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
         # One batch is a check, not a measurement: Lightning logs nothing (no logs/) and the test
         # metrics are not kept; monitor.json says so.
         write_json_atomic(
-            Path(out_dir) / "monitor.json", {"monitor": str(cfg.monitor), "value": None, "note": FAST_DEV_RUN_NOTE}
+            Path(out_dir) / MONITOR_FILE, {"monitor": str(cfg.monitor), "value": None, "note": FAST_DEV_RUN_NOTE}
         )
         return float("nan")
     value = result.metric(str(cfg.monitor))
-    write_json_atomic(Path(out_dir) / "monitor.json", {"monitor": str(cfg.monitor), "value": value})
+    write_json_atomic(Path(out_dir) / MONITOR_FILE, {"monitor": str(cfg.monitor), "value": value})
     return value
 
 

@@ -11,8 +11,12 @@ A run folder (:func:`pepso_lightning.runs.experiment.fit_and_test`)::
     <run>/final.ckpt           the final weights, when kept (the demo)
     <run>/result.json          written last: its presence marks the run finished
 
+``pepso predict`` (:class:`~pepso_lightning.runs.predictions.PosePredictionWriter`) writes
+``predictions/`` with the poses, ``errors.csv`` and ``overlays/<image>.png``.
+
 A study folder holds ``runs/<run id>/`` (one run folder each), ``figures/``, ``summary.json`` and
-``report.md``; the demo's results folder one run folder per method, ``results.json`` and ``results.md``.
+``report.md``; the demo's results folder one run folder per method, ``results.json``, ``results.md``,
+its figures and ``gallery.png`` (one PNG per image in ``gallery/``).
 
 >>> pso_history_path("runs/x").as_posix()
 'runs/x/logs/pso_history.pt'
@@ -28,12 +32,17 @@ from pepso_lightning.callbacks.pso_slack import HISTORY_FILE as PSO_HISTORY_FILE
 __all__ = [
     "BATCH_LOSSES_FILE",
     "CONFIG_FILE",
+    "DEMO_ERRORS_FIGURE",
+    "DEMO_GALLERY_DIR",
+    "DEMO_GALLERY_PAGE",
     "DEMO_RESULTS_FILE",
     "DEMO_RESULTS_PAGE",
+    "DEMO_SLACK_FIGURE",
     "FIGURES_DIR",
     "FINAL_CHECKPOINT",
     "LOGS_DIR",
     "MONITOR_FILE",
+    "OVERLAYS_DIR",
     "OVERRIDES_FILE",
     "PREDICTIONS_DIR",
     "PRETRAINED_CHECKPOINT",
@@ -54,6 +63,8 @@ MONITOR_FILE = "monitor.json"
 BATCH_LOSSES_FILE = "batch_losses.json"
 FINAL_CHECKPOINT = "final.ckpt"
 PREDICTIONS_DIR = "predictions"
+#: Inside PREDICTIONS_DIR (or the writer's output_dir): one overlay PNG per drawn image.
+OVERLAYS_DIR = "overlays"
 #: The study's hard-variant pretraining run writes its weights under this name.
 PRETRAINED_CHECKPOINT = "hard_pretrained.ckpt"
 STUDY_RUNS_DIR = "runs"
@@ -62,6 +73,10 @@ STUDY_SUMMARY_FILE = "summary.json"
 STUDY_REPORT_FILE = "report.md"
 DEMO_RESULTS_FILE = "results.json"
 DEMO_RESULTS_PAGE = "results.md"
+DEMO_ERRORS_FIGURE = "errors_per_epoch.png"
+DEMO_SLACK_FIGURE = "slack_trajectories.png"
+DEMO_GALLERY_PAGE = "gallery.png"
+DEMO_GALLERY_DIR = "gallery"
 
 
 def pso_history_path(run_dir: str | os.PathLike[str]) -> Path:

@@ -38,6 +38,7 @@ from pepso_lightning.data.formats import (
     write_speed_labels,
 )
 from pepso_lightning.files import write_bytes_atomic, write_text_atomic
+from pepso_lightning.runs.layout import OVERLAYS_DIR, PREDICTIONS_DIR
 
 __all__ = [
     "PosePrediction",
@@ -228,44 +229,29 @@ def draw_pose_overlay(
     it (bottom-left corner of the result), so that no text covers the spacecraft;
     ``dist_coeffs`` are the camera's OpenCV distortion coefficients (None: a pinhole camera).
     """
-    image = np.ascontiguousarray(image_bgr)
-    k = np.asarray(camera_matrix, dtype=np.float64)
-    if width is not None and image.shape[1] != width:
-        height = max(1, int(round(image.shape[0] * width / image.shape[1])))
-        k = cv.scale_camera_matrix(k, (image.shape[1], image.shape[0]), (width, height))
-        shrink = width < image.shape[1]
-        image = cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR)
-    else:
-        image = image.copy()
+    image, k = _resized(np.ascontiguousarray(image_bgr), np.asarray(camera_matrix, dtype=np.float64), width)
     thickness = max(1, image.shape[1] // 320)
     lines = list(lines)
+
+    def draw(at: np.ndarray, rotation: np.ndarray, colour: tuple[int, int, int], line_width: int) -> bool:
+        at, rotation = np.asarray(at, np.float64), np.asarray(rotation, np.float64)
+        return _draw_pose(image, k, at, rotation, colour, triangles, edges, axis_length, line_width, dist_coeffs)
+
     if true_position is not None and true_quaternion is not None:
-        _draw_pose(
-            image,
-            k,
-            np.asarray(true_position, np.float64),
-            np.asarray(true_quaternion, np.float64),
-            _TRUE_COLOUR,
-            triangles,
-            edges,
-            axis_length,
-            thickness,
-            dist_coeffs,
-        )
-    if not _draw_pose(
-        image,
-        k,
-        np.asarray(position, np.float64),
-        np.asarray(quaternion, np.float64),
-        _PRED_COLOUR,
-        triangles,
-        edges,
-        axis_length,
-        thickness + 1,
-        dist_coeffs,
-    ):
+        draw(true_position, true_quaternion, _TRUE_COLOUR, thickness)
+    if not draw(position, quaternion, _PRED_COLOUR, thickness + 1):  # the prediction drawn over the truth
         lines.append(f"predicted position z = {float(position[2]):.2f} m: behind the camera, not drawn")
     return _with_caption(image, lines)
+
+
+def _resized(image: np.ndarray, k: np.ndarray, width: int | None) -> tuple[np.ndarray, np.ndarray]:
+    """A copy of ``image`` ``width`` pixels across (None: as it is) and its intrinsics scaled with it."""
+    if width is None or image.shape[1] == width:
+        return image.copy(), k
+    height = max(1, int(round(image.shape[0] * width / image.shape[1])))
+    k = cv.scale_camera_matrix(k, (image.shape[1], image.shape[0]), (width, height))
+    shrink = width < image.shape[1]
+    return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR), k
 
 
 def _with_caption(image: np.ndarray, lines: Sequence[str]) -> np.ndarray:
@@ -331,6 +317,35 @@ def write_png(path: Path, image: np.ndarray) -> None:
     if not ok:
         raise OSError(f"could not encode {path}")
     write_bytes_atomic(path, data.tobytes())
+
+
+def _predictions(prediction: Any, lookup: dict[str, PoseSample]) -> list[PosePrediction]:
+    """The batch's :class:`PosePrediction` s: ``prediction`` (``URSONet.predict_step``'s output) with
+    its samples from ``lookup``, and the errors of the labelled ones (NaN for the others)."""
+    from pepso_lightning.pose import esa_score, orientation_error_deg, position_error
+
+    t_pred = prediction["position"].detach().double().cpu()
+    q_pred = prediction["quaternion"].detach().double().cpu()
+    samples = [lookup[str(i)] for i in prediction["sample_id"]]
+    nan = float("nan")
+    pos_err, ori_err, esa = [nan] * len(samples), [nan] * len(samples), [nan] * len(samples)
+    labelled = [i for i, s in enumerate(samples) if s.labelled]
+    if labelled:
+        t_true = torch.tensor(np.stack([np.asarray(samples[i].position) for i in labelled]))
+        q_true = torch.tensor(np.stack([np.asarray(samples[i].quaternion) for i in labelled]))
+        rows = torch.tensor(labelled)
+        for i, a, b, c in zip(
+            labelled,
+            position_error(t_pred[rows], t_true).tolist(),
+            orientation_error_deg(q_pred[rows], q_true).tolist(),
+            esa_score(t_pred[rows], t_true, q_pred[rows], q_true).tolist(),
+            strict=True,
+        ):
+            pos_err[i], ori_err[i], esa[i] = a, b, c
+    return [
+        PosePrediction(s, t_pred[i].numpy(), q_pred[i].numpy(), pos_err[i], ori_err[i], esa[i])
+        for i, s in enumerate(samples)
+    ]
 
 
 # --- the callback --------------------------------------------------------------------------------
@@ -400,7 +415,7 @@ class PosePredictionWriter(BasePredictionWriter):
         if self.output_dir is not None:
             return self.output_dir
         base = trainer.log_dir if trainer.loggers else trainer.default_root_dir
-        return Path(base) / "predictions"
+        return Path(base) / PREDICTIONS_DIR
 
     def _format(self, trainer: Any) -> tuple[str, bool]:
         index = getattr(trainer.datamodule, "index", None)
@@ -449,60 +464,47 @@ class PosePredictionWriter(BasePredictionWriter):
         batch_idx: int,
         dataloader_idx: int = 0,
     ) -> None:
-        from pepso_lightning.pose import esa_score, orientation_error_deg, position_error
+        self._check_prediction(prediction)
+        dataset = self._dataset(trainer, dataloader_idx)
+        start = len(self.predictions)
+        self.predictions += _predictions(prediction, self._samples(dataset, dataloader_idx))
+        wanted = len(self.predictions) if self.overlays == -1 else min(self.overlays, len(self.predictions))
+        if wanted > start:
+            self._write_overlays(trainer, dataset, self.predictions[start:wanted])
 
+    def _check_prediction(self, prediction: Any) -> None:
         missing = [k for k in ("position", "quaternion", "sample_id") if k not in prediction]
         if missing:
             raise KeyError(
                 f"{type(self).__name__}: the predict step's output lacks {missing}; expected "
                 "{'position', 'quaternion', 'sample_id'} (URSONet.predict_step)"
             )
-        dataset = self._dataset(trainer, dataloader_idx)
+
+    def _samples(self, dataset: Any, dataloader_idx: int) -> dict[str, PoseSample]:
+        """The served dataset's samples by id (built once per dataloader)."""
         lookup = self._lookup.get(dataloader_idx)
         if lookup is None:
             lookup = self._lookup[dataloader_idx] = {s.sample_id: s for s in dataset.samples}
-        t_pred = prediction["position"].detach().double().cpu()
-        q_pred = prediction["quaternion"].detach().double().cpu()
-        samples = [lookup[str(i)] for i in prediction["sample_id"]]
-        nan = float("nan")
-        pos_err, ori_err, esa = [nan] * len(samples), [nan] * len(samples), [nan] * len(samples)
-        labelled = [i for i, s in enumerate(samples) if s.labelled]
-        if labelled:
-            t_true = torch.tensor(np.stack([np.asarray(samples[i].position) for i in labelled]))
-            q_true = torch.tensor(np.stack([np.asarray(samples[i].quaternion) for i in labelled]))
-            rows = torch.tensor(labelled)
-            for i, a, b, c in zip(
-                labelled,
-                position_error(t_pred[rows], t_true).tolist(),
-                orientation_error_deg(q_pred[rows], q_true).tolist(),
-                esa_score(t_pred[rows], t_true, q_pred[rows], q_true).tolist(),
-                strict=True,
-            ):
-                pos_err[i], ori_err[i], esa[i] = a, b, c
-        start = len(self.predictions)
-        for i, s in enumerate(samples):
-            self.predictions.append(
-                PosePrediction(s, t_pred[i].numpy(), q_pred[i].numpy(), pos_err[i], ori_err[i], esa[i])
+        return lookup
+
+    def _write_overlays(self, trainer: Any, dataset: Any, predictions: Sequence[PosePrediction]) -> None:
+        assert self._out is not None
+        folder = self._out / OVERLAYS_DIR
+        folder.mkdir(parents=True, exist_ok=True)
+        triangles, edges = self._shapes(trainer)
+        dist = getattr(getattr(trainer.datamodule, "index", None), "dist_coeffs", None)
+        for p in predictions:
+            image = render_prediction(
+                p,
+                dataset.camera_matrix,
+                dataset.image_size,
+                triangles,
+                edges,
+                self.axis_length_m,
+                self.overlay_width,
+                dist,
             )
-        wanted = len(self.predictions) if self.overlays == -1 else min(self.overlays, len(self.predictions))
-        if wanted > start:
-            assert self._out is not None
-            folder = self._out / "overlays"
-            folder.mkdir(parents=True, exist_ok=True)
-            triangles, edges = self._shapes(trainer)
-            dist = getattr(getattr(trainer.datamodule, "index", None), "dist_coeffs", None)
-            for p in self.predictions[start:wanted]:
-                image = render_prediction(
-                    p,
-                    dataset.camera_matrix,
-                    dataset.image_size,
-                    triangles,
-                    edges,
-                    self.axis_length_m,
-                    self.overlay_width,
-                    dist,
-                )
-                write_png(folder / f"{Path(p.image_name).stem}.png", image)
+            write_png(folder / f"{Path(p.image_name).stem}.png", image)
 
     def on_predict_epoch_end(self, trainer: Any, pl_module: Any) -> None:
         assert self._out is not None
@@ -521,10 +523,10 @@ class PosePredictionWriter(BasePredictionWriter):
         errors = write_errors_file(self._out / f"errors.csv{suffix}", self.predictions)
         self.written = {"poses": pose_file, "errors": errors}
         if self.verbose and trainer.is_global_zero:
-            drawn = len(list((self._out / "overlays").glob("*.png"))) if (self._out / "overlays").is_dir() else 0
+            overlays = self._out / OVERLAYS_DIR
+            drawn = len(list(overlays.glob("*.png"))) if overlays.is_dir() else 0
             print(
                 f"predictions: {len(self.predictions)} poses in {pose_file.resolve()} ({fmt} format), per-image "
-                f"errors in {errors.name}"
-                + (f", {drawn} overlays in {self._out.resolve() / 'overlays'}" if drawn else ""),
+                f"errors in {errors.name}" + (f", {drawn} overlays in {overlays.resolve()}" if drawn else ""),
                 flush=True,
             )
