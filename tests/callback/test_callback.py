@@ -10,6 +10,7 @@ from toys import RecordingModel, TupleData, loader, make_trainer
 
 from pepso_lightning import PSOSlackCallback
 from pepso_lightning.pso import Swarm
+from pepso_lightning.seeds import derive_seed
 
 
 def test_one_particle_per_batch_dimension_is_batch_size_and_smaller_last_batch(model, tmp_path):
@@ -19,7 +20,7 @@ def test_one_particle_per_batch_dimension_is_batch_size_and_smaller_last_batch(m
     sizes = [s.shape[0] for _, _, s in model.seen_slack]
     assert sizes == [4] * 7 + [2]
     # Epoch 0 evaluates every particle at its initial position: the slack is the swarm's start.
-    initial = Swarm(8, 4, pso.config, seed=1).position
+    initial = Swarm(8, 4, pso.config, seed=derive_seed(1, "swarm")).position
     for _, k, slack in model.seen_slack:
         assert torch.equal(slack, initial[k, : slack.shape[0]])
         assert slack.dtype == torch.float32
@@ -256,7 +257,8 @@ def test_change_of_batch_count_between_fits_is_a_warned_resize(model, tmp_path):
         ({"c2": -0.5}, "`c2` must be >= 0"),
         ({"fitness_keys": ()}, "`fitness_keys` must be a non-empty sequence"),
         ({"slack_key": ""}, "`slack_key` must be a non-empty string"),
-        ({"seed": 1.5}, "`seed` must be an int or None"),
+        ({"seed": 1.5}, r"`seed` must be an int >= 0 or None, got 1.5"),
+        ({"seed": -1}, r"`seed` must be an int >= 0 or None, got -1"),
         ({"dimension": 0}, "`dimension` must be a positive int or None"),
         ({"velocity_mirror": 1}, "`velocity_mirror` must be a bool, got 1"),
     ],

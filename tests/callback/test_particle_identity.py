@@ -9,6 +9,7 @@ from toys import DictData, RecordingModel, ShuffledFixedBatches, make_trainer
 
 from pepso_lightning import PSOSlackCallback
 from pepso_lightning.pso import Swarm
+from pepso_lightning.seeds import derive_seed
 
 BATCH = 4
 
@@ -51,7 +52,7 @@ def test_each_batch_gets_the_particle_of_its_identity(tmp_path, collate):
     steps = [(e, k, ident) for (e, k, _), ident in zip(model.seen_slack, model.identities, strict=True)]
     assert any(k != ident for _, k, ident in steps)  # the order was shuffled: batch index != identity
     history = pso.history()
-    initial = Swarm(6, BATCH, pso.config, seed=5).position
+    initial = Swarm(6, BATCH, pso.config, seed=derive_seed(5, "swarm")).position
     for (epoch, _, ident), (_, _, slack), (_, _, loss) in zip(steps, model.seen_slack, model.step_losses, strict=True):
         if epoch == 0:
             assert torch.equal(slack, initial[ident])  # epoch 0: each particle at its start

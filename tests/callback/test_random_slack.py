@@ -76,7 +76,8 @@ def test_contract_and_arguments(tmp_path):
         ({"lower": 2, "upper": 1}, "`lower` must be < `upper`"),
         ({"upper": float("inf")}, "`upper` must be a finite number"),
         ({"slack_key": ""}, "`slack_key` must be a non-empty string"),
-        ({"seed": "x"}, "`seed` must be an int or None"),
+        ({"seed": "x"}, "`seed` must be an int >= 0 or None, got 'x'"),
+        ({"seed": -3}, "`seed` must be an int >= 0 or None, got -3"),
     ):
         with pytest.raises(ValueError, match=message):
             RandomSlackCallback(**kwargs)

@@ -205,7 +205,7 @@ def test_renders_in_the_old_convention_are_rebuilt_not_reused(tmp_path):
     out = render_dataset(tmp_path / "c", 4, size=(32, 24), seed=1, workers=1, progress=False)
     meta_path = out / "dataset.json"
     meta = json.loads(meta_path.read_text())
-    assert meta["renderer_version"] == 2
+    assert meta["renderer_version"] == render_mod.RENDERER_VERSION
     meta["renderer_version"] = 1
     meta_path.write_text(json.dumps(meta))
     (out / "marker").write_text("old")
@@ -213,7 +213,7 @@ def test_renders_in_the_old_convention_are_rebuilt_not_reused(tmp_path):
         open_dataset(out)
     again = ensure_dataset(out, 4, size=(32, 24), seed=1, workers=1, progress=False)
     assert not (again / "marker").exists()
-    assert json.loads((again / "dataset.json").read_text())["renderer_version"] == 2
+    assert json.loads((again / "dataset.json").read_text())["renderer_version"] == render_mod.RENDERER_VERSION
 
 
 def test_hard_variant_draws_its_own_poses_and_suns():
@@ -228,8 +228,9 @@ def test_hard_variant_draws_its_own_poses_and_suns():
         assert cv.quaternion_angle_deg(easy.quaternion, hard.quaternion) > 1e-3
     with pytest.raises(ValueError, match="variant="):
         render_mod.image_seed(0, 0, "medium")
-    # Easy keeps renderer version 1's stream (the demo's and study's easy sets are unchanged).
-    assert (
-        render_mod.image_seed(5, 3, "easy").generate_state(4).tolist()
-        == np.random.SeedSequence(5, spawn_key=(3,)).generate_state(4).tolist()
-    )
+    # Renderer version 3: image i of variant v is the stream ("render_image" = 1, v, i) of the seed.
+    for variant, number in (("easy", 0), ("hard", 1)):
+        assert (
+            render_mod.image_seed(5, 3, variant).generate_state(4).tolist()
+            == np.random.SeedSequence(5, spawn_key=(1, number, 3)).generate_state(4).tolist()
+        )

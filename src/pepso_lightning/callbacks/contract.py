@@ -3,17 +3,22 @@
 A callback writes one float32 slack value per sample into a dict batch under a key; the model
 reads it there. A model may declare the key it reads, as an attribute ``slack_key`` (``None``: it
 reads no slack) or as ``hparams["slack_key"]``; :func:`check_slack_contract` holds a callback's
-key against that declaration so that a mismatch cannot turn the method off silently.
+key against that declaration so that a mismatch cannot turn the method off silently. Both callbacks
+draw from their own generator, seeded by :func:`callback_seed` and a stream of
+:mod:`pepso_lightning.seeds`, and load only the state version they write (:func:`check_state_version`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, MutableMapping
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import torch
 from lightning.pytorch.utilities import rank_zero_warn
 from torch import Tensor
+
+if TYPE_CHECKING:
+    import lightning.pytorch as pl
 
 _UNDECLARED = object()
 
@@ -73,3 +78,46 @@ def write_slack(batch: MutableMapping[str, Any], slack: Tensor, slack_key: str, 
     """
     like = next((v for v in batch.values() if isinstance(v, Tensor)), None)
     batch[slack_key] = slack.to(device=like.device if like is not None else fallback, dtype=torch.float32, copy=True)
+
+
+def check_seed(seed: Any) -> None:
+    """Raises a ValueError unless ``seed`` is None or an int >= 0 (what a SeedSequence takes)."""
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        raise ValueError(f"`seed` must be an int >= 0 or None, got {seed!r}")
+
+
+def callback_seed(seed: int | None, trainer: pl.Trainer) -> int:
+    """The root seed of a callback's generator: ``seed``, or ``torch.initial_seed()`` (the seed of
+    ``seed_everything``) when it is None; under DDP rank 0's value on every rank, so that the ranks'
+    generators draw alike. Reads the global seed, never draws from the global stream.
+
+    >>> from types import SimpleNamespace
+    >>> callback_seed(7, SimpleNamespace(world_size=1))
+    7
+    >>> callback_seed(None, SimpleNamespace(world_size=1)) == torch.initial_seed()
+    True
+    """
+    root = int(seed) if seed is not None else torch.initial_seed()
+    if trainer.world_size > 1:
+        # Without seed_everything every process has its own initial seed.
+        root = int(trainer.strategy.broadcast(root, src=0))
+    return root
+
+
+def check_state_version(state: Mapping[str, Any], owner: str, expected: int) -> None:
+    """Raises a ValueError unless ``state`` (a callback's checkpointed state) is of version ``expected``
+    (``"version"`` missing: 1):
+    an older one drew other random numbers, so it cannot continue the run it came from.
+
+    >>> check_state_version({"version": 2}, "RandomSlackCallback", 3)  # doctest: +ELLIPSIS
+    Traceback (most recent call last):
+    ...
+    ValueError: RandomSlackCallback state version 2 in the checkpoint; this code reads version 3 only ...
+    """
+    found = state.get("version", 1)
+    if found != expected:
+        raise ValueError(
+            f"{owner} state version {found!r} in the checkpoint; this code reads version {expected} only (each "
+            "version draws other random numbers): start the run afresh (fit without ckpt_path), or resume it "
+            "with the pepso_lightning release that wrote it"
+        )

@@ -19,14 +19,26 @@ from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from torch import Tensor
 from typing_extensions import override
 
-from pepso_lightning.callbacks.contract import batch_size, check_slack_contract, require_dict_batch, write_slack
+from pepso_lightning.callbacks.contract import (
+    batch_size,
+    callback_seed,
+    check_seed,
+    check_slack_contract,
+    check_state_version,
+    require_dict_batch,
+    write_slack,
+)
 from pepso_lightning.files import atomic_torch_save
 from pepso_lightning.pso import Swarm, SwarmConfig
+from pepso_lightning.seeds import derive_seed
 
 #: Where, in the run's log directory, the per-epoch record of the swarm goes (``history_file``).
 HISTORY_FILE = "pso_history.pt"
-_STATE_VERSION = 2  # 2: the tuning arguments are saved with the swarm (`arguments`)
+# 2: the tuning arguments are saved with the swarm (`arguments`). 3: the swarm is seeded from the
+# stream "swarm" of pepso_lightning.seeds (swarm state version 3). Only this version loads.
+_STATE_VERSION = 3
 NONFINITE_POLICIES = ("continue", "raise")
+_HISTORY_KEYS = ("positions", "fitness", "global_best_fitness", "omega", "epoch")
 # The arguments whose change on resume takes effect from then on (and is warned about).
 _TUNING = ("omega", "omega_damp", "c1", "c2", "lower", "upper", "velocity_fraction", "velocity_mirror", "fitness_keys")
 
@@ -67,9 +79,11 @@ class PSOSlackCallback(Callback):
         slack_key: the batch key the slack is written to. A model that declares the key it reads (an
             attribute ``slack_key``: the key, or ``None`` for a model that reads no slack; else
             ``hparams["slack_key"]``) is checked against it when training starts.
-        seed: seed of the swarm's own random generator (initial positions, r1, r2). ``None`` takes
-            ``torch.initial_seed()``, i.e. the seed of ``seed_everything``; the global random stream
-            is never drawn from, so adding the callback does not change the model's random numbers.
+        seed: root seed (an int >= 0) of the swarm's own random generator (initial positions, r1,
+            r2), which draws from its stream ``"swarm"`` (:mod:`pepso_lightning.seeds`). ``None``
+            takes ``torch.initial_seed()``, i.e. the seed of ``seed_everything``, rank 0's under DDP;
+            the global random stream is never drawn from, so adding the callback does not change
+            the model's random numbers.
         dimension: slack values per particle; ``None`` takes the train loader's batch size.
         history_file: file name, in the run's log directory, of the per-epoch record of every
             particle's position and fitness (for the paper's Figure 5); ``None`` writes nothing.
@@ -85,7 +99,9 @@ class PSOSlackCallback(Callback):
         ValueError: if an argument is outside its allowed range.
 
     Resuming from a checkpoint restores the swarm whatever the tuning arguments: the state is saved
-    under the callback's identity (its class and ``slack_key``). An argument that differs from the
+    under the callback's identity (its class and ``slack_key``). A state of another version (one
+    written by an older release, which drew other random numbers) is refused with a ValueError that
+    says so: start such a run afresh. An argument that differs from the
     checkpoint's takes effect from then on, with one warning that names each change; a changed
     ``omega`` or ``omega_damp`` sets the current inertia to ``omega * omega_damp ** epochs_done``, the
     weight the new schedule would have reached.
@@ -93,6 +109,38 @@ class PSOSlackCallback(Callback):
     In distributed training particles are global: batch ``k`` on rank ``r`` is particle
     ``k * world_size + r``. Each rank moves and scores its own particles during the epoch; at the
     epoch end the ranks exchange them, so every rank holds the same swarm from then on.
+
+    Example:
+        A linear model whose input includes the slack, 12 samples in batches of 4, two epochs:
+
+        >>> import lightning.pytorch as pl
+        >>> from torch.utils.data import DataLoader
+        >>> class Toy(pl.LightningModule):
+        ...     slack_key = "pso_slack"  # declares the batch key it reads
+        ...     def __init__(self):
+        ...         super().__init__()
+        ...         self.net = torch.nn.Linear(3, 1)
+        ...     def training_step(self, batch, batch_idx):
+        ...         self.slack = batch["pso_slack"]  # what the callback wrote for this batch
+        ...         x = torch.cat([batch["x"], self.slack[:, None] / 20], dim=1)
+        ...         return (self.net(x).squeeze(1) - batch["y"]).pow(2).mean()  # the fitness
+        ...     def configure_optimizers(self):
+        ...         return torch.optim.SGD(self.parameters(), lr=0.05)
+        >>> g = torch.Generator().manual_seed(0)
+        >>> data = [{"x": torch.randn(2, generator=g), "y": torch.randn((), generator=g)} for _ in range(12)]
+        >>> pso = PSOSlackCallback(omega=0.3, omega_damp=0.5, seed=0, history_file=None)
+        >>> trainer = pl.Trainer(max_epochs=2, accelerator="cpu", callbacks=[pso], logger=False,
+        ...                      enable_checkpointing=False, enable_progress_bar=False, enable_model_summary=False)
+        >>> model = Toy()
+        >>> trainer.fit(model, DataLoader(data, batch_size=4))
+        >>> pso.swarm.num_particles, pso.swarm.dim  # one particle per batch, one value per sample
+        (3, 4)
+        >>> model.slack.dtype, bool((model.slack.abs() <= 20).all())
+        (torch.float32, True)
+        >>> pso.swarm.iteration, pso.swarm.inertia  # two epochs: w damped twice
+        (2, 0.075)
+        >>> pso.history()["fitness"].shape  # every particle scored in each epoch
+        torch.Size([2, 3])
     """
 
     def __init__(
@@ -125,22 +173,8 @@ class PSOSlackCallback(Callback):
             velocity_fraction=velocity_fraction,
             velocity_mirror=velocity_mirror,
         )
-        if isinstance(fitness_keys, str):
-            fitness_keys = (fitness_keys,)
-        if not fitness_keys or not all(isinstance(k, str) and k for k in fitness_keys):
-            raise ValueError(f"`fitness_keys` must be a non-empty sequence of non-empty strings, got {fitness_keys!r}")
-        if not isinstance(slack_key, str) or not slack_key:
-            raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
-        if particle_key is not None and (not isinstance(particle_key, str) or not particle_key):
-            raise ValueError(f"`particle_key` must be a non-empty string or None, got {particle_key!r}")
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
-            raise ValueError(f"`seed` must be an int or None, got {seed!r}")
-        if dimension is not None and (isinstance(dimension, bool) or not isinstance(dimension, int) or dimension < 1):
-            raise ValueError(f"`dimension` must be a positive int or None, got {dimension!r}")
-        if history_file is not None and (
-            not isinstance(history_file, str) or not history_file or os.sep in history_file
-        ):
-            raise ValueError(f"`history_file` must be a plain file name or None, got {history_file!r}")
+        fitness_keys = (fitness_keys,) if isinstance(fitness_keys, str) else fitness_keys
+        _check_arguments(fitness_keys, slack_key, particle_key, seed, dimension, history_file, on_nonfinite)
         self.fitness_keys = tuple(fitness_keys)
         self.slack_key = slack_key
         self.particle_key = particle_key
@@ -148,8 +182,6 @@ class PSOSlackCallback(Callback):
         self.dimension = dimension
         self.history_file = history_file
         self.log_slack_stats = log_slack_stats
-        if on_nonfinite not in NONFINITE_POLICIES:
-            raise ValueError(f"`on_nonfinite` must be one of {NONFINITE_POLICIES}, got {on_nonfinite!r}")
         self.on_nonfinite = on_nonfinite
 
         self.swarm: Swarm | None = None
@@ -161,13 +193,7 @@ class PSOSlackCallback(Callback):
         self._epoch_in_progress: int | None = None  # trainer epoch whose particles moved, not yet finished
         self._epoch_fitness: Tensor | None = None  # fitness of every particle in the current epoch
         self._nonfinite_at_epoch_start: Tensor | None = None
-        self._history: dict[str, list[Tensor]] = {
-            "positions": [],
-            "fitness": [],
-            "global_best_fitness": [],
-            "omega": [],
-            "epoch": [],
-        }
+        self._history: dict[str, list[Tensor]] = {key: [] for key in _HISTORY_KEYS}
         self._warned_no_output = False
 
     @property
@@ -219,11 +245,9 @@ class PSOSlackCallback(Callback):
         return int(batches) * trainer.world_size
 
     def _create(self, trainer: pl.Trainer, num_particles: int, dim: int, device: torch.device) -> None:
-        seed = self.seed if self.seed is not None else torch.initial_seed() % (2**63)
-        if trainer.world_size > 1:
-            seed = trainer.strategy.broadcast(seed, src=0)  # every rank must build the same swarm
-        self._resolved_seed = int(seed)
-        self.swarm = Swarm(num_particles, dim, self.config, seed=self._resolved_seed, device=device)
+        self._resolved_seed = callback_seed(self.seed, trainer)  # every rank must build the same swarm
+        swarm_seed = derive_seed(self._resolved_seed, "swarm")
+        self.swarm = Swarm(num_particles, dim, self.config, seed=swarm_seed, device=device)
         self._epoch_fitness = torch.full((num_particles,), float("nan"), device=device)
         self._nonfinite_at_epoch_start = self.swarm.nonfinite_count.clone()
         rank_zero_info(
@@ -257,10 +281,26 @@ class PSOSlackCallback(Callback):
     ) -> None:
         batch = require_dict_batch(batch, self.slack_key, type(self).__name__)
         size = batch_size(batch)
-        if self.swarm is None:
-            if self._num_particles(trainer) == 0:
-                return
-            self._create(trainer, self._num_particles(trainer), size or 1, pl_module.device)
+        if self.swarm is None and not self._create_at_first_batch(trainer, size, pl_module.device):
+            return
+        assert self.swarm is not None
+        self._extend_to_batch_size(size, batch_idx)
+        particle, slack = self._move_particle_of(batch, batch_idx, trainer)
+        write_slack(batch, slack[: size or self.swarm.dim], self.slack_key, pl_module.device)
+        self._current_batch = batch_idx
+        self._current_particle = particle
+        self._epoch_in_progress = trainer.current_epoch
+
+    def _create_at_first_batch(self, trainer: pl.Trainer, size: int | None, device: torch.device) -> bool:
+        """Creates the swarm from the first batch's size when the loader gave none; False: no batches."""
+        num_particles = self._num_particles(trainer)
+        if num_particles == 0:
+            return False
+        self._create(trainer, num_particles, size or 1, device)
+        return True
+
+    def _extend_to_batch_size(self, size: int | None, batch_idx: int) -> None:
+        """A batch larger than the swarm's dimension extends every particle (a smaller one uses a prefix)."""
         assert self.swarm is not None
         if size is not None and size > self.swarm.dim:
             rank_zero_warn(
@@ -268,26 +308,25 @@ class PSOSlackCallback(Callback):
                 f"{self.swarm.dim} slack values; extending every particle."
             )
             self.swarm.resize(dim=size)
-        world = trainer.world_size
+
+    def _move_particle_of(self, batch: Mapping[str, Any], batch_idx: int, trainer: pl.Trainer) -> tuple[int, Tensor]:
+        """Moves the batch's particle (Eqs. 7-8); returns its number and its new position, the slack.
+
+        Every rank makes one ask of the same shape per step, so the ranks' generators stay equal.
+        """
+        assert self.swarm is not None
         identity = self._batch_identity(batch, batch_idx)
         if identity is not None:
-            # Every rank makes one ask of the same shape per step, so the generators stay equal.
-            particle = identity
-            slack = self.swarm.ask(slice(identity, identity + 1))[0]
-        else:
-            if (batch_idx + 1) * world > self.swarm.num_particles:
-                raise IndexError(
-                    f"PSOSlackCallback: batch index {batch_idx} has no particle; the swarm has "
-                    f"{self.swarm.num_particles // world} per rank. Did the dataloader grow mid-epoch?"
-                )
-            # Every rank moves the particles of all ranks for this batch index, so that all ranks draw the
-            # same random numbers and keep one generator state; each rank keeps only its own row.
-            particle = batch_idx * world + trainer.global_rank
-            slack = self.swarm.ask(slice(batch_idx * world, (batch_idx + 1) * world))[trainer.global_rank]
-        write_slack(batch, slack[: size or self.swarm.dim], self.slack_key, pl_module.device)
-        self._current_batch = batch_idx
-        self._current_particle = particle
-        self._epoch_in_progress = trainer.current_epoch
+            return identity, self.swarm.ask(slice(identity, identity + 1))[0]
+        world = trainer.world_size
+        if (batch_idx + 1) * world > self.swarm.num_particles:
+            raise IndexError(
+                f"PSOSlackCallback: batch index {batch_idx} has no particle; the swarm has "
+                f"{self.swarm.num_particles // world} per rank. Did the dataloader grow mid-epoch?"
+            )
+        # Every rank moves the particles of all ranks for this batch index and keeps only its own row.
+        slack = self.swarm.ask(slice(batch_idx * world, (batch_idx + 1) * world))[trainer.global_rank]
+        return batch_idx * world + trainer.global_rank, slack
 
     @override
     def on_train_batch_end(
@@ -512,8 +551,7 @@ class PSOSlackCallback(Callback):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         if not state_dict:
             return
-        if state_dict.get("version", 1) > _STATE_VERSION:
-            raise ValueError(f"PSOSlackCallback state version {state_dict['version']} is newer than this code")
+        check_state_version(state_dict, "PSOSlackCallback", _STATE_VERSION)
         if "swarm" not in state_dict:
             raise KeyError(f"PSOSlackCallback state has no 'swarm' entry; keys: {sorted(state_dict)}")
         # Materialised at on_train_start, on the module's device (loading runs before that hook).
@@ -522,7 +560,7 @@ class PSOSlackCallback(Callback):
     def _apply_changed_arguments(self, state: dict[str, Any]) -> None:
         """The callback's arguments take effect over the checkpoint's, with one warning naming each change."""
         assert self.swarm is not None
-        saved = dict(state.get("arguments") or {**self.swarm.config.to_dict()})  # version 1: the swarm's config
+        saved = dict(state["arguments"])
         current = self._arguments()
         changed = {k: (saved[k], current[k]) for k in _TUNING if k in saved and saved[k] != current[k]}
         self.swarm.config = self.config
@@ -550,6 +588,32 @@ class PSOSlackCallback(Callback):
         self._nonfinite_at_epoch_start = torch.tensor(int(state.get("nonfinite_at_epoch_start", 0)), device=device)
         self._history = {k: list(v) for k, v in state.get("history", self._history).items()}
         self._epoch_in_progress = state.get("epoch_in_progress")
+
+
+def _check_arguments(
+    fitness_keys: Any,
+    slack_key: Any,
+    particle_key: Any,
+    seed: Any,
+    dimension: Any,
+    history_file: Any,
+    on_nonfinite: Any,
+) -> None:
+    """Raises a ValueError naming the first bad non-swarm argument of :class:`PSOSlackCallback` and
+    what is allowed (the swarm's arguments are :class:`SwarmConfig`'s to check)."""
+    if not fitness_keys or not all(isinstance(k, str) and k for k in fitness_keys):
+        raise ValueError(f"`fitness_keys` must be a non-empty sequence of non-empty strings, got {fitness_keys!r}")
+    if not isinstance(slack_key, str) or not slack_key:
+        raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
+    if particle_key is not None and (not isinstance(particle_key, str) or not particle_key):
+        raise ValueError(f"`particle_key` must be a non-empty string or None, got {particle_key!r}")
+    check_seed(seed)
+    if dimension is not None and (isinstance(dimension, bool) or not isinstance(dimension, int) or dimension < 1):
+        raise ValueError(f"`dimension` must be a positive int or None, got {dimension!r}")
+    if history_file is not None and (not isinstance(history_file, str) or not history_file or os.sep in history_file):
+        raise ValueError(f"`history_file` must be a plain file name or None, got {history_file!r}")
+    if on_nonfinite not in NONFINITE_POLICIES:
+        raise ValueError(f"`on_nonfinite` must be one of {NONFINITE_POLICIES}, got {on_nonfinite!r}")
 
 
 def _loader_batch_size(loader: Any) -> int | None:

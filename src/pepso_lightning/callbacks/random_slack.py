@@ -17,10 +17,21 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.utilities import rank_zero_warn
 from typing_extensions import override
 
-from pepso_lightning.callbacks.contract import batch_size, check_slack_contract, require_dict_batch, write_slack
+from pepso_lightning.callbacks.contract import (
+    batch_size,
+    callback_seed,
+    check_seed,
+    check_slack_contract,
+    check_state_version,
+    require_dict_batch,
+    write_slack,
+)
 from pepso_lightning.pso.config import check_bounds
+from pepso_lightning.seeds import derive_seed, seed_of_state
 
-_STATE_VERSION = 1
+# 2: the generator is seeded from the stream "random_slack" of pepso_lightning.seeds (and reseeded on
+# another device type from "random_slack_reseed"). Only this version loads.
+_STATE_VERSION = 2
 
 
 class RandomSlackCallback(Callback):
@@ -30,12 +41,16 @@ class RandomSlackCallback(Callback):
         lower: lower bound of every slack value (PE-PSO's LB = -20).
         upper: upper bound, ``> lower`` (UB = 20).
         slack_key: the batch key the slack is written to (checked against a model that declares one).
-        seed: seed of the callback's own generator; ``None`` takes ``torch.initial_seed()`` (set by
-            ``seed_everything``). The global random stream is never drawn from.
+        seed: root seed (an int >= 0) of the callback's own generator, which draws from its stream
+            ``"random_slack"`` (:mod:`pepso_lightning.seeds`); ``None`` takes ``torch.initial_seed()``
+            (set by ``seed_everything``), rank 0's under DDP. The global random stream is never drawn
+            from.
 
     Under DDP every rank draws the values of all ranks for the step (so the generators stay equal)
     and keeps its own row. The generator's state is checkpointed: a resumed run draws what the
-    uninterrupted run would have drawn. Nothing happens during validation, test and predict.
+    uninterrupted run would have drawn; a state of another version (an older release's, which drew
+    other numbers) is refused with a ValueError that says so. Nothing happens during validation,
+    test and predict.
 
     >>> RandomSlackCallback(lower=1.0, upper=1.0)
     Traceback (most recent call last):
@@ -50,8 +65,7 @@ class RandomSlackCallback(Callback):
         check_bounds(lower, upper)  # the swarm's own check: the same bounds mean the same thing
         if not isinstance(slack_key, str) or not slack_key:
             raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int)):
-            raise ValueError(f"`seed` must be an int or None, got {seed!r}")
+        check_seed(seed)
         self.lower, self.upper = float(lower), float(upper)
         self.slack_key = slack_key
         self.seed = seed
@@ -72,16 +86,15 @@ class RandomSlackCallback(Callback):
         if restored is not None and restored.get("generator_device") == device.type:
             self.generator.set_state(restored["generator_state"])
             return
-        seed = self.seed if self.seed is not None else torch.initial_seed() % (2**63)
         if restored is not None:  # saved on another device type: reseed deterministically
-            seed = int(torch.as_tensor(restored["generator_state"]).to(torch.int64).sum())
+            seed = derive_seed(seed_of_state(restored["generator_state"]), "random_slack_reseed")
             rank_zero_warn(
                 f"RandomSlackCallback: random state saved on {restored.get('generator_device')}, "
                 f"loaded on {device.type}; reseeded deterministically (seed {seed})"
             )
-        elif trainer.world_size > 1:
-            seed = trainer.strategy.broadcast(seed, src=0)
-        self.generator.manual_seed(int(seed))
+        else:
+            seed = derive_seed(callback_seed(self.seed, trainer), "random_slack")
+        self.generator.manual_seed(seed)
 
     @override
     def on_train_batch_start(
@@ -111,8 +124,7 @@ class RandomSlackCallback(Callback):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         if not state_dict:
             return
-        if int(state_dict.get("version", 1)) > _STATE_VERSION:
-            raise ValueError(f"RandomSlackCallback state version {state_dict['version']} is newer than this code")
+        check_state_version(state_dict, "RandomSlackCallback", _STATE_VERSION)
         if "generator_state" not in state_dict:
             raise KeyError(f"RandomSlackCallback state has no 'generator_state'; keys: {sorted(state_dict)}")
         self._restored = dict(state_dict)

@@ -63,12 +63,11 @@ def build_parser(prog: str = "pepso synth") -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None, prog: str = "pepso synth") -> int:
     args = build_parser(prog).parse_args(sys.argv[1:] if argv is None else argv)
-    from pepso_lightning.data.render import render_dataset
+    from pepso_lightning.data.render import RenderOptions, render_dataset
 
     start = time.perf_counter()
     try:
-        out = render_dataset(
-            args.out,
+        options = RenderOptions(
             args.n,
             variant=args.variant,
             size=args.size,
@@ -76,11 +75,9 @@ def main(argv: list[str] | None = None, prog: str = "pepso synth") -> int:
             max_angle_deg=args.max_angle,
             nominal_attitude=args.nominal,
             sun=args.sun,
-            workers=args.workers,
-            progress=not args.quiet,
-            overwrite=args.overwrite,
             depth_range=args.depth_range,
         )
+        out = render_dataset(args.out, options, workers=args.workers, progress=not args.quiet, overwrite=args.overwrite)
     except (FileExistsError, ValueError) as err:
         raise InputError(str(err)) from None
     elapsed = time.perf_counter() - start

@@ -26,7 +26,7 @@ def synthetic_dataset(
     The folder name carries the options, and :func:`~pepso_lightning.data.ensure_dataset` checks the
     folder's ``dataset.json`` against them, so a set is reused only when it is the one asked for.
     """
-    from .render import DEPTH_RANGE, check_depth_range, ensure_dataset
+    from .render import DEPTH_RANGE, RenderOptions, check_depth_range, ensure_dataset
 
     width, height = (int(v) for v in size)
     cap = "so3" if max_angle_deg is None else f"cap{float(max_angle_deg):g}"
@@ -35,13 +35,5 @@ def synthetic_dataset(
     near = "" if depth == DEPTH_RANGE else f"_d{depth[0]:g}-{depth[1]:g}"
     name = f"soyuz_{variant}_n{int(n)}_{width}x{height}_{cap}{near}_seed{int(seed)}"
     folder = (Path(root) if root is not None else default_cache_dir()) / name
-    return ensure_dataset(
-        folder,
-        int(n),
-        variant=variant,
-        size=(width, height),
-        max_angle_deg=max_angle_deg,
-        seed=int(seed),
-        progress=progress,
-        depth_range=depth,
-    )
+    options = RenderOptions(int(n), variant, (width, height), int(seed), max_angle_deg=max_angle_deg, depth_range=depth)
+    return ensure_dataset(folder, options, progress=progress)

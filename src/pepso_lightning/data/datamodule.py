@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import numbers
 from pathlib import Path
 from typing import Any
 
@@ -10,56 +11,49 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader
 
+from ..seeds import torch_generator
 from .augment import URSONetAugment
 from .dataset import CACHE_MODES, SeededEpochSampler, SpacecraftPoseDataset
 from .fixed_batches import TRAIN_BATCH_MODES, FixedBatchSampler, IdentityCollate, compose_batches
-from .formats import SPLITS, DatasetFormatError, DatasetIndex, PoseSample, open_dataset
+from .formats import SPEEDPLUS_DOMAINS, SPLITS, DatasetFormatError, DatasetIndex, PoseSample, open_dataset
 from .loader import ResumableDataLoader
+from .render import VARIANTS, check_depth_range
 
 SPLIT_MODES = ("auto", "files", "random")
 
 
-def _check_arguments(
+def _is_count(value: Any) -> bool:
+    """An integer >= 0 (numpy's too), not a bool: what SeedSequence takes as a seed."""
+    return isinstance(value, numbers.Integral) and not isinstance(value, bool) and int(value) >= 0
+
+
+def _check_arguments(**arguments: Any) -> tuple[float, ...]:
+    """Raises a ValueError naming the first bad argument of :class:`SpacecraftDataModule` and what
+    was expected; returns ``split_fractions`` as floats. Takes all the arguments (``**locals()``)."""
+    _check_loading(**arguments)
+    fractions = _check_splitting(**arguments)
+    if arguments["data_dir"] is None:
+        _check_synthetic(**arguments)
+    return fractions
+
+
+def _check_loading(
     *,
     batch_size: Any,
     num_workers: Any,
-    split: Any,
-    split_fractions: Any,
-    num_folds: Any,
-    fold: Any,
     train_batches: Any,
     particle_key: Any,
     cache: Any,
     cache_dir: Any,
     predict_split: Any,
-    speedplus_domain: Any,
     image_size: Any,
-    data_dir: Any,
-    synthetic_n: Any,
-    synthetic_variant: Any,
-    synthetic_size: Any,
-    synthetic_max_angle_deg: Any,
-    synthetic_depth_range: Any,
     **_: Any,
-) -> tuple[float, ...]:
-    """Raises a ValueError naming the first bad argument of :class:`SpacecraftDataModule` and what
-    was expected; returns ``split_fractions`` as floats. Takes all the arguments (``**locals()``)."""
+) -> None:
+    """The loaders' arguments: batch size, workers, batch mode, cache, predict split, image size."""
     if not isinstance(batch_size, int) or batch_size < 1:
         raise ValueError(f"batch_size={batch_size!r}: expected a positive integer")
     if not isinstance(num_workers, int) or num_workers < 0:
         raise ValueError(f"num_workers={num_workers!r}: expected an integer >= 0")
-    if split not in SPLIT_MODES:
-        raise ValueError(f"split={split!r}: expected one of {SPLIT_MODES}")
-    fr = tuple(float(f) for f in split_fractions)
-    if len(fr) != 3 or min(fr) < 0 or abs(sum(fr) - 1.0) > 1e-6 or fr[0] == 0:
-        raise ValueError(
-            f"split_fractions={split_fractions!r}: expected 3 non-negative fractions "
-            "(train, val, test) summing to 1, train > 0"
-        )
-    if num_folds is not None and (not isinstance(num_folds, int) or num_folds < 2):
-        raise ValueError(f"num_folds={num_folds!r}: expected None or an integer >= 2")
-    if num_folds is not None and not (isinstance(fold, int) and 0 <= fold < num_folds):
-        raise ValueError(f"fold={fold!r}: expected an integer in [0, {num_folds - 1}] for num_folds={num_folds}")
     if train_batches not in TRAIN_BATCH_MODES:
         raise ValueError(f"train_batches={train_batches!r}: expected one of {TRAIN_BATCH_MODES}")
     if not isinstance(particle_key, str) or not particle_key:
@@ -73,25 +67,55 @@ def _check_arguments(
             f"predict_split={predict_split!r}: expected a split name ({', '.join(SPLITS)}, ...) "
             "or an unlabelled list of the folder (e.g. 'real_test.json')"
         )
-    from .formats import SPEEDPLUS_DOMAINS
-
-    if speedplus_domain not in SPEEDPLUS_DOMAINS:
-        raise ValueError(f"speedplus_domain={speedplus_domain!r}: expected one of {SPEEDPLUS_DOMAINS}")
     if image_size is not None and (len(image_size) != 2 or min(int(s) for s in image_size) < 1):
         raise ValueError(f"image_size={image_size!r}: expected None or (width, height)")
-    from .render import VARIANTS, check_depth_range
 
-    if data_dir is None:
-        if not isinstance(synthetic_n, int) or synthetic_n < 3:
-            raise ValueError(f"synthetic_n={synthetic_n!r}: expected an integer >= 3 (train, val and test)")
-        if synthetic_variant not in VARIANTS:
-            raise ValueError(f"synthetic_variant={synthetic_variant!r}: expected one of {VARIANTS}")
-        if synthetic_size is not None and (len(synthetic_size) != 2 or min(int(v) for v in synthetic_size) < 8):
-            raise ValueError(f"synthetic_size={synthetic_size!r}: expected None or (width, height), each >= 8")
-        if synthetic_max_angle_deg is not None and not 0 < synthetic_max_angle_deg <= 180:
-            raise ValueError(f"synthetic_max_angle_deg={synthetic_max_angle_deg!r}: expected None or in (0, 180]")
-        check_depth_range(synthetic_depth_range, "synthetic_depth_range")
+
+def _check_splitting(
+    *, seed: Any, split: Any, split_fractions: Any, num_folds: Any, fold: Any, speedplus_domain: Any, **_: Any
+) -> tuple[float, ...]:
+    """The seed and how the folder is split (split mode, fractions, folds, SPEED+ domain)."""
+    if not _is_count(seed):
+        raise ValueError(f"seed={seed!r}: expected an integer >= 0")
+    if split not in SPLIT_MODES:
+        raise ValueError(f"split={split!r}: expected one of {SPLIT_MODES}")
+    fr = tuple(float(f) for f in split_fractions)
+    if len(fr) != 3 or min(fr) < 0 or abs(sum(fr) - 1.0) > 1e-6 or fr[0] == 0:
+        raise ValueError(
+            f"split_fractions={split_fractions!r}: expected 3 non-negative fractions "
+            "(train, val, test) summing to 1, train > 0"
+        )
+    if num_folds is not None and (not isinstance(num_folds, int) or num_folds < 2):
+        raise ValueError(f"num_folds={num_folds!r}: expected None or an integer >= 2")
+    if num_folds is not None and not (isinstance(fold, int) and 0 <= fold < num_folds):
+        raise ValueError(f"fold={fold!r}: expected an integer in [0, {num_folds - 1}] for num_folds={num_folds}")
+    if speedplus_domain not in SPEEDPLUS_DOMAINS:
+        raise ValueError(f"speedplus_domain={speedplus_domain!r}: expected one of {SPEEDPLUS_DOMAINS}")
     return fr
+
+
+def _check_synthetic(
+    *,
+    synthetic_n: Any,
+    synthetic_variant: Any,
+    synthetic_size: Any,
+    synthetic_max_angle_deg: Any,
+    synthetic_seed: Any,
+    synthetic_depth_range: Any,
+    **_: Any,
+) -> None:
+    """The options of the synthetic set rendered when ``data_dir`` is None."""
+    if not isinstance(synthetic_n, int) or synthetic_n < 3:
+        raise ValueError(f"synthetic_n={synthetic_n!r}: expected an integer >= 3 (train, val and test)")
+    if synthetic_variant not in VARIANTS:
+        raise ValueError(f"synthetic_variant={synthetic_variant!r}: expected one of {VARIANTS}")
+    if synthetic_size is not None and (len(synthetic_size) != 2 or min(int(v) for v in synthetic_size) < 8):
+        raise ValueError(f"synthetic_size={synthetic_size!r}: expected None or (width, height), each >= 8")
+    if synthetic_max_angle_deg is not None and not 0 < synthetic_max_angle_deg <= 180:
+        raise ValueError(f"synthetic_max_angle_deg={synthetic_max_angle_deg!r}: expected None or in (0, 180]")
+    if not _is_count(synthetic_seed):
+        raise ValueError(f"synthetic_seed={synthetic_seed!r}: expected an integer >= 0")
+    check_depth_range(synthetic_depth_range, "synthetic_depth_range")
 
 
 class SpacecraftDataModule(pl.LightningDataModule):
@@ -106,8 +130,9 @@ class SpacecraftDataModule(pl.LightningDataModule):
         batch_size: 4 as in the PE-PSO paper.
         num_workers, pin_memory, persistent_workers: DataLoader settings (persistent by default
             when num_workers > 0, so that the per-worker memory cache survives epochs).
-        seed: seeds the random split, the K-fold assignment, the shuffling (a torch.Generator per
-            epoch) and the augmentation draws.
+        seed: seeds the random split, the K-fold assignment, the fixed batches, the shuffling (a
+            torch.Generator per epoch) and the augmentation draws, each from its own stream of
+            :mod:`pepso_lightning.seeds`; an integer >= 0.
         split: "files" = the folder's split files; "random" = a seeded split of all samples by
             ``split_fractions``; "auto" = files if the folder has them, else random.
         num_folds, fold: K-fold cross-validation: the train+val samples are dealt into
@@ -182,38 +207,39 @@ class SpacecraftDataModule(pl.LightningDataModule):
         cache_dir = None if cache_dir is None else str(cache_dir)
         synthetic_root = None if synthetic_root is None else str(synthetic_root)
         self.save_hyperparameters()
-        self.data_dir = None if data_dir is None else Path(data_dir)
-        size = synthetic_size if synthetic_size is not None else (image_size or (320, 240))
-        self.synthetic: dict[str, Any] = dict(
-            n=synthetic_n,
-            variant=synthetic_variant,
-            size=size,  # ints already
-            max_angle_deg=None if synthetic_max_angle_deg is None else float(synthetic_max_angle_deg),
-            seed=int(synthetic_seed),
-            root=synthetic_root,
-            depth_range=synthetic_depth_range,
-        )
-        self.image_size = image_size
-        self.batch_size, self.num_workers, self.pin_memory = batch_size, num_workers, pin_memory
-        self.seed, self.split, self.split_fractions = int(seed), split, fr
-        self.num_folds, self.fold = num_folds, fold
-        self.augmentation = URSONetAugment(augment_p, max_rotation_deg, max_roll_deg) if augment else None
-        self.cache, self.cache_dir = cache, cache_dir
-        self.predict_split, self.drop_last = predict_split, drop_last
-        self.persistent_workers = (num_workers > 0) if persistent_workers is None else bool(persistent_workers)
-        self.urso_y_up = urso_y_up
-        self.speedplus_domain = speedplus_domain
-        self.train_batches, self.particle_key = train_batches, particle_key
+        self._set_options(locals())
         self.index: DatasetIndex | None = None
         self.splits: dict[str, list[PoseSample]] = {}
         self._datasets: dict[str, SpacecraftPoseDataset] = {}
 
-    # --- splitting -------------------------------------------------------------------------------
-    def _generator(self, salt: int) -> torch.Generator:
-        g = torch.Generator()
-        g.manual_seed(self.seed * 7919 + salt)
-        return g
+    def _set_options(self, arguments: dict[str, Any]) -> None:
+        """The attributes of the validated, plain ``__init__`` arguments (its ``locals()``)."""
+        a = arguments
+        self.data_dir = None if a["data_dir"] is None else Path(a["data_dir"])
+        self.synthetic: dict[str, Any] = dict(
+            n=a["synthetic_n"],
+            variant=a["synthetic_variant"],
+            size=a["synthetic_size"] or a["image_size"] or (320, 240),  # ints already
+            max_angle_deg=None if a["synthetic_max_angle_deg"] is None else float(a["synthetic_max_angle_deg"]),
+            seed=int(a["synthetic_seed"]),
+            root=a["synthetic_root"],
+            depth_range=a["synthetic_depth_range"],
+        )
+        self.image_size = a["image_size"]
+        self.batch_size, self.num_workers, self.pin_memory = a["batch_size"], a["num_workers"], a["pin_memory"]
+        self.seed, self.split, self.split_fractions = int(a["seed"]), a["split"], a["split_fractions"]
+        self.num_folds, self.fold = a["num_folds"], a["fold"]
+        augment = URSONetAugment(a["augment_p"], a["max_rotation_deg"], a["max_roll_deg"]) if a["augment"] else None
+        self.augmentation = augment
+        self.cache, self.cache_dir = a["cache"], a["cache_dir"]
+        self.predict_split, self.drop_last = a["predict_split"], a["drop_last"]
+        persistent = a["persistent_workers"]
+        self.persistent_workers = (a["num_workers"] > 0) if persistent is None else bool(persistent)
+        self.urso_y_up = a["urso_y_up"]
+        self.speedplus_domain = a["speedplus_domain"]
+        self.train_batches, self.particle_key = a["train_batches"], a["particle_key"]
 
+    # --- splitting -------------------------------------------------------------------------------
     def _make_splits(self, index: DatasetIndex) -> dict[str, list[PoseSample]]:
         # auto: the folder's lists when they give train and val (URSO split files, SPEED+'s synthetic
         # lists); SPEED has train.json only, split at random then.
@@ -224,7 +250,7 @@ class SpacecraftDataModule(pl.LightningDataModule):
             splits = dict(index.splits)
         else:
             n = len(index.samples)
-            order = torch.randperm(n, generator=self._generator(1)).tolist()
+            order = torch.randperm(n, generator=torch_generator(self.seed, "data_split")).tolist()
             fr = self.split_fractions
             n_val = max(int(fr[1] > 0), int(round(fr[1] * n)))
             n_test = max(int(fr[2] > 0), int(round(fr[2] * n)))
@@ -241,7 +267,7 @@ class SpacecraftDataModule(pl.LightningDataModule):
             pool = splits.get("train", []) + splits.get("val", [])
             if len(pool) < self.num_folds:
                 raise ValueError(f"num_folds={self.num_folds}: only {len(pool)} train+val samples to deal into folds")
-            fold_order = torch.randperm(len(pool), generator=self._generator(2)).numpy()
+            fold_order = torch.randperm(len(pool), generator=torch_generator(self.seed, "kfold")).numpy()
             folds = np.array_split(fold_order, self.num_folds)
             val_ids = set(folds[self.fold].tolist())
             splits["val"] = [pool[i] for i in sorted(val_ids)]

@@ -20,12 +20,15 @@ import torch
 from torch.utils.data import Dataset, Sampler
 
 from ..files import atomic_path
+from ..seeds import numpy_generator, torch_generator
 from . import conventions as cv
 from .augment import URSONetAugment
 from .formats import DatasetFormatError, PoseSample
 
 CACHE_MODES = ("none", "memory", "disk")
-_CACHE_VERSION = 1
+#: 2: bumped with the random streams of :mod:`pepso_lightning.seeds` (renderer version 3), so that
+#: no decoded image of a folder rendered before survives in a disk cache.
+_CACHE_VERSION = 2
 
 
 def decode_image(sample: PoseSample, source_size: tuple[int, int], image_size: tuple[int, int]) -> np.ndarray:
@@ -64,8 +67,9 @@ class SpacecraftPoseDataset(Dataset):
         camera_matrix: intrinsics of the image files, ``source_size`` = their (width, height).
         image_size: (width, height) to serve; None = as the files are. ``camera_matrix`` is scaled.
         augment: an :class:`URSONetAugment` or None. Its randomness comes from the index key: the
-            :class:`SeededEpochSampler` yields ``(index, seed)`` keys; a plain int index ``i`` uses
-            the fixed seed ``(seed, i)``.
+            :class:`SeededEpochSampler` yields ``(index, augmentation_seed)`` keys; a plain int index
+            ``i`` draws from the stream ``("augmentation_by_index", i)`` of ``seed``
+            (:mod:`pepso_lightning.seeds`).
         cache: "none", "memory" (decoded, resized images kept per process after first use) or
             "disk" (all images decoded once into ``cache_dir/<name>-<W>x<H>-<key>.npy``, memory-mapped).
         dist_coeffs: the camera's lens distortion (SPEED+'s distCoeffs). The camera-rotation warp
@@ -168,7 +172,10 @@ class SpacecraftPoseDataset(Dataset):
         position, quaternion = sample.position, sample.quaternion
         if self.augment is not None:
             assert position is not None and quaternion is not None  # only the training split is augmented
-            rng = np.random.default_rng([self.seed, index] if aug_seed is None else [aug_seed])
+            if aug_seed is None:
+                rng = numpy_generator(self.seed, "augmentation_by_index", index)
+            else:
+                rng = np.random.default_rng(aug_seed)
             image, position, quaternion = self.augment(image, position, quaternion, self.camera_matrix, rng)
         tensor = torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div_(255.0)
         out: dict[str, Any] = {"image": tensor}
@@ -182,11 +189,32 @@ class SpacecraftPoseDataset(Dataset):
         return out
 
 
+def augmentation_seeds(seed: int, epoch: int, num_samples: int) -> list[int]:
+    """The augmentation seed of each sample index in ``epoch``: drawn from the stream
+    ``("augmentation", epoch)`` of ``seed`` by sample index, so a sample is augmented alike whatever
+    the order or the batches it is served in.
+
+    >>> augmentation_seeds(0, 1, 3) == augmentation_seeds(0, 1, 3) != augmentation_seeds(0, 2, 3)
+    True
+    """
+    generator = torch_generator(seed, "augmentation", epoch)
+    return torch.randint(0, 2**62, (num_samples,), generator=generator).tolist()
+
+
 class SeededEpochSampler(Sampler):
     """Yields ``(index, augmentation_seed)`` keys: a new seeded permutation each epoch (if ``shuffle``).
 
-    The order and the augmentation seeds depend only on (seed, epoch), never on the worker count.
-    Lightning calls :meth:`set_epoch` before each epoch; without it the epoch advances by one per pass.
+    The order comes from the stream ``("epoch_order", epoch)`` of ``seed`` and the augmentation
+    seeds from :func:`augmentation_seeds` (:mod:`pepso_lightning.seeds`): both depend only on (seed,
+    epoch), never on the worker count. Lightning calls :meth:`set_epoch` before each epoch; without
+    it the epoch advances by one per pass.
+
+    >>> sampler = SeededEpochSampler(4, seed=0)
+    >>> sampler.set_epoch(3); first = list(sampler)
+    >>> sampler.set_epoch(3); first == list(sampler)
+    True
+    >>> sorted(index for index, _ in first)
+    [0, 1, 2, 3]
     """
 
     def __init__(self, num_samples: int, seed: int = 0, shuffle: bool = True) -> None:
@@ -210,10 +238,11 @@ class SeededEpochSampler(Sampler):
         return self.num_samples
 
     def __iter__(self) -> Iterator[tuple[int, int]]:
-        g = torch.Generator()
-        g.manual_seed((self.seed * 1_000_003 + self.epoch) % (2**63))
-        order = torch.randperm(self.num_samples, generator=g) if self.shuffle else torch.arange(self.num_samples)
-        seeds = torch.randint(0, 2**62, (self.num_samples,), generator=g)
+        if self.shuffle:
+            order = torch.randperm(self.num_samples, generator=torch_generator(self.seed, "epoch_order", self.epoch))
+        else:
+            order = torch.arange(self.num_samples)
+        seeds = augmentation_seeds(self.seed, self.epoch, self.num_samples)
         self.epoch += 1
         skip, self._skip = self._skip, 0
-        return iter(list(zip(order.tolist(), seeds.tolist(), strict=True))[skip:])
+        return iter([(index, seeds[index]) for index in order.tolist()][skip:])

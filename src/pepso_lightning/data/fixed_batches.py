@@ -6,7 +6,8 @@ element ``i`` of a particle acts on slot ``i`` of its batch. With a loader that 
 samples every epoch, a particle meets different images each epoch, and its personal best compares
 the losses of different batches. :class:`FixedBatchSampler` composes the batches once (seeded), so
 batch ``k`` holds the same samples in the same slots in every epoch; only the order in which the
-batches are served changes (seeded by seed and epoch). Its keys ``(index, augmentation_seed,
+batches are served changes (seeded by seed and epoch; the streams ``batch_composition`` and
+``epoch_order`` of :mod:`pepso_lightning.seeds`). Its keys ``(index, augmentation_seed,
 batch_identity)`` make the dataset add the identity to each sample, and :class:`IdentityCollate`
 turns it into one Python ``int`` per batch under the batch key ``"pso_particle"``, the key that
 :class:`~pepso_lightning.PSOSlackCallback` reads its particle from (an ``int`` is not moved to the
@@ -25,6 +26,9 @@ from typing import Any
 import torch
 from torch.utils.data import DistributedSampler
 from torch.utils.data._utils.collate import default_collate
+
+from ..seeds import torch_generator
+from .dataset import augmentation_seeds
 
 __all__ = ["FixedBatchSampler", "IdentityCollate", "TRAIN_BATCH_MODES", "compose_batches"]
 
@@ -46,9 +50,7 @@ def compose_batches(
     """
     if num_samples < 1 or batch_size < 1:
         raise ValueError(f"num_samples={num_samples}, batch_size={batch_size}: expected both >= 1")
-    g = torch.Generator()
-    g.manual_seed((int(seed) * 1_000_033 + 17) % (2**63))
-    order = torch.randperm(num_samples, generator=g).tolist()
+    order = torch.randperm(num_samples, generator=torch_generator(seed, "batch_composition")).tolist()
     batches = [order[i : i + batch_size] for i in range(0, num_samples, batch_size)]
     if full_only:
         batches = [b for b in batches if len(b) == batch_size]
@@ -89,6 +91,9 @@ class FixedBatchSampler(DistributedSampler):
                 "DDP compose full batches, a multiple of the number of ranks (compose_batches(full_only=True))"
             )
         self.batches = [list(map(int, b)) for b in batches]
+        if min(min(b) for b in self.batches) < 0:
+            raise ValueError("batches: expected sample indices >= 0")
+        self._num_samples = 1 + max(max(b) for b in self.batches)
         self.seed, self.num_replicas, self.rank = int(seed), int(num_replicas), int(rank)
         self.shuffle, self.drop_last = True, False
         self.epoch = 0
@@ -110,22 +115,18 @@ class FixedBatchSampler(DistributedSampler):
 
     def epoch_order(self, epoch: int) -> list[int]:
         """Identities of the batches this rank serves in ``epoch``, in order."""
-        g = torch.Generator()
-        g.manual_seed((self.seed * 1_000_003 + int(epoch)) % (2**63))
         full = len(self.batches) - (len(self.batches[-1]) < len(self.batches[0]))
-        order = torch.randperm(full, generator=g).tolist() + list(range(full, len(self.batches)))
+        shuffled = torch.randperm(full, generator=torch_generator(self.seed, "epoch_order", epoch)).tolist()
+        order = shuffled + list(range(full, len(self.batches)))
         return order[self.rank :: self.num_replicas]
 
     def __len__(self) -> int:
         return sum(len(self.batches[k]) for k in self.epoch_order(self.epoch))
 
     def __iter__(self) -> Iterator[tuple[int, int, int]]:
-        order = self.epoch_order(self.epoch)
-        g = torch.Generator()
-        g.manual_seed((self.seed * 1_000_003 + self.epoch) % (2**63) + 1)
-        slots = [(index, k) for k in order for index in self.batches[k]]
-        seeds = torch.randint(0, 2**62, (len(slots),), generator=g).tolist()
-        keys = [(index, seed, k) for (index, k), seed in zip(slots, seeds, strict=True)]
+        # The augmentation seeds of SeededEpochSampler: by sample index, the same on every rank.
+        seeds = augmentation_seeds(self.seed, self.epoch, self._num_samples)
+        keys = [(index, seeds[index], k) for k in self.epoch_order(self.epoch) for index in self.batches[k]]
         self.epoch += 1
         skip, self._skip = self._skip, 0
         return iter(keys[skip:])

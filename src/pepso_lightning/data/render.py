@@ -6,16 +6,24 @@ the rest shaded (Lambert under a sun plus ambient) and painted far to near with
 (``easy``), or an Earth limb with cloud texture, an atmosphere glow, optical blur and sensor noise
 (``hard``).
 
-Every random choice of image ``i`` comes from ``numpy.random.SeedSequence(seed, spawn_key=(i,))`` for
-easy and ``spawn_key=(i, 1)`` for hard, so a dataset depends only on (seed, variant, options), never
-on the number of worker processes, and the two variants of one seed are independent draws.
+Every random choice of image ``i`` comes from the stream ``("render_image", variant, i)`` of the
+seed (:mod:`pepso_lightning.seeds`; variant 0 = easy, 1 = hard) and the split files from
+``"render_split"``, so a dataset depends only on (seed, variant, options), never on the number of
+worker processes, and the two variants of one seed are independent draws. ``dataset.json`` records
+the options, :data:`RENDERER_VERSION` and :func:`renderer_hash` (a hash of the renderer's code):
+:func:`ensure_dataset` reuses a folder only while all three match.
 The output folder is rendered as a sibling ``DIR.tmp-XXXX`` and renamed into place at the end, so an
 interrupted run never leaves a folder that looks complete.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
+import hashlib
+import inspect
 import json
+import logging
 import math
 import multiprocessing
 import os
@@ -24,17 +32,24 @@ import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
+from .. import seeds
 from . import conventions as cv
+from . import formats
 from .formats import write_urso_folder_labels
 from .mesh import TriangleMesh, soyuz_mesh
 
+_log = logging.getLogger(__name__)
+
 #: 2: gt.csv in UrsoNet's rotation convention (1 wrote the inverse rotation), and the variant is part
 #: of every image's random stream (in 1 the hard set drew the easy set's poses and suns).
-RENDERER_VERSION = 2
+#: 3: every image and the split files draw from the named streams of :mod:`pepso_lightning.seeds`
+#: (new images, poses and splits for every seed), and dataset.json records :func:`renderer_hash`.
+RENDERER_VERSION = 3
 VARIANTS = ("easy", "hard")
 SUN_MODES = ("camera_side", "any")
 #: Default (min, max) distance of the body centre along the optical axis, metres.
@@ -73,15 +88,34 @@ _SUN_STRENGTH = 0.95
 
 
 def image_seed(seed: int, index: int, variant: str = "easy") -> np.random.SeedSequence:
-    """The seed sequence of image ``index`` of ``variant`` (independent streams per image). The variant
-    is part of the key, so the easy and hard sets of one seed share no pose, sun or background: a
-    model pretrained on hard has not seen the easy set's test poses. Easy keeps version 1's key
-    ``(index,)`` (its images and poses are unchanged; only gt.csv's convention changed); hard draws
-    from ``(index, 1)``."""
+    """The seed sequence of image ``index`` of ``variant``: the stream ``("render_image",
+    VARIANTS.index(variant), index)`` of ``seed``. The variant is part of the key, so the easy and
+    hard sets of one seed share no pose, sun or background: a model pretrained on hard has not seen
+    the easy set's test poses."""
     if variant not in VARIANTS:
         raise ValueError(f"variant={variant!r}: expected one of {VARIANTS}")
-    key = (index,) if variant == "easy" else (index, VARIANTS.index(variant))
-    return np.random.SeedSequence(seed, spawn_key=key)
+    return seeds.seed_sequence(seed, "render_image", VARIANTS.index(variant), index)
+
+
+# The code whose change changes what a render writes: this module, the mesh, the pose conventions,
+# the seed streams and the writers of the label files.
+_HASHED_MODULES = ("render.py", "mesh.py", "conventions.py")
+_HASHED_WRITERS = (formats.urso_pose_rows, formats.write_urso_poses, formats.write_urso_folder_labels)
+
+
+@functools.cache
+def renderer_hash() -> str:
+    """sha256 (first 16 hex digits) of the renderer's source code: this module, ``mesh.py``,
+    ``conventions.py``, :mod:`pepso_lightning.seeds` and the label writers of :mod:`.formats`. Two
+    renders with the same options and hash hold the same files; line endings do not count."""
+    here = Path(__file__).parent
+    sources = [here / name for name in _HASHED_MODULES] + [Path(seeds.__file__)]
+    digest = hashlib.sha256()
+    for path in sources:
+        digest.update(path.name.encode() + b"\0" + path.read_bytes().replace(b"\r\n", b"\n") + b"\0")
+    for writer in _HASHED_WRITERS:
+        digest.update(inspect.getsource(writer).encode() + b"\0")
+    return digest.hexdigest()[:16]
 
 
 # --- random pose, sun --------------------------------------------------------------------------
@@ -282,6 +316,22 @@ def render_image(
 
 @dataclass(frozen=True)
 class RenderOptions:
+    """What a rendered set holds, besides the renderer's code: ``n`` images of ``variant`` at
+    ``size`` (width, height) from ``seed``; attitudes within ``max_angle_deg`` of
+    ``nominal_attitude`` (None = all of SO(3)); the sun mode; the (min, max) distance along the
+    optical axis in metres (the 7.4 m spacecraft spans about ``fx * 7.4 / depth`` pixels).
+
+    Checked and made plain Python values (as ``dataset.json`` stores and compares them) when built;
+    a ValueError names the option and what is allowed.
+
+    >>> RenderOptions(12, size=[64, 48]).size
+    (64, 48)
+    >>> RenderOptions(12, sun="behind")
+    Traceback (most recent call last):
+    ...
+    ValueError: sun='behind': expected one of ('camera_side', 'any')
+    """
+
     n: int
     variant: str = "easy"
     size: tuple[int, int] = (320, 240)
@@ -291,37 +341,27 @@ class RenderOptions:
     sun: str = "camera_side"
     depth_range: tuple[float, float] = DEPTH_RANGE
 
-    @classmethod
-    def of(
-        cls,
-        n: int,
-        variant: str,
-        size: Sequence[int],
-        seed: int,
-        max_angle_deg: float | None,
-        nominal_attitude: Sequence[float],
-        sun: str,
-        depth_range: Sequence[float],
-    ) -> RenderOptions:
-        """The options with plain Python values (as ``dataset.json`` stores and compares them)."""
-        return cls(
-            n,
-            variant,
-            (int(size[0]), int(size[1])),
-            int(seed),
-            None if max_angle_deg is None else float(max_angle_deg),
-            tuple(float(v) for v in nominal_attitude),
-            sun,
-            check_depth_range(depth_range),
-        )
+    def __post_init__(self) -> None:
+        self._check()
+        plain = {
+            "size": (int(self.size[0]), int(self.size[1])),
+            "seed": int(self.seed),
+            "max_angle_deg": None if self.max_angle_deg is None else float(self.max_angle_deg),
+            "nominal_attitude": tuple(float(v) for v in self.nominal_attitude),
+            "depth_range": check_depth_range(self.depth_range),
+        }
+        for name, value in plain.items():
+            object.__setattr__(self, name, value)  # frozen: only here, before anyone holds it
 
-    def validate(self) -> None:
-        if not isinstance(self.n, int) or self.n < 1:
+    def _check(self) -> None:
+        if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 1:
             raise ValueError(f"n={self.n!r}: expected a positive integer number of images")
         if self.variant not in VARIANTS:
             raise ValueError(f"variant={self.variant!r}: expected one of {VARIANTS}")
         if len(self.size) != 2 or min(self.size) < 8:
             raise ValueError(f"size={self.size!r}: expected (width, height), each >= 8 pixels")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ValueError(f"seed={self.seed!r}: expected an integer >= 0")
         if self.sun not in SUN_MODES:
             raise ValueError(f"sun={self.sun!r}: expected one of {SUN_MODES}")
         if self.max_angle_deg is not None and not 0 < self.max_angle_deg <= 180:
@@ -331,10 +371,34 @@ class RenderOptions:
             raise ValueError(f"nominal_attitude={self.nominal_attitude!r}: expected a unit quaternion (x, y, z, w)")
         check_depth_range(self.depth_range)
 
+    @classmethod
+    def of(cls, options: RenderOptions | int | None = None, **fields: Any) -> RenderOptions:
+        """``options`` itself, or the options of ``fields`` with an int ``options`` as ``n``: how
+        :func:`render_dataset` and :func:`ensure_dataset` take either an object or keywords.
+
+        >>> RenderOptions.of(12, seed=3) == RenderOptions(12, seed=3) == RenderOptions.of(RenderOptions(12, seed=3))
+        True
+        """
+        if isinstance(options, RenderOptions):
+            if fields:
+                raise TypeError(f"pass a RenderOptions or its fields, not both (got {sorted(fields)} too)")
+            return options
+        names = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(fields) - set(names))
+        if unknown:
+            raise TypeError(f"unknown render option(s) {unknown}; expected some of {names}")
+        if options is not None:
+            if "n" in fields:
+                raise TypeError("n given twice (as the options argument and as n=)")
+            fields["n"] = options
+        return cls(**fields)
+
     def metadata(self) -> dict:
+        """What ``dataset.json`` records: the generator, its version and code hash, the options."""
         return {
             "generator": "pepso_lightning.data.render",
             "renderer_version": RENDERER_VERSION,
+            "renderer_hash": renderer_hash(),
             "n": self.n,
             "variant": self.variant,
             "size": list(self.size),
@@ -394,8 +458,7 @@ def _render_one(index: int) -> tuple[int, np.ndarray, np.ndarray]:
 
 
 def _write_layout(tmp: Path, options: RenderOptions, poses: list[tuple[np.ndarray, np.ndarray]]) -> None:
-    rng = np.random.default_rng(np.random.SeedSequence(options.seed, spawn_key=(2**32 - 1,)))
-    order = rng.permutation(options.n)
+    order = seeds.numpy_generator(options.seed, "render_split").permutation(options.n)
     n_train = int(round(SPLIT_FRACTIONS[0] * options.n))
     n_val = int(round(SPLIT_FRACTIONS[1] * options.n))
     if options.n >= 3:  # every split non-empty
@@ -420,31 +483,25 @@ def _write_layout(tmp: Path, options: RenderOptions, poses: list[tuple[np.ndarra
 
 def render_dataset(
     out_dir: str | Path,
-    n: int,
-    variant: str = "easy",
-    size: tuple[int, int] = (320, 240),
-    seed: int = 0,
-    max_angle_deg: float | None = None,
-    nominal_attitude: Sequence[float] = NOMINAL_ATTITUDE,
-    sun: str = "camera_side",
+    options: RenderOptions | int | None = None,
+    *,
     workers: int | None = None,
     progress: bool = True,
     overwrite: bool = False,
-    depth_range: Sequence[float] = DEPTH_RANGE,
+    **fields: Any,
 ) -> Path:
-    """Render ``n`` images into a complete URSO-layout folder ``out_dir`` and return its path.
+    """Render a complete URSO-layout folder ``out_dir`` and return its path.
 
+    ``options``: a :class:`RenderOptions`, or its fields as keywords with the number of images
+    ``n`` first (``render_dataset(out, 1000, variant="hard", size=(320, 240), seed=0)``).
     Writes ``<i>_rgb.png``, ``gt.csv``, ``{train,val,test}_images.csv`` and ``_poses_gt.csv``
     (seeded 80/10/10 split), ``camera.json`` and ``dataset.json`` (the options, for cache reuse).
     ``workers`` = processes (default ``os.cpu_count()``); the output does not depend on it. With more
     than one, the processes start from a fork server, so a script that calls this at import time
     needs the usual ``if __name__ == "__main__":`` guard.
-    ``depth_range`` = (min, max) distance of the body centre along the optical axis in metres (the
-    7.4 m spacecraft spans about ``fx * 7.4 / depth`` pixels).
     Refuses an existing non-empty ``out_dir`` unless ``overwrite``.
     """
-    options = RenderOptions.of(n, variant, size, seed, max_angle_deg, nominal_attitude, sun, depth_range)
-    options.validate()
+    options = RenderOptions.of(options, **fields)
     workers = (os.cpu_count() or 1) if workers is None else int(workers)
     if workers < 1:
         raise ValueError(f"workers={workers}: expected >= 1")
@@ -454,88 +511,103 @@ def render_dataset(
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f"{out_dir.name}.tmp-", dir=out_dir.parent))
     try:
-        poses: list = [None] * n
-        bar = _progress(n, f"pepso synth {variant}", progress)
-        # In a process whose start method multiprocessing does not know (a joblib/loky worker, as in
-        # `pepso sweep hydra/launcher=joblib`) pool children die at start ("cannot find context for
-        # 'loky'") and the pool starts new ones forever: render in this process instead.
-        foreign = multiprocessing.get_start_method(allow_none=True) not in (
-            None,
-            *multiprocessing.get_all_start_methods(),
-        )
-        if workers == 1 or n < 8 or foreign:
-            _worker_init(options, str(tmp))
-            results: Iterator[tuple[int, np.ndarray, np.ndarray]] = map(_render_one, range(n))
-            pool = None
-        else:
-            # Not fork: a child forked after the parent used OpenCV's thread pool hangs in the first
-            # cv2 call that touches the pool (the pool's threads were not forked). The fork server is a
-            # clean process, started once, that has already imported this module.
-            ctx = multiprocessing.get_context("forkserver")
-            ctx.set_forkserver_preload([__name__])
-            pool = ctx.Pool(min(workers, n), initializer=_worker_init, initargs=(options, str(tmp)))
-            results = pool.imap_unordered(_render_one, range(n), chunksize=max(1, min(32, n // (4 * workers))))
-        try:
-            for index, t, q in results:
-                poses[index] = (t, q)
-                bar.update(1)
-        finally:
-            if pool is not None:
-                pool.terminate()
-                pool.join()
-            bar.close()
+        poses = _render_images(tmp, options, workers, progress)
         _write_layout(tmp, options, poses)
-        if out_dir.exists():
-            old = Path(tempfile.mkdtemp(prefix=f"{out_dir.name}.old-", dir=out_dir.parent))
-            out_dir.rename(old / "previous")
-            tmp.rename(out_dir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            tmp.rename(out_dir)
+        _move_into_place(tmp, out_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out_dir
 
 
+def _render_images(
+    tmp: Path, options: RenderOptions, workers: int, progress: bool
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Writes the images into ``tmp``; returns the pose of each, in index order."""
+    n = options.n
+    poses: list = [None] * n
+    bar = _progress(n, f"pepso synth {options.variant}", progress)
+    # In a process whose start method multiprocessing does not know (a joblib/loky worker, as in
+    # `pepso sweep hydra/launcher=joblib`) pool children die at start ("cannot find context for
+    # 'loky'") and the pool starts new ones forever: render in this process instead.
+    foreign = multiprocessing.get_start_method(allow_none=True) not in (None, *multiprocessing.get_all_start_methods())
+    if workers == 1 or n < 8 or foreign:
+        _worker_init(options, str(tmp))
+        results: Iterator[tuple[int, np.ndarray, np.ndarray]] = map(_render_one, range(n))
+        pool = None
+    else:
+        # Not fork: a child forked after the parent used OpenCV's thread pool hangs in the first
+        # cv2 call that touches the pool (the pool's threads were not forked). The fork server is a
+        # clean process, started once, that has already imported this module.
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload([__name__])
+        pool = ctx.Pool(min(workers, n), initializer=_worker_init, initargs=(options, str(tmp)))
+        results = pool.imap_unordered(_render_one, range(n), chunksize=max(1, min(32, n // (4 * workers))))
+    try:
+        for index, t, q in results:
+            poses[index] = (t, q)
+            bar.update(1)
+    finally:
+        if pool is not None:
+            pool.terminate()
+            pool.join()
+        bar.close()
+    return poses
+
+
+def _move_into_place(tmp: Path, out_dir: Path) -> None:
+    """Renames the finished ``tmp`` to ``out_dir``, replacing a folder there."""
+    if out_dir.exists():
+        old = Path(tempfile.mkdtemp(prefix=f"{out_dir.name}.old-", dir=out_dir.parent))
+        out_dir.rename(old / "previous")
+        tmp.rename(out_dir)
+        shutil.rmtree(old, ignore_errors=True)
+    else:
+        tmp.rename(out_dir)
+
+
 def ensure_dataset(
     out_dir: str | Path,
-    n: int,
-    variant: str = "easy",
-    size: tuple[int, int] = (320, 240),
-    seed: int = 0,
-    max_angle_deg: float | None = None,
-    nominal_attitude: Sequence[float] = NOMINAL_ATTITUDE,
-    sun: str = "camera_side",
+    options: RenderOptions | int | None = None,
+    *,
     workers: int | None = None,
     progress: bool = True,
-    depth_range: Sequence[float] = DEPTH_RANGE,
+    **fields: Any,
 ) -> Path:
-    """Reuse ``out_dir`` if its dataset.json says it was rendered with exactly these options (and this
-    renderer version); otherwise render it, replacing what is there. Returns the folder."""
+    """Reuse ``out_dir`` if its dataset.json says it was rendered with exactly these options by this
+    renderer (version and code hash); otherwise render it, replacing what is there, and log one
+    line saying why. ``options`` as for :func:`render_dataset`. Returns the folder."""
     out_dir = Path(out_dir)
-    wanted = RenderOptions.of(n, variant, size, seed, max_angle_deg, nominal_attitude, sun, depth_range)
-    meta = out_dir / "dataset.json"
-    if meta.is_file():
-        try:
-            if json.loads(meta.read_text()) == json.loads(json.dumps(wanted.metadata())):
-                return out_dir
-        except json.JSONDecodeError:
-            pass
-    return render_dataset(
-        out_dir,
-        n,
-        variant,
-        size,
-        seed,
-        max_angle_deg,
-        nominal_attitude,
-        sun,
-        workers,
-        progress,
-        overwrite=True,
-        depth_range=depth_range,
-    )
+    options = RenderOptions.of(options, **fields)
+    reason = _reason_to_render(out_dir, options)
+    if reason is None:
+        return out_dir
+    if out_dir.exists():
+        _log.warning("pepso_lightning: rendering %s again: %s", out_dir, reason)
+    return render_dataset(out_dir, options, workers=workers, progress=progress, overwrite=True)
+
+
+def _reason_to_render(out_dir: Path, options: RenderOptions) -> str | None:
+    """Why ``out_dir`` is not the render of ``options`` by this code, or None if it is."""
+    path = out_dir / "dataset.json"
+    if not path.is_file():
+        return "no dataset.json (not a finished render)"
+    try:
+        found = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        return f"dataset.json unreadable ({err})"
+    wanted = json.loads(json.dumps(options.metadata()))
+    if not isinstance(found, dict):
+        return "dataset.json is not an object"
+    if found == wanted:
+        return None
+    if found.get("renderer_hash") != wanted["renderer_hash"]:
+        return (
+            f"rendered by other renderer code (renderer_hash {found.get('renderer_hash')!r}, version "
+            f"{found.get('renderer_version')!r}; this code's: {wanted['renderer_hash']!r}, version {RENDERER_VERSION})"
+        )
+    changed = sorted(k for k in set(found) | set(wanted) if found.get(k) != wanted.get(k))
+    return "other options: " + ", ".join(f"{k} {found.get(k)!r} -> {wanted.get(k)!r}" for k in changed)
 
 
 class _NoBar:

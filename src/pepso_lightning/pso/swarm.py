@@ -11,10 +11,13 @@ from torch import Tensor
 
 from pepso_lightning.pso import functional as F
 from pepso_lightning.pso.config import SwarmConfig
+from pepso_lightning.seeds import derive_seed, seed_of_state
 
 Indices = None | int | slice | Tensor
 
-_STATE_VERSION = 2  # 2: SwarmConfig.velocity_mirror (version-1 swarms only clipped)
+# 2: SwarmConfig.velocity_mirror (version-1 swarms only clipped). 3: the reseed on another device
+# type draws from the stream "swarm_device_reseed" of pepso_lightning.seeds. Only this version loads.
+_STATE_VERSION = 3
 #: Per-particle state, one row per particle: what :meth:`Swarm.merge` takes row by row.
 PARTICLE_FIELDS = ("position", "velocity", "best_position", "best_fitness", "evaluated")
 _TENSOR_FIELDS = (
@@ -266,13 +269,16 @@ class Swarm:
         missing = [k for k in (*_TENSOR_FIELDS, "config", "omega", "iteration", "generator_state") if k not in state]
         if missing:
             raise KeyError(f"swarm state is missing {missing}; it was not written by Swarm.state_dict()")
-        if state.get("version", 1) > _STATE_VERSION:
-            raise ValueError(f"swarm state version {state['version']} is newer than this code ({_STATE_VERSION})")
+        version = state.get("version", 1)
+        if version != _STATE_VERSION:
+            raise ValueError(
+                f"swarm state version {version!r}; this code reads version {_STATE_VERSION} only (each version "
+                "draws other random numbers): start the run afresh, or continue it with the pepso_lightning "
+                "release that wrote it"
+            )
         dtype = getattr(torch, state.get("dtype", "float32"))
         n, d = state["position"].shape
         config = dict(state["config"])
-        if state.get("version", 1) < 2:
-            config.setdefault("velocity_mirror", False)  # what the code that wrote it did
         swarm = cls(n, d, SwarmConfig(**config), device=device, dtype=dtype)
         for name in _TENSOR_FIELDS:
             value = state[name].to(swarm.device)
@@ -283,7 +289,7 @@ class Swarm:
             swarm.generator.set_state(state["generator_state"])
         else:
             # CPU and CUDA generators keep incompatible states; derive a seed so that the run stays reproducible.
-            seed = int(torch.as_tensor(state["generator_state"]).to(torch.int64).sum()) + 7919 * swarm.iteration
+            seed = derive_seed(seed_of_state(state["generator_state"]), "swarm_device_reseed", swarm.iteration)
             swarm.generator.manual_seed(seed)
             warnings.warn(
                 f"swarm random state was saved on {state.get('generator_device')} and is loaded on "
