@@ -1,6 +1,8 @@
 import csv
 import json
+import logging
 import os
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -9,6 +11,8 @@ import pytest
 from pepso_lightning.data import conventions as cv
 from pepso_lightning.data import ensure_dataset, open_dataset, render_dataset, soyuz_mesh
 from pepso_lightning.data import render as render_mod
+from pepso_lightning.data.datamodule import SpacecraftDataModule
+from pepso_lightning.data.render import RenderOptions
 
 
 def _csv_rows(path):
@@ -190,13 +194,84 @@ def test_bad_options(tmp_path):
     assert not (tmp_path / "x").exists()
 
 
-def test_ensure_dataset_reuses_only_matching_options(tmp_path):
+def test_ensure_dataset_reuses_only_matching_options(tmp_path, caplog):
     out = ensure_dataset(tmp_path / "d", 3, size=(32, 24), seed=1, workers=1, progress=False)
     stamp = (out / "gt.csv").stat().st_mtime_ns
     assert ensure_dataset(out, 3, size=(32, 24), seed=1, workers=1, progress=False) == out
     assert (out / "gt.csv").stat().st_mtime_ns == stamp
-    ensure_dataset(out, 3, size=(32, 24), seed=2, workers=1, progress=False)
+    with caplog.at_level(logging.WARNING, logger=render_mod.__name__):
+        ensure_dataset(out, RenderOptions(3, size=(32, 24), seed=2), workers=1, progress=False)
     assert json.loads((out / "dataset.json").read_text())["seed"] == 2
+    assert [r.getMessage() for r in caplog.records] == [
+        f"pepso_lightning: rendering {out} again: other options: seed 1 -> 2"
+    ]
+
+
+def _stamps(folder: Path) -> dict[str, tuple[int, int]]:
+    return {p.name: (p.stat().st_ino, p.stat().st_mtime_ns) for p in folder.iterdir()}
+
+
+def test_a_cached_set_rendered_by_other_renderer_code_is_rendered_again(tmp_path, caplog):
+    """Issue 20, part 7: dataset.json records the renderer's code hash; the cache reuses a set only
+    while it is this code's, and a folder given as data_dir is read whatever its hash."""
+    options = RenderOptions(3, size=(32, 24), seed=1)
+    out = ensure_dataset(tmp_path / "d", options, workers=1, progress=False)
+    meta = json.loads((out / "dataset.json").read_text())
+    assert meta["renderer_hash"] == render_mod.renderer_hash() and len(meta["renderer_hash"]) == 16
+    before = _stamps(out)
+    with caplog.at_level(logging.WARNING, logger=render_mod.__name__):
+        assert ensure_dataset(out, options, workers=1, progress=False) == out  # the same hash: untouched
+    assert _stamps(out) == before and not caplog.records
+
+    (out / "dataset.json").write_text(json.dumps({**meta, "renderer_hash": "0123456789abcdef"}))
+    (out / "marker").write_text("written beside another renderer's images")
+    assert len(open_dataset(out)) == 3  # a user's folder is still read...
+    dm = SpacecraftDataModule(out, batch_size=1)
+    dm.setup()
+    assert dm.index is not None and dm.index.metadata["renderer_hash"] == "0123456789abcdef"
+    with caplog.at_level(logging.WARNING, logger=render_mod.__name__):
+        ensure_dataset(out, options, workers=1, progress=False)  # ...but the cache renders it again
+    assert not (out / "marker").exists()
+    after = _stamps(out)
+    assert all(after[name] != before[name] for name in before if name.endswith(".png") or name == "gt.csv")
+    assert json.loads((out / "dataset.json").read_text()) == meta
+    (record,) = caplog.records
+    assert record.getMessage() == (
+        f"pepso_lightning: rendering {out} again: rendered by other renderer code (renderer_hash "
+        f"'0123456789abcdef', version {render_mod.RENDERER_VERSION}; this code's: '{meta['renderer_hash']}', "
+        f"version {render_mod.RENDERER_VERSION})"
+    )
+
+
+@pytest.mark.parametrize("source", ["render.py", "mesh.py", "conventions.py", "seeds.py"])
+def test_the_renderer_hash_changes_with_the_renderer_s_code(monkeypatch, source):
+    before = render_mod.renderer_hash()
+    read_bytes = Path.read_bytes
+
+    def edited(path: Path) -> bytes:
+        return read_bytes(path) + (b"\n# edited\n" if path.name == source else b"")
+
+    monkeypatch.setattr(Path, "read_bytes", edited)
+    render_mod.renderer_hash.cache_clear()
+    try:
+        assert render_mod.renderer_hash() != before
+    finally:
+        monkeypatch.undo()
+        render_mod.renderer_hash.cache_clear()
+    assert render_mod.renderer_hash() == before
+
+
+def test_render_options_as_an_object_or_keywords(tmp_path):
+    with pytest.raises(TypeError, match="pass a RenderOptions or its fields, not both"):
+        render_dataset(tmp_path / "x", RenderOptions(2), seed=1, progress=False)
+    with pytest.raises(TypeError, match=r"unknown render option\(s\) \['sizes'\]"):
+        render_dataset(tmp_path / "x", 2, sizes=(32, 24), progress=False)
+    with pytest.raises(ValueError, match="seed=-1: expected an integer >= 0"):
+        RenderOptions(2, seed=-1)
+    assert RenderOptions.of(2, size=[32.0, 24.0], depth_range=[5, 8]) == RenderOptions(
+        2, size=(32, 24), depth_range=(5.0, 8.0)
+    )
+    assert not (tmp_path / "x").exists()
 
 
 def test_renders_in_the_old_convention_are_rebuilt_not_reused(tmp_path):

@@ -14,7 +14,7 @@ import pytest
 import torch
 
 from pepso_lightning.pso import Swarm, SwarmConfig
-from pepso_lightning.pso.functional import global_best_update, move, personal_best_update, velocity_update
+from pepso_lightning.pso.functional import global_best_update, personal_best_update, position_update, velocity_update
 
 T = torch.tensor
 X, V = T([[1.0, -2.0]]), T([[0.5, 1.0]])
@@ -46,24 +46,12 @@ def test_social_term_dropped_without_a_finite_global_best():
     assert torch.allclose(v, T([[0.75, 2.1]]), atol=1e-6)
 
 
-def test_move_by_hand_clamped_velocity_then_position():
+def test_eq8_by_hand_clamped_velocity_then_position():
     # v' = [-2.05, 2.5] (clamp 2.5); x' = [1 - 2.05, -2 + 2.5] = [-1.05, 0.5], inside [-5, 5].
-    x, v = move(
-        X,
-        V,
-        PBEST,
-        GBEST,
-        R1,
-        R2,
-        T([True]),
-        omega=0.3,
-        c1=1.5,
-        c2=2.0,
-        max_velocity=2.5,
-        lower=-5.0,
-        upper=5.0,
-        has_global_best=YES,
+    new_v = velocity_update(
+        X, V, PBEST, GBEST, R1, R2, omega=0.3, c1=1.5, c2=2.0, max_velocity=2.5, has_global_best=YES
     )
+    x, v = position_update(X, V, new_v, T([True]), lower=-5.0, upper=5.0)
     assert torch.allclose(x, T([[-1.05, 0.5]]), atol=1e-6)
     assert torch.allclose(v, T([[-2.05, 2.5]]), atol=1e-6)
 
@@ -72,70 +60,39 @@ def test_move_by_hand_clamped_velocity_then_position():
 def test_velocity_mirror_by_hand(mirror, expected_velocity):
     # Bounds [-0.5, 0.25]: x' = [-1.05, 0.5] leaves both sides; both positions are clipped, and
     # with the mirror both velocity components are reversed.
-    x, v = move(
-        X,
-        V,
-        PBEST,
-        GBEST,
-        R1,
-        R2,
-        T([True]),
-        omega=0.3,
-        c1=1.5,
-        c2=2.0,
-        max_velocity=2.5,
-        lower=-0.5,
-        upper=0.25,
-        has_global_best=YES,
-        velocity_mirror=mirror,
+    new_v = velocity_update(
+        X, V, PBEST, GBEST, R1, R2, omega=0.3, c1=1.5, c2=2.0, max_velocity=2.5, has_global_best=YES
     )
+    x, v = position_update(X, V, new_v, T([True]), lower=-0.5, upper=0.25, velocity_mirror=mirror)
     assert torch.allclose(x, T([[-0.5, 0.25]]), atol=1e-6)
     assert torch.allclose(v, T(expected_velocity), atol=1e-6)
 
 
 def test_mirror_leaves_components_inside_or_exactly_on_a_bound():
-    # Pure inertia (c1 = c2 = 0, w = 1): x' = x + v = [20, -20, 1, 23]. The template reverses only
-    # x' < LB or x' > UB, so the first three keep their velocity; the fourth is outside and bounces.
+    # x' = x + v' = [20, -20, 1, 23]. The template reverses only x' < LB or x' > UB, so the first
+    # three keep their velocity; the fourth is outside and bounces.
     x0, v0 = T([[17.0, -17.0, 0.0, 19.0]]), T([[3.0, -3.0, 1.0, 4.0]])
-    zero = torch.zeros(1, 4)
-    x, v = move(
-        x0,
-        v0,
-        x0,
-        x0,
-        zero,
-        zero,
-        T([True]),
-        omega=1.0,
-        c1=0.0,
-        c2=0.0,
-        max_velocity=4.0,
-        lower=-20.0,
-        upper=20.0,
-        has_global_best=YES,
-    )
+    x, v = position_update(x0, torch.zeros(1, 4), v0, T([True]), lower=-20.0, upper=20.0)
     assert torch.equal(x, T([[20.0, -20.0, 1.0, 20.0]]))
     assert torch.equal(v, T([[3.0, -3.0, 1.0, -4.0]]))
 
 
 def test_unevaluated_particles_keep_position_and_velocity():
     x0, v0 = T([[1.0, 2.0], [3.0, 4.0]]), T([[0.5, 0.5], [1.0, 1.0]])
-    x, v = move(
+    new_v = velocity_update(
         x0,
         v0,
         x0 + 1,
         x0 - 1,
         torch.ones(2, 2),
         torch.ones(2, 2),
-        T([False, True]),
         omega=0.5,
         c1=1.5,
         c2=2.0,
         max_velocity=10.0,
-        lower=-10.0,
-        upper=10.0,
         has_global_best=YES,
     )
+    x, v = position_update(x0, v0, new_v, T([False, True]), lower=-10.0, upper=10.0)
     assert torch.equal(x[0], x0[0]) and torch.equal(v[0], v0[0])
     # second: 0.5*1 + 1.5*1*1 + 2*1*(-1) = 0 per component: it stays, with velocity 0
     assert torch.equal(x[1], x0[1]) and torch.equal(v[1], torch.zeros(2))

@@ -169,6 +169,37 @@ def test_state_dict_round_trip_continues_identically(tmp_path):
     assert a.inertia == b.inertia and a.config == b.config
 
 
+@pytest.mark.parametrize("version", [1, 2, 4, None])
+def test_a_state_of_another_version_is_refused_saying_what_to_do(version):
+    state = Swarm(2, 2, seed=0).state_dict()
+    if version is None:
+        del state["version"]  # written before states had a version: 1
+    else:
+        state["version"] = version
+    found = 1 if version is None else version
+    with pytest.raises(ValueError, match=rf"swarm state version {found}; this code reads version 3 only .*afresh"):
+        Swarm.from_state_dict(state)
+
+
+def test_a_state_saved_on_another_device_type_is_reseeded_from_its_stream():
+    """The stream "swarm_device_reseed" (number 11) at the iteration, rooted in every byte of the
+    saved state; worked out with numpy.random.SeedSequence directly."""
+    import numpy as np
+
+    saved = optimise(sphere, Swarm(3, 2, seed=0), 4)
+    saved.end_epoch()
+    saved.end_epoch()
+    state = saved.state_dict()
+    state["generator_device"] = "cuda"  # a CUDA generator's state cannot be set on a CPU one
+    with pytest.warns(UserWarning, match="saved on cuda and is loaded on cpu; the random stream is reseeded"):
+        swarm = Swarm.from_state_dict(state)
+    root = int.from_bytes(bytes(state["generator_state"].tolist()), "little")
+    seed = int(np.random.SeedSequence(root, spawn_key=(11, 2)).generate_state(1, dtype=np.uint64)[0]) >> 1
+    assert torch.equal(
+        torch.rand(5, generator=swarm.generator), torch.rand(5, generator=torch.Generator().manual_seed(seed))
+    )
+
+
 def test_ask_tell_with_index_tensor_and_slice_agree():
     a, b = Swarm(6, 2, seed=0), Swarm(6, 2, seed=0)
     xa = a.ask(torch.tensor([2, 3]))

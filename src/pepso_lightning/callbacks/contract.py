@@ -5,7 +5,7 @@ reads it there. A model may declare the key it reads, as an attribute ``slack_ke
 reads no slack) or as ``hparams["slack_key"]``; :func:`check_slack_contract` holds a callback's
 key against that declaration so that a mismatch cannot turn the method off silently. Both callbacks
 draw from their own generator, seeded by :func:`callback_seed` and a stream of
-:mod:`pepso_lightning.seeds`, and load only the state version they write (:func:`check_state_version`).
+:mod:`pepso_lightning.seeds`, and load only the state version they write (:func:`restorable_state`).
 """
 
 from __future__ import annotations
@@ -104,16 +104,19 @@ def callback_seed(seed: int | None, trainer: pl.Trainer) -> int:
     return root
 
 
-def check_state_version(state: Mapping[str, Any], owner: str, expected: int) -> None:
-    """Raises a ValueError unless ``state`` (a callback's checkpointed state) is of version ``expected``
-    (``"version"`` missing: 1):
-    an older one drew other random numbers, so it cannot continue the run it came from.
+def restorable_state(state: Mapping[str, Any], owner: str, expected: int, required: str) -> dict[str, Any] | None:
+    """A callback's checkpointed ``state`` as a dict to restore, None when it is empty (the callback
+    did nothing in that run). Raises a ValueError unless it is of version ``expected`` (``"version"``
+    missing: 1), since another version drew other random numbers and cannot continue the run it came
+    from, and a KeyError when it lacks ``required``.
 
-    >>> check_state_version({"version": 2}, "RandomSlackCallback", 3)  # doctest: +ELLIPSIS
+    >>> restorable_state({"version": 2}, "RandomSlackCallback", 3, "generator_state")  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
     ValueError: RandomSlackCallback state version 2 in the checkpoint; this code reads version 3 only ...
     """
+    if not state:
+        return None
     found = state.get("version", 1)
     if found != expected:
         raise ValueError(
@@ -121,3 +124,6 @@ def check_state_version(state: Mapping[str, Any], owner: str, expected: int) -> 
             "version draws other random numbers): start the run afresh (fit without ckpt_path), or resume it "
             "with the pepso_lightning release that wrote it"
         )
+    if required not in state:
+        raise KeyError(f"{owner} state has no {required!r} entry; keys: {sorted(state)}")
+    return dict(state)

@@ -24,8 +24,8 @@ from pepso_lightning.callbacks.contract import (
     callback_seed,
     check_seed,
     check_slack_contract,
-    check_state_version,
     require_dict_batch,
+    restorable_state,
     write_slack,
 )
 from pepso_lightning.files import atomic_torch_save
@@ -549,13 +549,8 @@ class PSOSlackCallback(Callback):
 
     @override
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        if not state_dict:
-            return
-        check_state_version(state_dict, "PSOSlackCallback", _STATE_VERSION)
-        if "swarm" not in state_dict:
-            raise KeyError(f"PSOSlackCallback state has no 'swarm' entry; keys: {sorted(state_dict)}")
         # Materialised at on_train_start, on the module's device (loading runs before that hook).
-        self._restored = dict(state_dict)
+        self._restored = restorable_state(state_dict, "PSOSlackCallback", _STATE_VERSION, "swarm")
 
     def _apply_changed_arguments(self, state: dict[str, Any]) -> None:
         """The callback's arguments take effect over the checkpoint's, with one warning naming each change."""

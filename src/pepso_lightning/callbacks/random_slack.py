@@ -22,8 +22,8 @@ from pepso_lightning.callbacks.contract import (
     callback_seed,
     check_seed,
     check_slack_contract,
-    check_state_version,
     require_dict_batch,
+    restorable_state,
     write_slack,
 )
 from pepso_lightning.pso.config import check_bounds
@@ -122,9 +122,4 @@ class RandomSlackCallback(Callback):
 
     @override
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        if not state_dict:
-            return
-        check_state_version(state_dict, "RandomSlackCallback", _STATE_VERSION)
-        if "generator_state" not in state_dict:
-            raise KeyError(f"RandomSlackCallback state has no 'generator_state'; keys: {sorted(state_dict)}")
-        self._restored = dict(state_dict)
+        self._restored = restorable_state(state_dict, "RandomSlackCallback", _STATE_VERSION, "generator_state")

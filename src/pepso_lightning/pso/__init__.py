@@ -1,12 +1,19 @@
 """Particle swarm optimisation core of PE-PSO: tensors only, no Lightning.
 
 :class:`Swarm` holds the state and exposes ``ask``/``tell``/``end_epoch``; :mod:`.functional` has
-the pure update rules (Eqs. 7-8 of the paper and the best-tracking); :class:`SwarmConfig` the
-hyper-parameters.
+the pure update rules (Eq. 7 :func:`velocity_update`, Eq. 8 :func:`position_update`, and the
+best-tracking); :class:`SwarmConfig` the hyper-parameters.
 """
 
 from pepso_lightning.pso.config import SwarmConfig
-from pepso_lightning.pso.functional import global_best_update, move, personal_best_update, velocity_update
+from pepso_lightning.pso.functional import global_best_update, personal_best_update, position_update, velocity_update
 from pepso_lightning.pso.swarm import Swarm
 
-__all__ = ["Swarm", "SwarmConfig", "global_best_update", "move", "personal_best_update", "velocity_update"]
+__all__ = [
+    "Swarm",
+    "SwarmConfig",
+    "global_best_update",
+    "personal_best_update",
+    "position_update",
+    "velocity_update",
+]

@@ -53,49 +53,28 @@ def velocity_update(
     return new_velocity.clamp_(-max_velocity, max_velocity)
 
 
-def move(
+def position_update(
     position: Tensor,
     velocity: Tensor,
-    personal_best: Tensor,
-    global_best: Tensor,
-    r1: Tensor,
-    r2: Tensor,
+    new_velocity: Tensor,
     evaluated: Tensor,
     *,
-    omega: float,
-    c1: float,
-    c2: float,
-    max_velocity: float,
     lower: float,
     upper: float,
-    has_global_best: Tensor,
     velocity_mirror: bool = True,
 ) -> tuple[Tensor, Tensor]:
-    """Moves particles one step; particles never evaluated (``evaluated[i]`` False) stay where they are.
+    """Eq. 8's step ``x' = x + v'`` with ``new_velocity`` from :func:`velocity_update`, kept in the bounds;
+    particles never evaluated (``evaluated[i]`` False) keep their position and ``velocity``.
 
-    After ``x' = x + v'`` every component that left ``[lower, upper]`` has its velocity reversed when
-    ``velocity_mirror`` is set (the "velocity mirror effect" of the Yarpiz PSO template, so that a
-    particle bounces off a wall instead of pushing against it), then the position is clipped to the
-    bounds. Returns the new positions and the new velocities.
+    Every component that left ``[lower, upper]`` has its velocity reversed when ``velocity_mirror``
+    is set (the "velocity mirror effect" of the Yarpiz PSO template, so that a particle bounces off
+    a wall instead of pushing against it), then the position is clipped to the bounds. Returns the
+    new positions and the new velocities.
 
     >>> x, v = torch.tensor([[0.0, 0.0]]), torch.tensor([[3.0, -3.0]])
-    >>> move(x, v, x, x, torch.zeros(1, 2), torch.zeros(1, 2), torch.tensor([True]), omega=1.0, c1=0.0,
-    ...      c2=0.0, max_velocity=5.0, lower=-1.0, upper=4.0, has_global_best=torch.tensor(False))
+    >>> position_update(x, torch.zeros(1, 2), v, torch.tensor([True]), lower=-1.0, upper=4.0)
     (tensor([[ 3., -1.]]), tensor([[3., 3.]]))
     """
-    new_velocity = velocity_update(
-        position,
-        velocity,
-        personal_best,
-        global_best,
-        r1,
-        r2,
-        omega=omega,
-        c1=c1,
-        c2=c2,
-        max_velocity=max_velocity,
-        has_global_best=has_global_best,
-    )
     unclipped = position + new_velocity
     new_position = unclipped.clamp(lower, upper)
     if velocity_mirror:  # outside <=> x' < lower or x' > upper, i.e. the clip changed it

@@ -171,22 +171,28 @@ class Swarm:
         index, m, squeeze = self._select(indices)
         r = torch.rand((2, m, self.dim), generator=self.generator, device=self.device, dtype=self.dtype)
         cfg = self.config
-        position, velocity = F.move(
-            self.position[index],
-            self.velocity[index],
+        position, velocity = self.position[index], self.velocity[index]
+        new_velocity = F.velocity_update(
+            position,
+            velocity,
             self.best_position[index],
             self.global_best_position,
             r[0],
             r[1],
-            self.evaluated[index],
             omega=self.inertia,
             c1=cfg.c1,
             c2=cfg.c2,
             max_velocity=cfg.max_velocity,
             # The global best is +inf until a finite fitness arrives, never NaN or -inf.
+            has_global_best=self.global_best_fitness < float("inf"),
+        )
+        position, velocity = F.position_update(
+            position,
+            velocity,
+            new_velocity,
+            self.evaluated[index],
             lower=cfg.lower,
             upper=cfg.upper,
-            has_global_best=self.global_best_fitness < float("inf"),
             velocity_mirror=cfg.velocity_mirror,
         )
         self.position[index] = position
