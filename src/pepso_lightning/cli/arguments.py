@@ -1,14 +1,26 @@
-"""Argument types shared by the commands' parsers: each turns a bad value into argparse's one-line
-``error: argument --x: ...`` naming the value and what was expected."""
+"""What the commands' parsers share: argument types, each turning a bad value into argparse's
+one-line ``error: argument --x: ...`` naming the value and what was expected, and the options that
+several commands take (``--cache-dir``; the rendered scene's ``--size``, ``--max-angle`` and
+``--depth-range``)."""
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
 
 from pepso_lightning.data.render import check_depth_range, parse_size
 
-__all__ = ["depth_range_argument", "positive_int", "quaternion_argument", "size_argument"]
+__all__ = [
+    "add_cache_dir",
+    "add_scene_arguments",
+    "depth_range_argument",
+    "options",
+    "positive_int",
+    "quaternion_argument",
+    "size_argument",
+]
 
 
 def size_argument(minimum: int = 8) -> Callable[[str], tuple[int, int]]:
@@ -58,3 +70,48 @@ def depth_range_argument(text: str) -> tuple[float, float]:
         return check_depth_range(text.split(","), "--depth-range")
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r}: expected MIN,MAX metres with 0 < MIN <= MAX, e.g. 5,15") from None
+
+
+def add_cache_dir(parser: argparse.ArgumentParser, kept: str) -> None:
+    """``--cache-dir``: where the synthetic ``kept`` (e.g. "dataset is") are kept."""
+    parser.add_argument(
+        "--cache-dir",
+        type=Path,
+        default=None,
+        help=f"where the synthetic {kept} kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)",
+    )
+
+
+def add_scene_arguments(
+    parser: argparse.ArgumentParser,
+    *,
+    size: tuple[int, int],
+    size_help: str,
+    max_angle_deg: float | None,
+    max_angle_help: str,
+    depth_range: Sequence[float],
+    depth_range_help: str,
+    minimum_size: int = 8,
+    size_dest: str = "size",
+) -> None:
+    """``--size WxH``, ``--max-angle DEG`` and ``--depth-range MIN,MAX`` of a rendered scene, parsed
+    into ``size`` (or ``size_dest``), ``max_angle_deg`` and ``depth_range``: the renderer's names."""
+    parser.add_argument(
+        "--size", dest=size_dest, type=size_argument(minimum_size), default=size, metavar="WxH", help=size_help
+    )
+    parser.add_argument(
+        "--max-angle", dest="max_angle_deg", type=float, default=max_angle_deg, metavar="DEG", help=max_angle_help
+    )
+    parser.add_argument(
+        "--depth-range",
+        type=depth_range_argument,
+        default=depth_range,
+        metavar="MIN,MAX",
+        help=depth_range_help,
+    )
+
+
+def options(args: argparse.Namespace, *leave_out: str) -> dict[str, Any]:
+    """The parsed options as keyword arguments, without ``leave_out``: for a command whose options
+    are named (``dest``) after the parameters of the call they go to."""
+    return {name: value for name, value in vars(args).items() if name not in leave_out}

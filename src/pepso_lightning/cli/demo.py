@@ -9,68 +9,56 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
-from pepso_lightning.cli.arguments import depth_range_argument, size_argument
+from pepso_lightning.cli.arguments import add_cache_dir, add_scene_arguments, options
 from pepso_lightning.runs.demo import DemoConfig, run_demo
 
+__all__ = ["build_parser", "main"]
 
-def main(argv: Sequence[str] | None = None, prog: str = "pepso demo") -> int:
+
+def build_parser(prog: str = "pepso demo") -> argparse.ArgumentParser:
+    """The options; each is named (``dest``) after the :class:`DemoConfig` field it sets, beside
+    ``out`` and ``cache_dir`` (:func:`run_demo`'s)."""
     defaults = DemoConfig.load()
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0].split(" (")[0])
     parser.add_argument(
         "--out", type=Path, default=None, help="results folder (default: runs/demo-<date>-<time> in the current folder)"
     )
-    parser.add_argument(
-        "--cache-dir",
-        type=Path,
-        default=None,
-        help="where the synthetic dataset is kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)",
+    add_cache_dir(parser, "dataset is")
+    parser.add_argument("--n", dest="n_images", type=int, default=defaults.n_images, help="images to render")
+    add_scene_arguments(
+        parser,
+        size=defaults.image_size,
+        size_dest="image_size",
+        size_help="image and model input WxH",
+        minimum_size=16,
+        max_angle_deg=defaults.max_angle_deg,
+        max_angle_help="attitudes within this many degrees of the nominal one",
+        depth_range=defaults.depth_range,
+        depth_range_help="distance of the spacecraft along the optical axis, metres",
     )
-    parser.add_argument("--n", type=int, default=defaults.n_images, help="images to render")
-    parser.add_argument(
-        "--size",
-        type=size_argument(minimum=16),
-        default=defaults.image_size,
-        help="image and model input WxH",
-    )
-    parser.add_argument(
-        "--max-angle",
-        type=float,
-        default=defaults.max_angle_deg,
-        help="attitudes within this many degrees of the nominal one",
-    )
-    parser.add_argument(
-        "--depth-range",
-        type=depth_range_argument,
-        default=defaults.depth_range,
-        metavar="MIN,MAX",
-        help="distance of the spacecraft along the optical axis, metres",
-    )
-    parser.add_argument("--epochs", type=int, default=defaults.max_epochs, help="epochs per method")
+    parser.add_argument("--epochs", dest="max_epochs", type=int, default=defaults.max_epochs, help="epochs per method")
     parser.add_argument("--limit-train-batches", type=int, default=None, help="batches per epoch (default: all)")
     parser.add_argument("--backbone", default=defaults.backbone)
     parser.add_argument("--omega", type=float, default=defaults.omega)
     parser.add_argument("--omega-damp", type=float, default=defaults.omega_damp)
     parser.add_argument("--seed", type=int, default=defaults.seed)
-    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bars")
+    return parser
+
+
+def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """The ranges argparse's types do not check, named as the command line names them."""
+    for option, count in (("--n", args.n_images), ("--epochs", args.max_epochs)):
+        if count < 1:
+            parser.error(f"{option} must be >= 1, got {count}")
+    if not 0 < args.max_angle_deg <= 180 or not math.isfinite(args.max_angle_deg):
+        parser.error(f"--max-angle must be in (0, 180], got {args.max_angle_deg}")
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "pepso demo") -> int:
+    parser = build_parser(prog)
     args = parser.parse_args(None if argv is None else list(argv))
-    for name in ("n", "epochs"):
-        if getattr(args, name) < 1:
-            parser.error(f"--{name} must be >= 1, got {getattr(args, name)}")
-    if not 0 < args.max_angle <= 180 or not math.isfinite(args.max_angle):
-        parser.error(f"--max-angle must be in (0, 180], got {args.max_angle}")
-    cfg = DemoConfig.load(
-        n_images=args.n,
-        image_size=args.size,
-        max_angle_deg=args.max_angle,
-        max_epochs=args.epochs,
-        depth_range=args.depth_range,
-        limit_train_batches=args.limit_train_batches,
-        backbone=args.backbone,
-        omega=args.omega,
-        omega_damp=args.omega_damp,
-        seed=args.seed,
-        progress=not args.no_progress,
-    )
-    out = args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S")
-    run_demo(cfg, out, args.cache_dir)
+    check_arguments(parser, args)
+    cfg = DemoConfig.load(**options(args, "out", "cache_dir"))
+    run_demo(cfg, args.out or Path("runs") / time.strftime("demo-%Y%m%d-%H%M%S"), args.cache_dir)
     return 0

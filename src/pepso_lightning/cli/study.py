@@ -14,50 +14,42 @@ the report is rebuilt from every run folder. ``--report-only`` only rebuilds the
 from __future__ import annotations
 
 import argparse
-import shlex
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from pepso_lightning.cli.arguments import add_cache_dir, options
 from pepso_lightning.errors import InputError
 from pepso_lightning.study.mechanism import ARMS, MECHANISM_PRESETS
 from pepso_lightning.study.presets import CASE_LABELS, PRESETS
-from pepso_lightning.study.protocol import run_study, study_commands
+from pepso_lightning.study.protocol import StudyRequest, run_or_list
 
-__all__ = ["main"]
+__all__ = ["build_parser", "main"]
+
+# The options that say what to do with the study rather than which study it is.
+_ACTIONS = ("report_only", "publish", "print_commands")
 
 
-def main(argv: Sequence[str] | None = None, prog: str = "pepso study") -> int:
+def build_parser(prog: str = "pepso study") -> argparse.ArgumentParser:
+    """The options; those that say which study are named (``dest``) after :class:`StudyRequest`'s fields."""
     parser = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     parser.add_argument(
         "--preset",
+        dest="preset_name",
         choices=sorted(PRESETS) + sorted(MECHANISM_PRESETS),
         default="cpu",
         help="which study and size (default: cpu; 'mechanism': the PE-PSO mechanism study)",
     )
     parser.add_argument("--out", type=Path, required=True, help="study folder (runs/, figures/, report.md)")
     parser.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds of the case grid (default: preset's)")
-    parser.add_argument(
-        "--cases",
-        nargs="+",
-        choices=sorted(CASE_LABELS),
-        default=None,
-        help="Table 1 cases (must include c1; default: preset's)",
-    )
-    parser.add_argument(
-        "--arms",
-        nargs="+",
-        choices=sorted(ARMS),
-        default=None,
-        help="arms of a mechanism preset (must include conventional; default: preset's)",
-    )
+    # What a study compares: the Table 1 cases, or a mechanism preset's arms.
+    for option, names, what in (
+        ("--cases", CASE_LABELS, "Table 1 cases (must include c1; default: preset's)"),
+        ("--arms", ARMS, "arms of a mechanism preset (must include conventional; default: preset's)"),
+    ):
+        parser.add_argument(option, nargs="+", choices=sorted(names), default=None, help=what)
     parser.add_argument("--jobs", type=int, default=None, help="worker processes (default: preset's)")
-    parser.add_argument(
-        "--cache-dir",
-        type=Path,
-        default=None,
-        help="where the synthetic sets are kept (default $PEPSO_CACHE or ~/.cache/pepso_lightning)",
-    )
+    add_cache_dir(parser, "sets are")
     parser.add_argument(
         "overrides",
         nargs="*",
@@ -77,7 +69,11 @@ def main(argv: Sequence[str] | None = None, prog: str = "pepso study") -> int:
         action="store_true",
         help="print each run as a `python -m pepso_lightning.cli sweep` command and exit",
     )
-    args = parser.parse_args(None if argv is None else list(argv))
+    return parser
+
+
+def check_arguments(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """What the choices alone do not refuse, named as argparse names its own errors."""
     if args.jobs is not None and args.jobs < 1:
         parser.error(f"--jobs must be >= 1, got {args.jobs}")
     if args.seeds is not None and len(set(args.seeds)) != len(args.seeds):
@@ -88,40 +84,15 @@ def main(argv: Sequence[str] | None = None, prog: str = "pepso study") -> int:
         parser.error(f"--cases must include c1 (the conventional method, the control), got {args.cases}")
     if args.out.exists() and not args.out.is_dir():
         raise InputError(f"--out {args.out}: is a file; expected a study folder (made if missing)")
-    # The command that makes these runs (without the report-only, publishing and printing flags).
-    given = list(argv if argv is not None else sys.argv[1:])
-    kept = [
-        a
-        for i, a in enumerate(given)
-        if a not in ("--report-only", "--publish", "--print-commands")
-        and not (i > 0 and given[i - 1] == "--publish")
-        and not a.startswith("--publish=")
-    ]
-    command = "pepso study " + " ".join(shlex.quote(a) for a in kept)
-    if args.print_commands:
-        for line in study_commands(
-            args.preset,
-            args.out,
-            seeds=args.seeds,
-            cases=args.cases,
-            arms=args.arms,
-            overrides=args.overrides,
-            cache_dir=args.cache_dir,
-            report_command=command.strip() + " --report-only",
-        ):
-            print(line)
-        return 0
-    run_study(
-        args.preset,
-        args.out,
-        seeds=args.seeds,
-        jobs=args.jobs,
-        cases=args.cases,
-        overrides=args.overrides,
-        cache_dir=args.cache_dir,
-        report_only=args.report_only,
-        command=command.strip(),
-        publish=args.publish,
-        arms=args.arms,
+
+
+def main(argv: Sequence[str] | None = None, prog: str = "pepso study") -> int:
+    given = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser(prog)
+    args = parser.parse_args(given)
+    check_arguments(parser, args)
+    request = StudyRequest(**options(args, *_ACTIONS))
+    run_or_list(
+        request, argv=given, list_commands=args.print_commands, report_only=args.report_only, publish=args.publish
     )
     return 0

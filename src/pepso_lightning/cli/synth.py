@@ -6,11 +6,13 @@ import argparse
 import sys
 import time
 
-from pepso_lightning.cli.arguments import depth_range_argument, positive_int, quaternion_argument, size_argument
+from pepso_lightning.cli.arguments import add_scene_arguments, options, positive_int, quaternion_argument
 from pepso_lightning.errors import InputError
 
 
 def build_parser(prog: str = "pepso synth") -> argparse.ArgumentParser:
+    """The options; those of the set are named (``dest``) after the :class:`RenderOptions` fields,
+    the others after :func:`render_dataset`'s parameters."""
     from pepso_lightning.data.render import DEPTH_RANGE, NOMINAL_ATTITUDE, SUN_MODES, VARIANTS
 
     p = argparse.ArgumentParser(
@@ -20,45 +22,40 @@ def build_parser(prog: str = "pepso synth") -> argparse.ArgumentParser:
     )
     p.add_argument("--out", required=True, help="output folder (must not exist or be empty, unless --overwrite)")
     p.add_argument("--n", type=positive_int, default=1000, help="number of images (default 1000)")
-    p.add_argument(
-        "--variant",
-        choices=VARIANTS,
-        default="easy",
-        help="easy: star field; hard: Earth limb, blur and sensor noise (default easy)",
-    )
-    p.add_argument("--size", type=size_argument(), default=(320, 240), help="WIDTHxHEIGHT (default 320x240)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
-    p.add_argument(
-        "--max-angle",
-        type=float,
-        default=None,
-        metavar="DEG",
-        help="orientations within DEG of the nominal attitude (default: uniform over all rotations)",
+    # What the scene looks like: the background and the light.
+    for option, modes, default, what in (
+        ("--variant", VARIANTS, "easy", "easy: star field; hard: Earth limb, blur and sensor noise (default easy)"),
+        ("--sun", SUN_MODES, "camera_side", "sun direction: camera_side (lit from the camera's side, default) or any"),
+    ):
+        p.add_argument(option, choices=modes, default=default, help=what)
+    add_scene_arguments(
+        p,
+        size=(320, 240),
+        size_help="WIDTHxHEIGHT (default 320x240)",
+        max_angle_deg=None,
+        max_angle_help="orientations within DEG of the nominal attitude (default: uniform over all rotations)",
+        depth_range=DEPTH_RANGE,
+        depth_range_help="distance of the spacecraft along the optical axis, metres (default {},{})".format(
+            *DEPTH_RANGE
+        ),
     )
     p.add_argument(
         "--nominal",
+        dest="nominal_attitude",
         type=quaternion_argument,
         default=NOMINAL_ATTITUDE,
         metavar="X,Y,Z,W",
         help="nominal attitude for --max-angle, scalar-last body->camera quaternion (default: oblique view)",
     )
-    p.add_argument(
-        "--depth-range",
-        type=depth_range_argument,
-        default=DEPTH_RANGE,
-        metavar="MIN,MAX",
-        help="distance of the spacecraft along the optical axis, metres (default {},{})".format(*DEPTH_RANGE),
-    )
-    p.add_argument(
-        "--sun",
-        choices=SUN_MODES,
-        default="camera_side",
-        help="sun direction: camera_side (lit from the camera's side, default) or any",
-    )
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--workers", type=positive_int, default=None, help="processes (default: all cores)")
     p.add_argument("--overwrite", action="store_true", help="replace an existing non-empty --out")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", dest="progress", action="store_false", help="no progress bar")
     return p
+
+
+# The options that say where and how to render, not what: render_dataset's own parameters.
+_NOT_OPTIONS = ("out", "workers", "progress", "overwrite")
 
 
 def main(argv: list[str] | None = None, prog: str = "pepso synth") -> int:
@@ -67,17 +64,8 @@ def main(argv: list[str] | None = None, prog: str = "pepso synth") -> int:
 
     start = time.perf_counter()
     try:
-        options = RenderOptions(
-            args.n,
-            variant=args.variant,
-            size=args.size,
-            seed=args.seed,
-            max_angle_deg=args.max_angle,
-            nominal_attitude=args.nominal,
-            sun=args.sun,
-            depth_range=args.depth_range,
-        )
-        out = render_dataset(args.out, options, workers=args.workers, progress=not args.quiet, overwrite=args.overwrite)
+        what = RenderOptions(**options(args, *_NOT_OPTIONS))
+        out = render_dataset(args.out, what, workers=args.workers, progress=args.progress, overwrite=args.overwrite)
     except (FileExistsError, ValueError) as err:
         raise InputError(str(err)) from None
     elapsed = time.perf_counter() - start

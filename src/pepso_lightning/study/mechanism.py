@@ -31,8 +31,20 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from pepso_lightning.study.report import PAPER_CHANGES, _fmt, _mean_sd, _num, load_results, metric_by_metric
-from pepso_lightning.study.runner import RunSpec, _budget, _quote
+from pepso_lightning.runs.figures import figure
+from pepso_lightning.runs.layout import FIGURES_DIR
+from pepso_lightning.study.invocation import Invocation, report_head, write_study_files
+from pepso_lightning.study.presets import _demo_overrides, _tiny, check_seeds_and_counts
+from pepso_lightning.study.report import (
+    PAPER_CHANGES,
+    _fmt,
+    _mean_sd,
+    _num,
+    figure_lines,
+    load_results,
+    metric_by_metric,
+)
+from pepso_lightning.study.runner import RunSpec, _budget, base_overrides, seed_overrides
 from pepso_lightning.study.stats import minimum_detectable_effect, paired_summary
 
 __all__ = [
@@ -116,6 +128,9 @@ COMPARISONS: tuple[tuple[str, str, str], ...] = (
     ("pso_loss_weight", "conventional", "does PE-PSO (loss weight) change the result?"),
 )
 
+#: The study's figure, in its figures/ folder.
+ARMS_FIGURE = "mechanism_esa_by_seed.png"
+
 MECHANISM_KEYS = [
     ("test/position_error_m", "position error (m)"),
     ("test/orientation_error_deg", "orientation error (deg)"),
@@ -148,11 +163,7 @@ class MechanismPreset:
             raise ValueError(f"arms must be among {sorted(ARMS)}, got {unknown}")
         if "conventional" not in self.arms:
             raise ValueError("arms must include 'conventional' (the control)")
-        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
-            raise ValueError(f"seeds must be distinct and non-empty, got {self.seeds}")
-        for name in ("n_images", "epochs", "jobs", "torch_threads"):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        check_seeds_and_counts(self, ("n_images", "epochs", "jobs", "torch_threads"))
 
     def replace(self, **changes: Any) -> MechanismPreset:
         return dataclasses.replace(self, **changes)
@@ -163,8 +174,6 @@ class MechanismPreset:
 
 
 def _mechanism_cpu() -> MechanismPreset:
-    from pepso_lightning.study.presets import _demo_overrides
-
     return MechanismPreset(
         name="mechanism",
         base_overrides=_demo_overrides(),
@@ -173,18 +182,10 @@ def _mechanism_cpu() -> MechanismPreset:
 
 
 def _mechanism_tiny() -> MechanismPreset:
-    from pepso_lightning.study.presets import _tiny
-
-    return MechanismPreset(
-        name="mechanism-tiny",
-        seeds=(0, 1),
-        n_images=40,
-        epochs=2,
-        limit_train_batches=3,
-        jobs=1,
-        base_overrides=_tiny().base_overrides,
-        notes="for tests: seconds, meaningless numbers",
-    )
+    """The tiny Table 1 preset's seeds, sizes and model (for tests: seconds, meaningless numbers)."""
+    tiny = _tiny()
+    shared = ("seeds", "n_images", "epochs", "limit_train_batches", "jobs", "base_overrides", "notes")
+    return MechanismPreset(name="mechanism-tiny", **{name: getattr(tiny, name) for name in shared})
 
 
 MECHANISM_PRESETS = {"mechanism": _mechanism_cpu, "mechanism-tiny": _mechanism_tiny}
@@ -200,31 +201,14 @@ def plan_mechanism_runs(
     preset: MechanismPreset, study_dir: str | Path, cache_dir: str | Path | None = None
 ) -> list[RunSpec]:
     """Every run, seed by seed (all arms of the first seed first)."""
-    base = list(preset.base_overrides)
-    if cache_dir is not None:
-        base.append(f"data.synthetic_root={_quote(str(Path(cache_dir).resolve()))}")
+    base = base_overrides(preset, cache_dir)
     data = [f"data.synthetic_n={preset.n_images}", "data.synthetic_variant=easy"]
+    budget = _budget(preset.epochs, preset.limit_train_batches, checkpoint=False)
     runs = []
     for seed in preset.seeds:
         for name in preset.arms:
-            runs.append(
-                RunSpec(
-                    f"{name}/seed{seed}",
-                    "grid",
-                    name,
-                    seed,
-                    "user",
-                    None,
-                    tuple(
-                        base
-                        + data
-                        + list(ARMS[name].overrides)
-                        + [f"seed={seed}", "data.seed=${seed}"]
-                        + _budget(preset.epochs, preset.limit_train_batches, checkpoint=False)
-                        + list(preset.user_overrides)
-                    ),
-                )
-            )
+            overrides = (*base, *data, *ARMS[name].overrides, *seed_overrides(seed), *budget, *preset.user_overrides)
+            runs.append(RunSpec(f"{name}/seed{seed}", "grid", name, seed, "user", None, overrides))
     return runs
 
 
@@ -359,68 +343,39 @@ def plot_arms(preset: MechanismPreset, per_arm: dict[str, dict[int, dict[str, fl
     arms = [a for a in preset.arms if per_arm.get(a)]
     if not arms:
         return False
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(1.5 + 1.3 * len(arms), 3.8))
-    for seed in preset.seeds:
-        points = [(i, per_arm[a][seed]["test/esa_score"]) for i, a in enumerate(arms) if seed in per_arm[a]]
-        if points:
-            ax.plot(*zip(*points, strict=True), marker="o", ms=4, lw=0.8, alpha=0.7, label=f"seed {seed}")
-    ax.set_xticks(range(len(arms)), arms, rotation=25, ha="right", fontsize=8)
-    ax.set_ylabel("test ESA score (lower is better)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=6, ncol=2)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    with figure(path, figsize=(1.5 + 1.3 * len(arms), 3.8)) as (_, ax):
+        for seed in preset.seeds:
+            points = [(i, per_arm[a][seed]["test/esa_score"]) for i, a in enumerate(arms) if seed in per_arm[a]]
+            if points:
+                ax.plot(*zip(*points, strict=True), marker="o", ms=4, lw=0.8, alpha=0.7, label=f"seed {seed}")
+        ax.set_xticks(range(len(arms)), arms, rotation=25, ha="right", fontsize=8)
+        ax.set_ylabel("test ESA score (lower is better)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6, ncol=2)
     return True
 
 
-def write_mechanism_report(
-    preset: MechanismPreset,
-    runs: Sequence[RunSpec],
-    study_dir: str | Path,
-    *,
-    baseline: dict[str, float] | None = None,
-    command: str = "",
-    wall_time_s: float | None = None,
-    run_times: dict[str, float] | None = None,
-    machine: str = "",
-) -> Path:
-    """Writes ``report.md`` and ``summary.json`` (with the invocation's wall time and run times)."""
-    from pepso_lightning.files import write_json_atomic, write_text_atomic
-
-    study = Path(study_dir)
-    summary = summarise_mechanism(preset, runs, study)
-    done = len(runs) - len(summary["missing"])
-    run_times = run_times or {}
-    lines = [f"# PE-PSO mechanism study, preset `{preset.name}`", ""]
-    if command:
-        lines += [f"Command: `{command}`", ""]
-    lines += [
-        f"Runs finished: {done} of {len(runs)}.",
+def _head(
+    preset: MechanismPreset, runs: Sequence[RunSpec], summary: dict[str, Any], invocation: Invocation
+) -> list[str]:
+    """The title, the invocation, the design and the arms."""
+    facts = [
+        f"Runs finished: {len(runs) - len(summary['missing'])} of {len(runs)}.",
         f"Seeds: {', '.join(map(str, preset.seeds))}; {preset.epochs} epochs"
         + (f" x {preset.limit_train_batches} batches" if preset.limit_train_batches else " over every batch")
         + f"; {preset.n_images} synthetic easy images; {preset.jobs} worker process(es) of "
         f"{preset.torch_threads} torch thread(s).",
         f"Overrides of every run: `{' '.join(preset.base_overrides + preset.user_overrides)}`.",
-        "",
     ]
-    if machine:
-        lines += [f"Machine: {machine}.", ""]
-    if wall_time_s is not None:
-        lines += [
-            f"Wall time of the invocation that made the runs: {wall_time_s:.0f} s ({len(run_times)} runs made, "
-            f"{sum(run_times.values()):.0f} run-seconds).",
-            "",
-        ]
+    title = f"PE-PSO mechanism study, preset `{preset.name}`"
+    lines = report_head(title, invocation, facts, "the invocation that made the runs")
     lines += ["Arms (each differs from the one it is compared with in one thing):", ""]
-    lines += [f"- `{name}`: {ARMS[name].label}: `{' '.join(ARMS[name].overrides)}`" for name in preset.arms]
-    lines += [
+    return lines + [f"- `{name}`: {ARMS[name].label}: `{' '.join(ARMS[name].overrides)}`" for name in preset.arms]
+
+
+def _results(preset: MechanismPreset, summary: dict[str, Any], baseline: dict[str, float] | None) -> list[str]:
+    """The per-arm table, the constant guess, and the table of paired differences."""
+    lines = [
         "",
         "## Test set, per arm (mean ± standard deviation over seeds)",
         "",
@@ -451,14 +406,12 @@ def write_mechanism_report(
             f"{_fmt(r['ci_high'])}] | {_pct(r['relative_change'])} | {_fmt(r['p_value'], 3)} | "
             f"{_fmt(r['mde'])} ({100 * r['mde_relative']:.1f}%) |"
         )
-    if plot_arms(preset, summary["per_arm"], study / "figures" / "mechanism_esa_by_seed.png"):
-        lines += [
-            "",
-            "Test ESA score of every run, one line per seed (the pairing):",
-            "",
-            "![ESA score by arm and seed](figures/mechanism_esa_by_seed.png)",
-        ]
-    lines += [
+    return lines
+
+
+def _verdict(preset: MechanismPreset, summary: dict[str, Any]) -> list[str]:
+    """The verdict, metric by metric, the paper's own changes, and the unfinished runs."""
+    lines = [
         "",
         "## Verdict",
         "",
@@ -474,63 +427,24 @@ def write_mechanism_report(
     ]
     if summary["missing"]:
         lines += [f"Unfinished runs: {', '.join(summary['missing'])}.", ""]
-    study.mkdir(parents=True, exist_ok=True)
-    write_json_atomic(
-        study / "summary.json",
-        {
-            **summary,
-            "per_arm": {a: {str(s): v for s, v in d.items()} for a, d in summary["per_arm"].items()},
-            "wall_time_s": wall_time_s,
-            "run_times_s": run_times,
-            "machine": machine,
-            "baseline": baseline,
-            "command": command,
-        },
-    )
-    report = study / "report.md"
-    write_text_atomic(report, "\n".join(lines))
-    return report
+    return lines
+
+
+def write_mechanism_report(
+    preset: MechanismPreset, runs: Sequence[RunSpec], study_dir: str | Path, invocation: Invocation
+) -> Path:
+    """Writes ``report.md``, its figure and ``summary.json`` (with the invocation's wall time and run
+    times); returns the report's path."""
+    study = Path(study_dir)
+    summary = summarise_mechanism(preset, runs, study)
+    lines = _head(preset, runs, summary, invocation) + _results(preset, summary, invocation.baseline)
+    if plot_arms(preset, summary["per_arm"], study / FIGURES_DIR / ARMS_FIGURE):
+        caption = "Test ESA score of every run, one line per seed (the pairing):"
+        lines += ["", *figure_lines(caption, "ESA score by arm and seed", ARMS_FIGURE)]
+    lines += _verdict(preset, summary)
+    per_arm = {a: {str(s): v for s, v in d.items()} for a, d in summary["per_arm"].items()}
+    return write_study_files(study, {**summary, "per_arm": per_arm, **invocation.record()}, lines)
 
 
 #: Keys the arms set (beside those of the Table 1 study): a user value would make arms equal.
 ARM_KEYS = ("model.slack_mode", "data.train_batches", "pso")
-
-
-def run_mechanism_study(
-    preset: MechanismPreset,
-    out: str | Path,
-    *,
-    cache_dir: str | Path | None = None,
-    report_only: bool = False,
-    command: str = "",
-    log: Any = print,
-) -> Path:
-    """Runs (or resumes) the mechanism study into ``out``; returns the report's path."""
-    import time
-
-    from hydra.utils import instantiate
-
-    from pepso_lightning.runs.baseline import constant_guess
-    from pepso_lightning.study.report import recorded_invocation
-    from pepso_lightning.study.runner import compose_run_config, run_all
-
-    study = Path(out)
-    study.mkdir(parents=True, exist_ok=True)
-    runs = plan_mechanism_runs(preset, study, cache_dir=cache_dir)
-    recorded = recorded_invocation(study, report_only)
-    machine, command = recorded["machine"], recorded.get("command") or command
-    log(f"study '{preset.name}': {len(runs)} runs into {study.resolve()} ({preset.jobs} worker process(es))")
-    start = time.perf_counter()
-    if report_only:
-        times, wall = recorded.get("run_times_s") or {}, recorded.get("wall_time_s")
-    else:
-        times = run_all(runs, study, jobs=preset.jobs, torch_threads=preset.torch_threads, log=log)
-        wall = time.perf_counter() - start
-    # The constant guess of the data the runs saw: recorded by the invocation that made them (a later
-    # rebuild on another machine, or after the cache changed, would otherwise compute it on other data).
-    baseline = recorded.get("baseline") or constant_guess(instantiate(compose_run_config(runs[0].overrides).data))
-    report = write_mechanism_report(
-        preset, runs, study, baseline=baseline, command=command, wall_time_s=wall, run_times=times, machine=machine
-    )
-    log(f"report: {report}")
-    return report

@@ -9,6 +9,7 @@ study) with 8 epochs of 100 batches per run: 45 minutes on 2 cores (:data:`CPU_B
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -74,24 +75,24 @@ class StudyPreset:
         bad = [i for i in self.inits if i not in ("user", "hard")]
         if bad or not self.inits:
             raise ValueError(f"inits must be a non-empty subset of ('user', 'hard'), got {self.inits}")
-        if not self.seeds or len(set(self.seeds)) != len(self.seeds):
-            raise ValueError(f"seeds must be distinct and non-empty, got {self.seeds}")
-        for name in (
-            "n_images",
-            "epochs",
-            "pretrain_epochs",
-            "kfold_n_images",
-            "kfold_epochs",
-            "jobs",
-            "torch_threads",
-        ):
-            if int(getattr(self, name)) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)!r}")
+        check_seeds_and_counts(
+            self, ("n_images", "epochs", "pretrain_epochs", "kfold_n_images", "kfold_epochs", "jobs", "torch_threads")
+        )
         if self.kfold_folds < 2 and self.kfold_folds != 0:
             raise ValueError(f"kfold_folds must be 0 (no K-fold study) or >= 2, got {self.kfold_folds}")
 
     def replace(self, **changes: Any) -> StudyPreset:
         return dataclasses.replace(self, **changes)
+
+
+def check_seeds_and_counts(preset: Any, counts: Sequence[str]) -> None:
+    """What every preset (of either kind of study) needs: distinct seeds, at least one, and each of
+    the fields ``counts`` (images, epochs, processes, ...) at least 1."""
+    if not preset.seeds or len(set(preset.seeds)) != len(preset.seeds):
+        raise ValueError(f"seeds must be distinct and non-empty, got {preset.seeds}")
+    for name in counts:
+        if int(getattr(preset, name)) < 1:
+            raise ValueError(f"{name} must be >= 1, got {getattr(preset, name)!r}")
 
 
 def _demo_overrides() -> tuple[str, ...]:
@@ -101,29 +102,45 @@ def _demo_overrides() -> tuple[str, ...]:
     return hydra_overrides()
 
 
+# The sizes of the presets that do not keep StudyPreset's defaults (the cpu preset's), one row each:
+# images, epochs and batches per epoch of a grid run; epochs of the hard pretraining; folds, images
+# and epochs of the K-fold study; worker processes and torch threads per run.
+_SIZE_FIELDS = (
+    "n_images",
+    "epochs",
+    "limit_train_batches",
+    "pretrain_epochs",
+    "kfold_folds",
+    "kfold_n_images",
+    "kfold_epochs",
+    "jobs",
+    "torch_threads",
+)
+_SIZES: dict[str, tuple[int, ...]] = {
+    "tiny": (40, 2, 3, 1, 2, 24, 1, 1, 1),
+    # The paper: ResNet-50 at 640x480, 100 epochs of 1000 batches of 4, 5000 images (split 80/10/10
+    # by the renderer; the paper 4000/500/500), K = 10 over 1000 samples for 30 epochs.
+    "paper": (5000, 100, 1000, 100, 10, 1000, 30, 1, 4),
+}
+
+
+def _sizes(name: str) -> dict[str, Any]:
+    return dict(zip(_SIZE_FIELDS, _SIZES[name], strict=True))
+
+
 def _tiny() -> StudyPreset:
+    tiny_model = (
+        "model.backbone=mobilenet_v3_small",
+        "model.image_size=[64,48]",
+        "model.num_bins=4",
+        "model.head_width=32",
+        "model.bottleneck_width=8",
+        "trainer.limit_val_batches=2",
+        "trainer.limit_test_batches=2",
+    )
+    notes = "for tests: seconds, meaningless numbers"
     return StudyPreset(
-        name="tiny",
-        cases=("c1", "c3"),
-        seeds=(0, 1),
-        n_images=40,
-        epochs=2,
-        limit_train_batches=3,
-        pretrain_epochs=1,
-        kfold_folds=2,
-        kfold_n_images=24,
-        kfold_epochs=1,
-        jobs=1,
-        base_overrides=(
-            "model.backbone=mobilenet_v3_small",
-            "model.image_size=[64,48]",
-            "model.num_bins=4",
-            "model.head_width=32",
-            "model.bottleneck_width=8",
-            "trainer.limit_val_batches=2",
-            "trainer.limit_test_batches=2",
-        ),
-        notes="for tests: seconds, meaningless numbers",
+        name="tiny", cases=("c1", "c3"), seeds=(0, 1), base_overrides=tiny_model, notes=notes, **_sizes("tiny")
     )
 
 
@@ -132,22 +149,12 @@ def _cpu() -> StudyPreset:
 
 
 def _paper() -> StudyPreset:
-    # Table 1 cases over 3 seeds (the paper: one run each), ResNet-50 at 640x480, 100 epochs of
-    # 1000 batches of 4, 5000 images (split 80/10/10 by the renderer; the paper 4000/500/500),
-    # K = 10 over 1000 samples for 30 epochs. model.weights=IMAGENET1K_V2 stands in for COCO.
+    # Table 1 cases over 3 seeds (the paper: one run each); model.weights=IMAGENET1K_V2 stands in for COCO.
     return StudyPreset(
         name="paper",
-        n_images=5000,
-        epochs=100,
-        limit_train_batches=1000,
-        pretrain_epochs=100,
-        kfold_folds=10,
-        kfold_n_images=1000,
-        kfold_epochs=30,
-        jobs=1,
-        torch_threads=4,
         base_overrides=("model=resnet50", "trainer=gpu", "model.weights=IMAGENET1K_V2", "data.num_workers=4"),
         notes="the paper's budget; needs a GPU (trainer=gpu, 16-mixed)",
+        **_sizes("paper"),
     )
 
 

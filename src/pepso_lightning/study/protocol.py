@@ -4,38 +4,69 @@ resumed into a folder, or listed as one command per run (``pepso study`` is the 
 
 from __future__ import annotations
 
-import time
-from collections.abc import Sequence
+import shlex
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from pepso_lightning.errors import InputError
-from pepso_lightning.study.mechanism import ARM_KEYS, MECHANISM_PRESETS, MechanismPreset, get_mechanism_preset
+from pepso_lightning.study.mechanism import (
+    ARM_KEYS,
+    MECHANISM_PRESETS,
+    MechanismPreset,
+    get_mechanism_preset,
+    plan_mechanism_runs,
+    write_mechanism_report,
+)
 from pepso_lightning.study.presets import StudyPreset, get_preset
+from pepso_lightning.study.report import publish_report, write_report
+from pepso_lightning.study.runner import RunSpec, compose_run_config, make_runs, plan_runs, sweep_commands
 
-__all__ = ["configured_mechanism_preset", "configured_preset", "run_study", "split_overrides", "study_commands"]
+__all__ = [
+    "StudyRequest",
+    "configured_preset",
+    "making_command",
+    "refuse_arm_keys",
+    "run_or_list",
+    "run_request",
+    "run_study",
+    "split_overrides",
+    "study_commands",
+]
 
 
-#: Override keys the study sets itself, per run: a user value would silently make the runs equal.
+#: Override keys the study sets itself, per run, by what sets them: a user value would silently
+#: make the runs equal.
 STUDY_KEYS = {
-    "seed": "--seeds",
-    "case": "--cases",
-    "pso": "--cases",
-    "data.seed": "--seeds",
-    "data.fold": "the K-fold plan",
-    "data.num_folds": "the K-fold plan",
-    "data.split": "the K-fold plan",
-    "data.split_fractions": "the K-fold plan",
-    "data.synthetic_variant": "the easy/hard plan",
-    "data.synthetic_n": "the preset",
-    "run_test": "the K-fold plan",
-    "monitor": "the K-fold plan",
-    "save_weights": "the hard pretraining",
+    "--seeds": ("seed", "data.seed"),
+    "--cases": ("case", "pso"),
+    "the K-fold plan": (
+        "data.fold",
+        "data.num_folds",
+        "data.split",
+        "data.split_fractions",
+        "run_test",
+        "monitor",
+    ),
+    "the easy/hard plan": ("data.synthetic_variant",),
+    "the preset": ("data.synthetic_n",),
+    "the hard pretraining": ("save_weights",),
 }
+
+#: The flags of a ``pepso study`` command line that only rebuild, publish or print: the command
+#: recorded in the report leaves them out.
+_NOT_MAKING_RUNS = ("--report-only", "--publish", "--print-commands")
 
 
 def override_key(override: str) -> str:
     """``trainer.max_epochs`` of ``trainer.max_epochs=1`` (also ``+key=``, ``++key=``, ``~key``)."""
     return override.split("=", 1)[0].lstrip("+~").strip()
+
+
+def _covered(key: str, prefixes: Sequence[str]) -> str | None:
+    """The first of ``prefixes`` that ``key`` is or lies under (``pso`` covers ``pso.omega``), or None."""
+    return next((p for p in prefixes if key == p or key.startswith(p + ".")), None)
 
 
 def split_overrides(overrides: Sequence[str]) -> tuple[tuple[str, ...], tuple[str, ...]]:
@@ -46,7 +77,7 @@ def split_overrides(overrides: Sequence[str]) -> tuple[tuple[str, ...], tuple[st
         if "=" not in override:
             raise InputError(f"override {override!r}: expected KEY=VALUE (e.g. trainer.max_epochs=1)")
         key = override_key(override)
-        owner = next((v for k, v in STUDY_KEYS.items() if key == k or key.startswith(k + ".")), None)
+        owner = next((o for o, keys in STUDY_KEYS.items() if _covered(key, keys)), None)
         if owner is not None or key.startswith("hydra."):
             raise InputError(
                 f"override {override!r}: the study sets {key} itself for each run "
@@ -54,6 +85,34 @@ def split_overrides(overrides: Sequence[str]) -> tuple[tuple[str, ...], tuple[st
             )
         (base if key == "model.weights" else last).append(override)
     return tuple(base), tuple(last)
+
+
+def _named(get: Callable[[str], Any], name: str) -> Any:
+    try:
+        return get(name)
+    except ValueError as error:
+        raise InputError(str(error)) from None
+
+
+def _configured(
+    preset: Any, *, seeds: Sequence[int] | None, jobs: int | None, overrides: Sequence[str], **choices: Any
+) -> Any:
+    """``preset`` (of either kind) with the command line's seeds, jobs, ``choices`` (cases or arms,
+    None: the preset's) and extra overrides (after the preset's own, so that they win)."""
+    changes: dict[str, object] = {name: tuple(value) for name, value in choices.items() if value is not None}
+    if seeds is not None:
+        changes["seeds"] = tuple(int(s) for s in seeds)
+    if jobs is not None:
+        changes["jobs"] = int(jobs)
+    base, last = split_overrides(overrides)
+    if base:
+        changes["base_overrides"] = (*preset.base_overrides, *base)
+    if last:
+        changes["user_overrides"] = (*preset.user_overrides, *last)
+    try:
+        return preset.replace(**changes) if changes else preset
+    except ValueError as error:
+        raise InputError(str(error)) from None
 
 
 def configured_preset(
@@ -66,62 +125,59 @@ def configured_preset(
 ) -> StudyPreset:
     """The preset ``name`` with the command line's seeds, jobs, cases and extra overrides applied
     (the overrides after the preset's own, so that they win; keys the study varies are refused)."""
-    try:
-        preset = get_preset(name)
-    except ValueError as error:
-        raise InputError(str(error)) from None
-    changes: dict[str, object] = {}
-    if seeds is not None:
-        changes["seeds"] = tuple(int(s) for s in seeds)
-    if jobs is not None:
-        changes["jobs"] = int(jobs)
-    if cases is not None:
-        changes["cases"] = tuple(cases)
-    base, last = split_overrides(overrides)
-    if base:
-        changes["base_overrides"] = (*preset.base_overrides, *base)
-    if last:
-        changes["user_overrides"] = (*preset.user_overrides, *last)
-    try:
-        return preset.replace(**changes) if changes else preset
-    except ValueError as error:
-        raise InputError(str(error)) from None
+    preset = _named(get_preset, name)
+    return _configured(preset, seeds=seeds, jobs=jobs, cases=cases, overrides=overrides)
 
 
-def configured_mechanism_preset(
-    name: str,
-    *,
-    seeds: Sequence[int] | None = None,
-    jobs: int | None = None,
-    arms: Sequence[str] | None = None,
-    overrides: Sequence[str] = (),
-) -> MechanismPreset:
-    """The mechanism preset ``name`` with the command line's seeds, jobs, arms and overrides (keys that
-    the arms or the study set are refused)."""
+def refuse_arm_keys(overrides: Sequence[str]) -> None:
+    """Refuses overrides of what the mechanism study's arms set: a user value would make arms equal."""
     for override in overrides:
-        key = override_key(override)
-        owner = next((k for k in ARM_KEYS if key == k or key.startswith(k + ".")), None)
+        owner = _covered(override_key(override), ARM_KEYS)
         if owner is not None:
             raise InputError(
                 f"override {override!r}: the mechanism study's arms set {owner} themselves; "
                 "choose arms with --arms, or run `pepso sweep`"
             )
-    base, last = split_overrides(overrides)
-    preset = get_mechanism_preset(name)
-    changes: dict[str, object] = {}
-    if seeds is not None:
-        changes["seeds"] = tuple(int(s) for s in seeds)
-    if jobs is not None:
-        changes["jobs"] = int(jobs)
-    if arms is not None:
-        changes["arms"] = tuple(arms)
-    if base or last:
-        changes["base_overrides"] = (*preset.base_overrides, *base)
-        changes["user_overrides"] = (*preset.user_overrides, *last)
-    try:
-        return preset.replace(**changes) if changes else preset
-    except ValueError as error:
-        raise InputError(str(error)) from None
+
+
+@dataclass(frozen=True)
+class StudyRequest:
+    """What ``pepso study`` is asked for: a preset of either kind by name, the study folder, and the
+    command line's changes (None: the preset's; ``cases`` only for the Table 1 presets, ``arms``
+    only for the mechanism ones)."""
+
+    preset_name: str
+    out: Path
+    seeds: Sequence[int] | None = None
+    jobs: int | None = None
+    cases: Sequence[str] | None = None
+    arms: Sequence[str] | None = None
+    overrides: Sequence[str] = ()
+    cache_dir: str | Path | None = None
+
+    @property
+    def mechanism(self) -> bool:
+        return self.preset_name in MECHANISM_PRESETS
+
+    def preset(self) -> StudyPreset | MechanismPreset:
+        """The named preset with the changes applied (InputError: a change it does not take)."""
+        if self.mechanism:
+            if self.cases is not None:
+                raise InputError(f"--cases: the {self.preset_name!r} preset has arms, not Table 1 cases (use --arms)")
+            refuse_arm_keys(self.overrides)
+            preset = _named(get_mechanism_preset, self.preset_name)
+            return _configured(preset, seeds=self.seeds, jobs=self.jobs, arms=self.arms, overrides=self.overrides)
+        if self.arms is not None:
+            raise InputError(f"--arms: only the mechanism presets {sorted(MECHANISM_PRESETS)} have arms")
+        return configured_preset(
+            self.preset_name, seeds=self.seeds, jobs=self.jobs, cases=self.cases, overrides=self.overrides
+        )
+
+    def plan(self, preset: StudyPreset | MechanismPreset) -> list[RunSpec]:
+        """Every run of ``preset`` (:meth:`preset`) in launch order."""
+        if isinstance(preset, MechanismPreset):
+            return plan_mechanism_runs(preset, self.out, cache_dir=self.cache_dir)
+        return plan_runs(preset, self.out, cache_dir=self.cache_dir)
 
 
 def run_study(
@@ -136,7 +192,7 @@ def run_study(
     report_only: bool = False,
     command: str = "",
     publish: str | Path | None = None,
-    log=print,
+    log: Callable[[str], None] = print,
     arms: Sequence[str] | None = None,
 ) -> Path:
     """Runs (or resumes) the study of ``preset_name`` into ``out``; returns the report's path.
@@ -147,77 +203,84 @@ def run_study(
     With ``report_only`` the wall time, run times, machine and command recorded by the invocation
     that made the runs (``summary.json``) are kept. ``publish`` also copies the report and its
     figures to that page (:func:`~pepso_lightning.study.report.publish_report`)."""
-
-    from pepso_lightning.study.report import publish_report, recorded_invocation, write_report
-    from pepso_lightning.study.runner import compose_run_config, plan_runs, run_all
-
-    if preset_name in MECHANISM_PRESETS:
-        if cases is not None:
-            raise InputError(f"--cases: the {preset_name!r} preset has arms, not Table 1 cases (use --arms)")
-        mechanism = configured_mechanism_preset(preset_name, seeds=seeds, jobs=jobs, arms=arms, overrides=overrides)
-        from pepso_lightning.study.mechanism import run_mechanism_study
-
-        report = run_mechanism_study(
-            mechanism, out, cache_dir=cache_dir, report_only=report_only, command=command, log=log
-        )
-        if publish is not None:
-            log(f"published: {publish_report(Path(out), publish, section='mechanism')}")
-        return report
-    if arms is not None:
-        raise InputError(f"--arms: only the mechanism presets {sorted(MECHANISM_PRESETS)} have arms")
-    preset = configured_preset(preset_name, seeds=seeds, jobs=jobs, cases=cases, overrides=overrides)
-    study = Path(out)
-    study.mkdir(parents=True, exist_ok=True)
-    runs = plan_runs(preset, study, cache_dir=cache_dir)
-    recorded = recorded_invocation(study, report_only)
-    machine, command = recorded["machine"], recorded.get("command") or command
-    start = time.perf_counter()
-    log(f"study '{preset.name}': {len(runs)} runs into {study.resolve()} ({preset.jobs} worker process(es))")
-    if report_only:
-        times, wall_time = recorded.get("run_times_s") or {}, recorded.get("wall_time_s")
-    else:
-        times, wall_time = run_all(runs, study, jobs=preset.jobs, torch_threads=preset.torch_threads, log=log), None
-    # The constant guess of the data the runs saw, as recorded by the invocation that made them.
-    baseline = recorded.get("baseline")
-    grid = next((s for s in runs if s.kind == "grid"), None)
-    if baseline is None and grid is not None:
-        from hydra.utils import instantiate
-
-        from pepso_lightning.runs.baseline import constant_guess
-
-        baseline = constant_guess(instantiate(compose_run_config(grid.overrides).data))
-    if not report_only:
-        wall_time = time.perf_counter() - start
-    report = write_report(
-        preset, runs, study, baseline=baseline, command=command, wall_time_s=wall_time, run_times=times, machine=machine
+    request = StudyRequest(
+        preset_name, Path(out), seeds=seeds, jobs=jobs, cases=cases, arms=arms, overrides=overrides, cache_dir=cache_dir
     )
+    return run_request(request, report_only=report_only, command=command, publish=publish, log=log)
+
+
+def run_request(
+    request: StudyRequest,
+    *,
+    report_only: bool = False,
+    command: str = "",
+    publish: str | Path | None = None,
+    log: Callable[[str], None] = print,
+) -> Path:
+    """:func:`run_study` of a :class:`StudyRequest`."""
+    preset = request.preset()
+    study = request.out
+    study.mkdir(parents=True, exist_ok=True)
+    runs = request.plan(preset)
+    log(f"study '{preset.name}': {len(runs)} runs into {study.resolve()} ({preset.jobs} worker process(es))")
+    invocation = make_runs(
+        runs,
+        study,
+        jobs=preset.jobs,
+        torch_threads=preset.torch_threads,
+        report_only=report_only,
+        command=command,
+        log=log,
+    )
+    if isinstance(preset, MechanismPreset):
+        report = write_mechanism_report(preset, runs, study, invocation)
+    else:
+        report = write_report(preset, runs, study, invocation)
     log(f"report: {report}")
     if publish is not None:
-        log(f"published: {publish_report(study, publish)}")
+        # One page holds a section per kind of study; publishing replaces only this kind's.
+        section = "mechanism" if request.mechanism else "table1"
+        log(f"published: {publish_report(study, publish, section=section)}")
     return report
 
 
-def study_commands(
-    preset_name: str,
-    out: str | Path,
-    *,
-    seeds: Sequence[int] | None = None,
-    cases: Sequence[str] | None = None,
-    arms: Sequence[str] | None = None,
-    overrides: Sequence[str] = (),
-    cache_dir: str | Path | None = None,
-    report_command: str = "",
-) -> list[str]:
+def study_commands(request: StudyRequest, report_command: str = "") -> list[str]:
     """Each run of the study as a ``pepso sweep`` command, in launch order (``--print-commands``)."""
-    from pepso_lightning.study.runner import compose_run_config, plan_runs, sweep_commands
-
-    if preset_name in MECHANISM_PRESETS:
-        from pepso_lightning.study.mechanism import plan_mechanism_runs
-
-        mechanism = configured_mechanism_preset(preset_name, seeds=seeds, arms=arms, overrides=overrides)
-        runs = plan_mechanism_runs(mechanism, out, cache_dir=cache_dir)
-    else:
-        preset = configured_preset(preset_name, seeds=seeds, cases=cases, overrides=overrides)
-        runs = plan_runs(preset, out, cache_dir=cache_dir)
+    runs = request.plan(request.preset())
     compose_run_config(runs[-1].overrides)  # an override Hydra refuses is named now, not by each job
-    return sweep_commands(runs, out, report_command=report_command)
+    return sweep_commands(runs, request.out, report_command=report_command)
+
+
+def making_command(argv: Sequence[str]) -> str:
+    """The ``pepso study`` command of the arguments ``argv`` that makes the runs: without the flags
+    that only rebuild, publish or print (and ``--publish``'s page).
+
+    >>> making_command(["--preset", "tiny", "--out", "my study", "--publish", "docs/R.md", "--report-only"])
+    "pepso study --preset tiny --out 'my study'"
+    """
+    argv = list(argv)
+    kept = [
+        a
+        for i, a in enumerate(argv)
+        if a not in _NOT_MAKING_RUNS and not (i > 0 and argv[i - 1] == "--publish") and not a.startswith("--publish=")
+    ]
+    return ("pepso study " + " ".join(shlex.quote(a) for a in kept)).strip()
+
+
+def run_or_list(
+    request: StudyRequest,
+    *,
+    argv: Sequence[str],
+    list_commands: bool = False,
+    report_only: bool = False,
+    publish: str | Path | None = None,
+    log: Callable[[str], None] = print,
+) -> None:
+    """``pepso study``'s work once its arguments are parsed (``argv``: as given): each run as a command
+    (``list_commands``), else the study run, resumed or, with ``report_only``, its report rebuilt."""
+    command = making_command(argv)
+    if list_commands:
+        for line in study_commands(request, report_command=command + " --report-only"):
+            log(line)
+    else:
+        run_request(request, report_only=report_only, command=command, publish=publish, log=log)

@@ -13,7 +13,16 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from pepso_lightning.runs.layout import RESULT_FILE, pso_history_path
+from pepso_lightning.runs.figures import figure, plot_slack
+from pepso_lightning.runs.layout import (
+    BATCH_LOSSES_FILE,
+    FIGURES_DIR,
+    RESULT_FILE,
+    STUDY_REPORT_FILE,
+    pso_history_path,
+    study_run_dir,
+)
+from pepso_lightning.study.invocation import Invocation, report_head, write_study_files
 from pepso_lightning.study.presets import CASE_LABELS, StudyPreset
 from pepso_lightning.study.runner import RunSpec
 from pepso_lightning.study.stats import paired_summary
@@ -23,7 +32,6 @@ __all__ = [
     "summarise",
     "write_report",
     "publish_report",
-    "machine_description",
     "overall_verdict",
     "TRAIN_KEYS",
     "TEST_KEYS",
@@ -51,13 +59,17 @@ KFOLD_KEYS = [
     ("val/esa_score", "ESA score (total)"),
 ]
 INIT_LABELS = {"user": "backbone as given by model.weights", "hard": "hard-pretrained checkpoint"}
+# The figures, in the study's figures/ folder.
+FIRST_EPOCH_FIGURE = "fig3_first_epoch_losses.png"
+EPOCHS_FIGURE = "fig4_losses_per_epoch.png"
+SLACK_FIGURE = "fig5_slack.png"
 
 
 def load_results(runs: Sequence[RunSpec], study_dir: str | Path) -> dict[str, dict[str, Any]]:
     """``{run_id: result.json contents}`` of the finished runs."""
     out = {}
     for spec in runs:
-        path = Path(study_dir) / "runs" / spec.run_id / RESULT_FILE
+        path = study_run_dir(study_dir, spec.run_id) / RESULT_FILE
         if path.is_file():
             out[spec.run_id] = json.loads(path.read_text())
     return out
@@ -286,52 +298,6 @@ PAPER_CHANGES = (
 )
 
 
-def recorded_invocation(study_dir: str | Path, report_only: bool) -> dict[str, Any]:
-    """What ``summary.json`` recorded of the invocation that made the runs (wall time, run times,
-    command, machine, constant guess) when only the report is rebuilt, else nothing; ``"machine"`` is
-    always set (recorded, or described now and said to be so)."""
-    path = Path(study_dir) / "summary.json"
-    recorded: dict[str, Any] = json.loads(path.read_text()) if report_only and path.is_file() else {}
-    recorded["machine"] = recorded.get("machine") or machine_description() + (
-        " (described when this report was rebuilt, not during the runs)"
-        if report_only
-        else " (load average at the start of the runs)"
-    )
-    return recorded
-
-
-def machine_description() -> str:
-    """One line naming the machine: CPU model and cores, memory, load average, library versions."""
-    import os
-    import platform
-
-    import lightning
-    import torch
-
-    cpu = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
-        cpu = names[0] if names else cpu
-    except OSError:
-        pass
-    memory = ""
-    try:
-        with open("/proc/meminfo") as f:
-            kib = next(int(line.split()[1]) for line in f if line.startswith("MemTotal"))
-        memory = f", {kib / 2**20:.0f} GiB memory"
-    except (OSError, StopIteration, ValueError):
-        pass
-    load = ""
-    if hasattr(os, "getloadavg"):
-        load = ", load average " + " ".join(f"{v:.2f}" for v in os.getloadavg())
-    gpu = f", GPU {torch.cuda.get_device_name(0)}" if torch.cuda.is_available() else ", no GPU"
-    return (
-        f"{cpu}, {os.cpu_count()} logical cores{memory}{gpu}{load}; {platform.system()} {platform.release()}, "
-        f"Python {platform.python_version()}, torch {torch.__version__}, lightning {lightning.__version__}"
-    )
-
-
 SECTION_MARK = "<!-- pepso study section: {} -->"
 
 
@@ -368,14 +334,14 @@ def publish_report(study_dir: str | Path, page: str | Path, section: str = "tabl
     from pepso_lightning.files import write_text_atomic
 
     study, page = Path(study_dir), Path(page)
-    report = study / "report.md"
+    report = study / STUDY_REPORT_FILE
     if not report.is_file():
         raise FileNotFoundError(f"{report}: no report to publish; run the study (or --report-only) first")
     figures = page.parent / f"{page.stem.lower()}_figures"
     figures.mkdir(parents=True, exist_ok=True)
-    for png in sorted((study / "figures").glob("*.png")):
+    for png in sorted((study / FIGURES_DIR).glob("*.png")):
         shutil.copyfile(png, figures / png.name)
-    lines = report.read_text().replace("](figures/", f"]({figures.name}/").split("\n")
+    lines = report.read_text().replace(f"]({FIGURES_DIR}/", f"]({figures.name}/").split("\n")
     note = (
         f"*Written by `pepso study --publish` from `{report}`: the numbers are the run's, unedited. "
         "Rebuild with the same command and `--report-only --publish`.*"
@@ -395,107 +361,74 @@ def publish_report(study_dir: str | Path, page: str | Path, section: str = "tabl
     return page
 
 
-def _plt():
-    import matplotlib
+def _integer_epochs(ax: Any, title: str, xlabel: str, fontsize: int) -> None:
+    """A loss panel's title, x label (whole batches or epochs) and grid."""
+    from matplotlib.ticker import MaxNLocator
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+    ax.set_title(title, fontsize=fontsize)
+    ax.set_xlabel(xlabel)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.grid(alpha=0.3)
 
 
 def plot_first_epoch(runs: Sequence[RunSpec], study_dir: Path, path: Path, init: str, seed: int) -> bool:
-    """Figure 3: per-batch training losses of the first epoch, one line per case."""
-    plt = _plt()
-    from matplotlib.ticker import MaxNLocator
-
+    """Figure 3: per-batch training losses of the first epoch, one line per case; False when no run
+    of ``init`` and ``seed`` recorded its batches (the figure is written empty)."""
     keys = [("loss", "total loss"), ("loss_position", "position loss"), ("loss_orientation", "orientation loss")]
-    fig, axes = plt.subplots(1, 3, figsize=(12.6, 3.4))
     drawn = False
-    for spec in runs:
-        if spec.kind != "grid" or spec.init != init or spec.seed != seed:
-            continue
-        file = study_dir / "runs" / spec.run_id / "batch_losses.json"
-        if not file.is_file():
-            continue
-        records = [r for r in json.loads(file.read_text())["records"] if r["epoch"] == 0]
-        for ax, (key, _) in zip(axes, keys, strict=True):
-            ax.plot([r["batch"] for r in records], [r[key] for r in records], lw=1, label=CASE_LABELS[spec.case])
-        drawn = True
-    for ax, (_, label) in zip(axes, keys, strict=True):
-        ax.set_xlabel("batch (first epoch)")
-        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-        ax.set_title(label, fontsize=10)
-        ax.grid(alpha=0.3)
-    axes[0].legend(fontsize=7)
-    fig.suptitle(f"first-epoch training losses per batch ({INIT_LABELS[init]}, seed {seed})", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    with figure(path, ncols=3, figsize=(12.6, 3.4)) as (fig, axes):
+        for spec in runs:
+            file = study_run_dir(study_dir, spec.run_id) / BATCH_LOSSES_FILE
+            if spec.kind != "grid" or spec.init != init or spec.seed != seed or not file.is_file():
+                continue
+            records = [r for r in json.loads(file.read_text())["records"] if r["epoch"] == 0]
+            for ax, (key, _) in zip(axes, keys, strict=True):
+                ax.plot([r["batch"] for r in records], [r[key] for r in records], lw=1, label=CASE_LABELS[spec.case])
+            drawn = True
+        for ax, (_, label) in zip(axes, keys, strict=True):
+            _integer_epochs(ax, label, "batch (first epoch)", fontsize=10)
+        axes[0].legend(fontsize=7)
+        fig.suptitle(f"first-epoch training losses per batch ({INIT_LABELS[init]}, seed {seed})", fontsize=10)
     return drawn
 
 
 def plot_epochs(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str, dict[str, Any]], path: Path) -> None:
     """Figure 4: training losses per epoch per case (mean over seeds), one row per initialisation."""
-    plt = _plt()
-    from matplotlib.ticker import MaxNLocator
-
     keys = TRAIN_KEYS[:3]
-    fig, axes = plt.subplots(len(preset.inits), 3, figsize=(12.6, 3.2 * len(preset.inits)), squeeze=False)
-    for row, init in enumerate(preset.inits):
-        for case in preset.cases:
-            specs = [s for s in runs if s.kind == "grid" and s.init == init and s.case == case and s.run_id in results]
-            for col, (key, _label) in enumerate(keys):
-                per_epoch: dict[float, list[float]] = {}
-                for s in specs:
-                    for r in results[s.run_id]["epochs"]:
-                        if key in r and r[key] is not None:
-                            per_epoch.setdefault(r["epoch"] + 1, []).append(float(r[key]))
-                if per_epoch:
-                    xs = sorted(per_epoch)
-                    axes[row][col].plot(
-                        xs, [statistics.fmean(per_epoch[x]) for x in xs], marker="o", ms=3, label=CASE_LABELS[case]
-                    )
-        for col, (_, label) in enumerate(keys):
-            ax = axes[row][col]
-            ax.set_title(f"{label}, {INIT_LABELS[init]}", fontsize=9)
-            ax.set_xlabel("epoch")
-            ax.xaxis.set_major_locator(MaxNLocator(integer=True))
-            ax.grid(alpha=0.3)
-        axes[row][0].legend(fontsize=7)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    rows = len(preset.inits)
+    with figure(path, nrows=rows, ncols=3, figsize=(12.6, 3.2 * rows), squeeze=False) as (_, axes):
+        for row, init in enumerate(preset.inits):
+            for case in preset.cases:
+                specs = [
+                    s for s in runs if s.kind == "grid" and (s.init, s.case) == (init, case) and s.run_id in results
+                ]
+                for col, (key, _label) in enumerate(keys):
+                    per_epoch: dict[float, list[float]] = {}
+                    for s in specs:
+                        for r in results[s.run_id]["epochs"]:
+                            if key in r and r[key] is not None:
+                                per_epoch.setdefault(r["epoch"] + 1, []).append(float(r[key]))
+                    if per_epoch:
+                        xs = sorted(per_epoch)
+                        means = [statistics.fmean(per_epoch[x]) for x in xs]
+                        axes[row][col].plot(xs, means, marker="o", ms=3, label=CASE_LABELS[case])
+            for col, (_, label) in enumerate(keys):
+                _integer_epochs(axes[row][col], f"{label}, {INIT_LABELS[init]}", "epoch", fontsize=9)
+            axes[row][0].legend(fontsize=7)
 
 
-def _header(
-    preset: StudyPreset,
-    runs: Sequence[RunSpec],
-    results: dict[str, Any],
-    summary: dict[str, Any],
-    command: str,
-    wall_time_s: float | None,
-    run_times: dict[str, float] | None,
-    machine: str,
-) -> list[str]:
-    parts = [f"# PE-PSO study, preset `{preset.name}`", ""]
-    if command:
-        parts += [f"Command: `{command}`", ""]
+def _header(preset: StudyPreset, runs: Sequence[RunSpec], summary: dict[str, Any], invocation: Invocation) -> list[str]:
     missing = f"; missing: {', '.join(summary['missing'])}" if summary["missing"] else ""
-    parts += [
-        f"Runs finished: {len(results)} of {len(runs)}{missing}.",
+    finished = len(runs) - len(summary["missing"])
+    facts = [
+        f"Runs finished: {finished} of {len(runs)}{missing}.",
         f"Seeds: {', '.join(map(str, preset.seeds))}; {preset.epochs} epochs x "
         f"{preset.limit_train_batches or 'all'} batches; {preset.n_images} synthetic easy images "
         f"(hard pretraining: {preset.pretrain_epochs} epochs on the hard variant).",
         f"Overrides of every run: `{' '.join(preset.base_overrides) or '(none)'}`.",
-        "",
     ]
-    if machine:
-        parts += [f"Machine: {machine}.", ""]
-    if wall_time_s is not None:
-        made = f" ({len(run_times)} runs made, {sum(run_times.values()):.0f} run-seconds)" if run_times else ""
-        parts += [f"Wall time of the last invocation that made runs: {wall_time_s:.0f} s{made}.", ""]
-    return parts + [
+    head = report_head(f"PE-PSO study, preset `{preset.name}`", invocation, facts, "the last invocation that made runs")
+    return head + [
         "Each case's value is the mean ± standard deviation over seeds; *change* is relative to case 1. "
         "Paired statistics: PE-PSO minus conventional per seed (or fold), mean difference, 95% t interval, "
         "two-sided sign-flip permutation p-value (exact; the smallest possible value with n pairs is "
@@ -564,74 +497,46 @@ def _verdict(paired: list[dict[str, Any]]) -> list[str]:
     ]
 
 
+def figure_lines(caption: str, alt: str, name: str) -> list[str]:
+    """A report's lines showing ``figures/<name>`` under ``caption``."""
+    return [caption, "", f"![{alt}]({FIGURES_DIR}/{name})"]
+
+
 def _figures(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str, Any], study: Path) -> list[str]:
     """Draws Figures 3-5 into ``study/figures`` and returns the report's lines that show them."""
-    from pepso_lightning.runs.figures import plot_slack
-
-    figures = study / "figures"
-    figures.mkdir(parents=True, exist_ok=True)
+    figures = study / FIGURES_DIR
     parts = ["## Figures", ""]
     if preset.inits and preset.seeds:
-        init = preset.inits[0]
-        if plot_first_epoch(runs, study, figures / "fig3_first_epoch_losses.png", init, preset.seeds[0]):
-            parts += [
+        if plot_first_epoch(runs, study, figures / FIRST_EPOCH_FIGURE, preset.inits[0], preset.seeds[0]):
+            parts += figure_lines(
                 "Figure 3 analogue, per-batch training losses in the first epoch "
                 "(recorded by the study's `BatchLossRecorder`):",
-                "",
-                "![first-epoch losses](figures/fig3_first_epoch_losses.png)",
-                "",
-            ]
-    plot_epochs(preset, runs, results, figures / "fig4_losses_per_epoch.png")
-    parts += [
-        "Figure 4 analogue, training losses per epoch (mean over seeds):",
-        "",
-        "![losses per epoch](figures/fig4_losses_per_epoch.png)",
-        "",
-    ]
+                "first-epoch losses",
+                FIRST_EPOCH_FIGURE,
+            ) + [""]
+    plot_epochs(preset, runs, results, figures / EPOCHS_FIGURE)
+    parts += figure_lines(
+        "Figure 4 analogue, training losses per epoch (mean over seeds):", "losses per epoch", EPOCHS_FIGURE
+    ) + [""]
     pso_case = "c3" if "c3" in preset.cases else next((c for c in preset.cases if c != "c1"), None)
     if pso_case and preset.inits:
-        history = pso_history_path(study / "runs" / f"{preset.inits[0]}/{pso_case}/seed{preset.seeds[0]}")
+        history = pso_history_path(study_run_dir(study, f"{preset.inits[0]}/{pso_case}/seed{preset.seeds[0]}"))
         if history.is_file():
-            plot_slack(history, figures / "fig5_slack.png")
-            parts += [
+            plot_slack(history, figures / SLACK_FIGURE)
+            parts += figure_lines(
                 f"Figure 5 analogue, slack values of particles at 25/50/75% of the batches "
                 f"({CASE_LABELS[pso_case]}, seed {preset.seeds[0]}):",
-                "",
-                "![slack](figures/fig5_slack.png)",
-                "",
-            ]
+                "slack",
+                SLACK_FIGURE,
+            ) + [""]
     return parts
 
 
-def write_report(
-    preset: StudyPreset,
-    runs: Sequence[RunSpec],
-    study_dir: str | Path,
-    *,
-    baseline: dict[str, float] | None = None,
-    command: str = "",
-    wall_time_s: float | None = None,
-    run_times: dict[str, float] | None = None,
-    machine: str = "",
-) -> Path:
+def write_report(preset: StudyPreset, runs: Sequence[RunSpec], study_dir: str | Path, invocation: Invocation) -> Path:
     """Writes ``summary.json``, the figures and ``report.md`` into ``study_dir``; returns the report path."""
-    from pepso_lightning.files import write_json_atomic, write_text_atomic
-
     study = Path(study_dir)
     results = load_results(runs, study)
     summary = summarise(preset, runs, results)
-    parts = _header(preset, runs, results, summary, command, wall_time_s, run_times, machine)
-    parts += _tables(preset, summary, baseline) + _verdict(summary["paired"]) + _figures(preset, runs, results, study)
-    recorded = {
-        "preset": preset.name,
-        "summary": summary,
-        "baseline": baseline,
-        "run_times_s": run_times or {},
-        "wall_time_s": wall_time_s,
-        "machine": machine,
-        "command": command,
-    }
-    write_json_atomic(study / "summary.json", recorded)
-    report = study / "report.md"
-    write_text_atomic(report, "\n".join(parts))
-    return report
+    parts = _header(preset, runs, summary, invocation) + _tables(preset, summary, invocation.baseline)
+    parts += _verdict(summary["paired"]) + _figures(preset, runs, results, study)
+    return write_study_files(study, {"preset": preset.name, "summary": summary, **invocation.record()}, parts)

@@ -23,7 +23,15 @@ from typing import Any
 import lightning.pytorch as pl
 import torch
 
-from pepso_lightning.runs.layout import RESULT_FILE
+from pepso_lightning.files import write_json_atomic, write_text_atomic
+from pepso_lightning.runs.layout import (
+    BATCH_LOSSES_FILE,
+    OVERRIDES_FILE,
+    PRETRAINED_CHECKPOINT,
+    RESULT_FILE,
+    study_run_dir,
+)
+from pepso_lightning.study.invocation import Invocation, recorded_invocation
 from pepso_lightning.study.presets import StudyPreset
 
 __all__ = [
@@ -34,12 +42,15 @@ __all__ = [
     "run_all",
     "BatchLossRecorder",
     "PRETRAIN_ID",
-    "PRETRAINED_NAME",
+    "base_overrides",
+    "constant_guess_of",
+    "make_runs",
+    "pretrained_path",
+    "seed_overrides",
     "sweep_commands",
 ]
 
 PRETRAIN_ID = "pretrain_hard"
-PRETRAINED_NAME = "hard_pretrained.ckpt"
 
 
 @dataclass(frozen=True)
@@ -82,95 +93,82 @@ def _case_overrides(case: str, preset: StudyPreset) -> list[str]:
     return out
 
 
+def base_overrides(preset: Any, cache_dir: str | os.PathLike[str] | None) -> list[str]:
+    """The overrides every run of ``preset`` (of either kind of study) starts from: the preset's
+    own, and where the synthetic sets are kept."""
+    base = list(preset.base_overrides)
+    if cache_dir is not None:
+        base.append(f"data.synthetic_root={_quote(str(Path(cache_dir).resolve()))}")
+    return base
+
+
+def seed_overrides(seed: int) -> list[str]:
+    """The run's seed, which also seeds the data (the split, the fixed batches)."""
+    return [f"seed={seed}", "data.seed=${seed}"]
+
+
+def pretrained_path(study_dir: str | os.PathLike[str]) -> Path:
+    """Where the hard pretraining run writes the weights the hard-initialised runs start from."""
+    return study_run_dir(Path(study_dir).resolve(), PRETRAIN_ID) / PRETRAINED_CHECKPOINT
+
+
 def plan_runs(
     preset: StudyPreset, study_dir: str | os.PathLike[str], cache_dir: str | os.PathLike[str] | None = None
 ) -> list[RunSpec]:
     """Every run of the study, in execution order (pretraining first)."""
-    study = Path(study_dir).resolve()
-    base = list(preset.base_overrides)
-    if cache_dir is not None:
-        base.append(f"data.synthetic_root={_quote(str(Path(cache_dir).resolve()))}")
+    base = base_overrides(preset, cache_dir)
+    pretrained = pretrained_path(study_dir)
+    runs = [_pretrain_run(preset, base, pretrained)] if "hard" in preset.inits else []
+    return runs + _grid_runs(preset, base, pretrained) + _kfold_runs(preset, base)
+
+
+def _pretrain_run(preset: StudyPreset, base: list[str], pretrained: Path) -> RunSpec:
+    """The conventional method on the hard variant, saving its weights for the hard-initialised runs."""
+    seed = preset.seeds[0]
+    data = [f"data.synthetic_n={preset.n_images}", "data.synthetic_variant=hard", "case=c1"]
+    overrides = base + data + seed_overrides(seed) + [f"save_weights={_quote(str(pretrained))}"]
+    budget = _budget(preset.pretrain_epochs, preset.limit_train_batches, checkpoint=False)
+    # The user's overrides last: their values win over the preset's budget.
+    return RunSpec(
+        PRETRAIN_ID, "pretrain", "c1", seed, "user", None, tuple(overrides + budget + [*preset.user_overrides])
+    )
+
+
+def _grid_runs(preset: StudyPreset, base: list[str], pretrained: Path) -> list[RunSpec]:
+    """Cases x seeds x initialisations on the easy variant."""
     easy = [f"data.synthetic_n={preset.n_images}", "data.synthetic_variant=easy"]
-    runs: list[RunSpec] = []
-    user = list(preset.user_overrides)  # last: the user's values win over the preset's budget
-    pretrained = study / "runs" / PRETRAIN_ID / PRETRAINED_NAME
-    if "hard" in preset.inits:
-        runs.append(
-            RunSpec(
-                PRETRAIN_ID,
-                "pretrain",
-                "c1",
-                preset.seeds[0],
-                "user",
-                None,
-                tuple(
-                    base
-                    + [
-                        f"data.synthetic_n={preset.n_images}",
-                        "data.synthetic_variant=hard",
-                        "case=c1",
-                        f"seed={preset.seeds[0]}",
-                        "data.seed=${seed}",
-                        f"save_weights={_quote(str(pretrained))}",
-                    ]
-                    + _budget(preset.pretrain_epochs, preset.limit_train_batches, checkpoint=False)
-                    + user
-                ),
-            )
-        )
+    budget = _budget(preset.epochs, preset.limit_train_batches, checkpoint=False)
+    runs = []
     for init in preset.inits:
+        weights = [f"model.weights={_quote(str(pretrained))}"] if init == "hard" else []
         for case in preset.cases:
             for seed in preset.seeds:
-                weights = [f"model.weights={_quote(str(pretrained))}"] if init == "hard" else []
-                runs.append(
-                    RunSpec(
-                        f"{init}/{case}/seed{seed}",
-                        "grid",
-                        case,
-                        seed,
-                        init,
-                        None,
-                        tuple(
-                            base
-                            + easy
-                            + _case_overrides(case, preset)
-                            + weights
-                            + [f"seed={seed}", "data.seed=${seed}"]
-                            + _budget(preset.epochs, preset.limit_train_batches, checkpoint=False)
-                            + user
-                        ),
-                    )
-                )
+                overrides = base + easy + _case_overrides(case, preset) + weights + seed_overrides(seed) + budget
+                run_id = f"{init}/{case}/seed{seed}"
+                runs.append(RunSpec(run_id, "grid", case, seed, init, None, (*overrides, *preset.user_overrides)))
+    return runs
+
+
+def _kfold_runs(preset: StudyPreset, base: list[str]) -> list[RunSpec]:
+    """The K-fold cases, one run per held-out fold (none when ``kfold_folds`` is 0)."""
+    budget = _budget(preset.kfold_epochs, preset.limit_train_batches, checkpoint=False)
+    runs = []
     for case in preset.kfold_cases if preset.kfold_folds else ():
         for fold in range(preset.kfold_folds):
-            runs.append(
-                RunSpec(
-                    f"kfold/{case}/fold{fold}",
-                    "kfold",
-                    case,
-                    preset.kfold_seed,
-                    "user",
-                    fold,
-                    tuple(
-                        base
-                        + [
-                            f"data.synthetic_n={preset.kfold_n_images}",
-                            "data.synthetic_variant=easy",
-                            "data.split=random",
-                            "data.split_fractions=[0.9,0.1,0.0]",
-                            f"data.num_folds={preset.kfold_folds}",
-                            f"data.fold={fold}",
-                            "data.seed=0",
-                            f"seed={preset.kfold_seed}",
-                            "run_test=false",
-                            "monitor=val/esa_score",
-                        ]
-                        + _case_overrides(case, preset)
-                        + _budget(preset.kfold_epochs, preset.limit_train_batches, checkpoint=False)
-                        + user
-                    ),
-                )
-            )
+            data = [
+                f"data.synthetic_n={preset.kfold_n_images}",
+                "data.synthetic_variant=easy",
+                "data.split=random",
+                "data.split_fractions=[0.9,0.1,0.0]",
+                f"data.num_folds={preset.kfold_folds}",
+                f"data.fold={fold}",
+                "data.seed=0",
+                f"seed={preset.kfold_seed}",
+                "run_test=false",
+                "monitor=val/esa_score",
+            ]
+            overrides = (*base, *data, *_case_overrides(case, preset), *budget, *preset.user_overrides)
+            runs.append(RunSpec(f"kfold/{case}/fold{fold}", "kfold", case, preset.kfold_seed, "user", fold, overrides))
     return runs
 
 
@@ -190,7 +188,7 @@ def sweep_commands(runs: Sequence[RunSpec], study_dir: str | os.PathLike[str], r
             [
                 "python -m pepso_lightning.cli sweep",
                 *(shlex.quote(o) for o in spec.overrides),
-                shlex.quote(f"hydra.run.dir={study / 'runs' / spec.run_id}"),
+                shlex.quote(f"hydra.run.dir={study_run_dir(study, spec.run_id)}"),
             ]
         )
 
@@ -202,11 +200,11 @@ def sweep_commands(runs: Sequence[RunSpec], study_dir: str | os.PathLike[str], r
     else:
         out = [
             f"# phase 1 of 2: {len(first)} runs, independent of each other (any order, in parallel); "
-            f"{PRETRAIN_ID} writes {study / 'runs' / PRETRAIN_ID / PRETRAINED_NAME}"
+            f"{PRETRAIN_ID} writes {pretrained_path(study)}"
         ]
         out += [line(s) for s in first]
         out.append(
-            f"# phase 2 of 2: {len(second)} runs that start from {PRETRAINED_NAME}: launch them only after "
+            f"# phase 2 of 2: {len(second)} runs that start from {PRETRAINED_CHECKPOINT}: launch them only after "
             f"{PRETRAIN_ID} has finished (e.g. a SLURM array with --dependency=afterok on it)"
         )
         out += [line(s) for s in second]
@@ -257,8 +255,6 @@ class BatchLossRecorder(pl.Callback):
         self.records.append(record)
 
     def on_fit_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        from pepso_lightning.files import write_json_atomic
-
         write_json_atomic(self.path, {"records": self.records})
 
 
@@ -275,23 +271,23 @@ def execute_run(
     cfg = compose_run_config(overrides)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "overrides.json").write_text(json.dumps(list(overrides), indent=1) + "\n")
-    callbacks: list[pl.Callback] = [BatchLossRecorder(out / "batch_losses.json")]
+    write_text_atomic(out / OVERRIDES_FILE, json.dumps(list(overrides), indent=1) + "\n")
+    callbacks: list[pl.Callback] = [BatchLossRecorder(out / BATCH_LOSSES_FILE)]
     return asdict(fit_config(cfg, out, callbacks))
 
 
 def _execute_spec(spec: RunSpec, study_dir: str, torch_threads: int) -> tuple[str, float]:
-    out = Path(study_dir) / "runs" / spec.run_id
+    out = study_run_dir(study_dir, spec.run_id)
     start = time.perf_counter()
     execute_run(spec.overrides, out, torch_threads=torch_threads)
     return spec.run_id, time.perf_counter() - start
 
 
 def is_finished(spec: RunSpec, study_dir: str | os.PathLike[str]) -> bool:
-    out = Path(study_dir) / "runs" / spec.run_id
+    out = study_run_dir(study_dir, spec.run_id)
     done = (out / RESULT_FILE).is_file()
     if spec.kind == "pretrain":
-        done = done and (out / PRETRAINED_NAME).is_file()
+        done = done and (out / PRETRAINED_CHECKPOINT).is_file()
     return done
 
 
@@ -327,7 +323,7 @@ def run_all(
     if skipped:
         log(f"{skipped} of {len(runs)} runs already finished: skipped")
     for spec in todo:  # leftovers of an interrupted run
-        shutil.rmtree(Path(study) / "runs" / spec.run_id, ignore_errors=True)
+        shutil.rmtree(study_run_dir(study, spec.run_id), ignore_errors=True)
     if todo:
         prepare_datasets(todo)
     first = [s for s in todo if not s.needs_pretrain]
@@ -353,3 +349,47 @@ def run_all(
                 for future in futures:
                     report(*future.result())
     return times
+
+
+def constant_guess_of(runs: Sequence[RunSpec]) -> dict[str, float] | None:
+    """The constant guess's test metrics on the data of the study's first grid run (the data every
+    grid run sees), None when there is no grid run."""
+    from hydra.utils import instantiate
+
+    from pepso_lightning.runs.baseline import constant_guess
+
+    grid = next((s for s in runs if s.kind == "grid"), None)
+    return None if grid is None else constant_guess(instantiate(compose_run_config(grid.overrides).data))
+
+
+def make_runs(
+    runs: Sequence[RunSpec],
+    study_dir: str | os.PathLike[str],
+    *,
+    jobs: int = 1,
+    torch_threads: int = 1,
+    report_only: bool = False,
+    command: str = "",
+    log: Callable[[str], None] = print,
+) -> Invocation:
+    """Makes the unfinished runs (:func:`run_all`; none with ``report_only``) and returns what the
+    report states of the invocation that made them: this one's, or with ``report_only`` the one
+    ``summary.json`` recorded (:func:`~pepso_lightning.study.invocation.recorded_invocation`)."""
+    recorded = recorded_invocation(study_dir, report_only)
+    start = time.perf_counter()
+    if report_only:
+        times = recorded.get("run_times_s") or {}
+    else:
+        times = run_all(runs, study_dir, jobs=jobs, torch_threads=torch_threads, log=log)
+    # The constant guess of the data the runs saw, as recorded by the invocation that made them (a later
+    # rebuild on another machine, or after the cache changed, would otherwise compute it on other data).
+    baseline = recorded.get("baseline")
+    if baseline is None:
+        baseline = constant_guess_of(runs)
+    return Invocation(
+        command=recorded.get("command") or command,
+        machine=recorded["machine"],
+        wall_time_s=recorded.get("wall_time_s") if report_only else time.perf_counter() - start,
+        run_times=times,
+        baseline=baseline,
+    )
