@@ -12,12 +12,12 @@ from typing import Any
 
 __version__ = "0.1.0.dev0"
 
-__all__ = ["PSOSlackCallback", "RandomSlackCallback", "__version__"]
+__all__ = ["PSOSlackCallback", "RandomSlackCallback", "ShuffledSwarmSlackCallback", "__version__"]
 
 
 def __getattr__(name: str) -> Any:
     # Lazy, so that `import pepso_lightning.data` (the renderer's worker processes) does not import Lightning.
-    if name in ("PSOSlackCallback", "RandomSlackCallback"):
+    if name in ("PSOSlackCallback", "RandomSlackCallback", "ShuffledSwarmSlackCallback"):
         from pepso_lightning import callbacks
 
         return getattr(callbacks, name)

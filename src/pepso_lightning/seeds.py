@@ -25,11 +25,13 @@ stream                     number indices              draws
                                                        :func:`seed_of_state` of its saved state)
 ``random_slack_reseed``    12                          a RandomSlackCallback restored on another device
                                                        type
+``slack_shuffle``          13     epoch                ShuffledSwarmSlackCallback's permutation of the
+                                                       recorded particles in an epoch
 ========================== ====== ==================== ===================================================
 
 The root seed of a stream is the renderer's ``seed`` for ``render_*``, the DataModule's ``seed``
 for ``data_split`` to ``augmentation_by_index``, the callback's ``seed`` (or ``torch.initial_seed()``)
-for ``swarm`` and ``random_slack``, and :func:`seed_of_state` of the saved generator state for the
+for ``swarm``, ``random_slack`` and ``slack_shuffle``, and :func:`seed_of_state` of the saved generator state for the
 reseeds.
 
 The numbers are part of every stream: changing one changes the data, so a stream keeps its number
@@ -68,6 +70,7 @@ STREAMS: dict[str, tuple[int, tuple[str, ...]]] = {
     "random_slack": (10, ()),
     "swarm_device_reseed": (11, ("iteration",)),
     "random_slack_reseed": (12, ()),
+    "slack_shuffle": (13, ("epoch",)),
 }
 
 

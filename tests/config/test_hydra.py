@@ -10,6 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_module
 from hydra.core.global_hydra import GlobalHydra
 from omegaconf import OmegaConf
@@ -40,7 +41,7 @@ def options(group: str) -> list[str]:
 
 def test_every_group_has_its_options():
     assert options("model") == ["cpu", "resnet50"] and options("trainer") == ["cpu", "gpu"]
-    assert options("data") == ["default"] and options("pso") == ["off", "on", "random"]
+    assert options("data") == ["default"] and options("pso") == ["off", "on", "random", "shuffled"]
 
 
 def test_schemas_hold_the_constructor_defaults():
@@ -84,12 +85,16 @@ def test_unknown_key_is_named():
 @pytest.mark.parametrize("pso", options("pso"))
 @pytest.mark.parametrize("model", [m for m in options("model") if m != "resnet50"])
 def test_every_config_runs_fast_dev_run(tmp_path, model, pso):
-    cfg = compose("config", overrides=[f"model={model}", f"pso={pso}", "trainer.fast_dev_run=true", *TINY])
+    extra = []
+    if pso == "shuffled":  # replays a recorded swarm: fast_dev_run trains 1 batch, so 1 particle of 8 values
+        torch.save({"positions": torch.linspace(-20, 20, 16).reshape(2, 1, 8)}, tmp_path / "pso_history.pt")
+        extra = [f"pso.history={tmp_path / 'pso_history.pt'}"]
+    cfg = compose("config", overrides=[f"model={model}", f"pso={pso}", "trainer.fast_dev_run=true", *TINY, *extra])
     sweep.run(cfg, out_dir=tmp_path / "run")
     assert (tmp_path / "run" / "config.yaml").is_file()
     assert (
         json.loads((tmp_path / "run" / "result.json").read_text())["name"]
-        == ({"on": "pe-pso", "off": "conventional", "random": "random-slack"}[pso])
+        == ({"on": "pe-pso", "off": "conventional", "random": "random-slack", "shuffled": "shuffled-swarm"}[pso])
     )
 
 

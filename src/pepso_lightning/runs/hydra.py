@@ -113,12 +113,15 @@ def register_schemas() -> None:
 
 
 def method_name(slack_callback: Any) -> str:
-    """The run's method, as result.json names it: "conventional", "pe-pso" or "random-slack"."""
+    """The run's method, as result.json names it: "conventional", "pe-pso", "random-slack" or
+    "shuffled-swarm"."""
     if slack_callback is None:
         return "conventional"
-    from pepso_lightning.callbacks.random_slack import RandomSlackCallback
+    from pepso_lightning.callbacks import RandomSlackCallback, ShuffledSwarmSlackCallback
 
-    return "random-slack" if isinstance(slack_callback, RandomSlackCallback) else "pe-pso"
+    if isinstance(slack_callback, RandomSlackCallback):
+        return "random-slack"
+    return "shuffled-swarm" if isinstance(slack_callback, ShuffledSwarmSlackCallback) else "pe-pso"
 
 
 def pso_enabled(cfg: DictConfig) -> bool:
