@@ -282,3 +282,11 @@ def test_adoption_example_trains_and_its_swarm_moves(tmp_path):
     assert not torch.equal(history["positions"][0], history["positions"][2])
     assert math.isfinite(pso.swarm.global_best_fitness.item())
     assert pso.swarm.inertia == pytest.approx(0.3 * 0.5**3)
+
+
+def test_a_batch_larger_than_the_swarm_s_dimension_extends_every_particle(model, tmp_path):
+    pso = PSOSlackCallback(seed=0, dimension=2, history_file=None)
+    with pytest.warns(UserWarning, match="batch 0 has 4 samples, more than the swarm's 2 slack values; extending"):
+        make_trainer([pso], tmp_path, max_epochs=1).fit(model, loader(batch_size=4, n=8))
+    assert pso.swarm.dim == 4
+    assert [tuple(s.shape) for _, _, s in model.seen_slack] == [(4,), (4,)]

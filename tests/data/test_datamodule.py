@@ -206,11 +206,14 @@ def test_disk_cache_is_reused_and_keyed_by_files(easy_dataset, tmp_path, monkeyp
         ({"predict_split": ""}, "predict_split"),
         ({"speedplus_domain": "moon"}, "speedplus_domain"),
         ({"image_size": (0, 3)}, "image_size"),
+        ({"seed": -1}, r"seed=-1: expected an integer >= 0"),
+        ({"seed": 1.5}, r"seed=1\.5: expected an integer >= 0"),
+        ({"data_dir": None, "synthetic_seed": -2}, r"synthetic_seed=-2: expected an integer >= 0"),
     ],
 )
 def test_bad_arguments(tmp_path, kwargs, needle):
     with pytest.raises(ValueError, match=needle):
-        SpacecraftDataModule(tmp_path, **kwargs)
+        SpacecraftDataModule(**{"data_dir": tmp_path, **kwargs})
 
 
 def test_missing_split_is_a_clear_error(hard_dataset, tmp_path):

@@ -268,6 +268,9 @@ def test_render_options_as_an_object_or_keywords(tmp_path):
         render_dataset(tmp_path / "x", 2, sizes=(32, 24), progress=False)
     with pytest.raises(ValueError, match="seed=-1: expected an integer >= 0"):
         RenderOptions(2, seed=-1)
+    plain = RenderOptions(2, size=[32.0, 24.0], seed=np.int64(3), max_angle_deg=10, depth_range=[5, 8])
+    values = (*plain.size, plain.seed, plain.max_angle_deg, *plain.depth_range)
+    assert [type(v) for v in values] == [int, int, int, float, float, float]  # as dataset.json stores them
     assert RenderOptions.of(2, size=[32.0, 24.0], depth_range=[5, 8]) == RenderOptions(
         2, size=(32, 24), depth_range=(5.0, 8.0)
     )

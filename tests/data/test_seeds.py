@@ -35,6 +35,7 @@ TABLE = {
     "random_slack": (10, 0),
     "swarm_device_reseed": (11, 1),
     "random_slack_reseed": (12, 0),
+    "slack_shuffle": (13, 1),
 }
 
 
