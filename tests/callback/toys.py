@@ -7,6 +7,8 @@ import torch
 from torch import nn
 from torch.utils.data import DataLoader, Dataset, Sampler
 
+from support import quiet_trainer
+
 
 class DictData(Dataset):
     def __init__(self, n: int = 30, seed: int = 0) -> None:
@@ -56,20 +58,9 @@ class RecordingModel(pl.LightningModule):
 
 
 def make_trainer(callbacks, tmp_path=None, **kwargs) -> pl.Trainer:
-    defaults = dict(
-        accelerator="cpu",
-        devices=1,
-        max_epochs=3,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        num_sanity_val_steps=0,
-        default_root_dir=str(tmp_path) if tmp_path is not None else None,
-        deterministic=True,
-    )
-    defaults.update(kwargs)
-    return pl.Trainer(callbacks=callbacks, **defaults)
+    """A quiet 3-epoch Trainer (``support.quiet_trainer``) whose root folder is ``tmp_path``."""
+    kwargs.setdefault("max_epochs", 3)
+    return quiet_trainer(callbacks, default_root_dir=str(tmp_path) if tmp_path is not None else None, **kwargs)
 
 
 def loader(batch_size: int = 4, n: int = 30, dataset=None, **kwargs) -> DataLoader:

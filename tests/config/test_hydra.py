@@ -121,14 +121,16 @@ def test_run_returns_the_monitored_metric(tmp_path):
     assert json.loads((tmp_path / "run" / "monitor.json").read_text())["value"] == pytest.approx(value)
 
 
-@pytest.mark.slow
-def test_table1_multirun_each_case_in_its_own_folder(tmp_path):
+def sweep_in_a_subprocess(tmp_path, *overrides: str) -> None:
+    """``python -m pepso_lightning.cli sweep OVERRIDES`` at toy size (2 training batches, 1 of validation
+    and test) with its cache and sweep folder in ``tmp_path``; fails with the end of its stderr."""
     env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
     cmd = [
         sys.executable,
         "-m",
-        "pepso_lightning.runs.hydra",
-        "experiment=table1",
+        "pepso_lightning.cli",
+        "sweep",
+        *overrides,
         f"hydra.sweep.dir={tmp_path / 'multi'}",
         *TINY,
         "trainer.limit_train_batches=2",
@@ -138,6 +140,11 @@ def test_table1_multirun_each_case_in_its_own_folder(tmp_path):
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
+
+
+@pytest.mark.slow
+def test_table1_multirun_each_case_in_its_own_folder(tmp_path):
+    sweep_in_a_subprocess(tmp_path, "experiment=table1")
     folders = sorted(p for p in (tmp_path / "multi").iterdir() if p.is_dir() and (p / "result.json").exists())
     assert len(folders) == 5
     names = [json.loads((f / "result.json").read_text())["name"] for f in folders]
@@ -148,23 +155,7 @@ def test_table1_multirun_each_case_in_its_own_folder(tmp_path):
 
 def omega_sweep(tmp_path, *launcher_args: str) -> None:
     """``pso.omega=0.5,0.3`` at toy size through ``python -m pepso_lightning.cli sweep -m`` into tmp_path/multi."""
-    env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
-    cmd = [
-        sys.executable,
-        "-m",
-        "pepso_lightning.runs.hydra",
-        "-m",
-        "pso.omega=0.5,0.3",
-        *launcher_args,
-        f"hydra.sweep.dir={tmp_path / 'multi'}",
-        *TINY,
-        "trainer.limit_train_batches=2",
-        "trainer.limit_val_batches=1",
-        "trainer.limit_test_batches=1",
-        "trainer.enable_progress_bar=false",
-    ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-4000:]
+    sweep_in_a_subprocess(tmp_path, "-m", "pso.omega=0.5,0.3", *launcher_args)
     omegas = sorted(OmegaConf.load(p).pso.omega for p in (tmp_path / "multi").glob("*/config.yaml"))
     assert omegas == [0.3, 0.5]
 
@@ -258,22 +249,7 @@ def test_optuna_sweeper_two_trials_minimise_the_monitor(tmp_path):
     pytest.importorskip("hydra_plugins.hydra_optuna_sweeper", reason="the optuna extra is not installed")
     import yaml
 
-    env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
-    cmd = [
-        sys.executable,
-        "-m",
-        "pepso_lightning.runs.hydra",
-        "experiment=optuna_omega",
-        "hydra.sweeper.n_trials=2",
-        f"hydra.sweep.dir={tmp_path / 'multi'}",
-        *TINY,
-        "trainer.limit_train_batches=2",
-        "trainer.limit_val_batches=1",
-        "trainer.limit_test_batches=1",
-        "trainer.enable_progress_bar=false",
-    ]
-    proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=900)
-    assert proc.returncode == 0, proc.stderr[-4000:]
+    sweep_in_a_subprocess(tmp_path, "experiment=optuna_omega", "hydra.sweeper.n_trials=2")
     trials = sorted((tmp_path / "multi").glob("*/monitor.json"))
     assert len(trials) == 2
     values = [json.loads(p.read_text())["value"] for p in trials]

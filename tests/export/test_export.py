@@ -10,6 +10,7 @@ import torch
 from pepso_lightning import cli
 from pepso_lightning.data import SpacecraftDataModule, render_dataset
 from pepso_lightning.pose import URSONet
+from support import quiet_trainer, tiny_ursonet
 
 onnx = pytest.importorskip("onnx", reason="the deploy extra (onnx, onnxruntime) is not installed")
 ort = pytest.importorskip("onnxruntime", reason="the deploy extra (onnx, onnxruntime) is not installed")
@@ -22,23 +23,8 @@ def checkpoint(tmp_path_factory):
     root = tmp_path_factory.mktemp("export")
     data = render_dataset(root / "data", 12, size=(64, 48), seed=4, workers=1, progress=False)
     pl.seed_everything(0, verbose=False)
-    model = URSONet(
-        backbone="resnet18_half",
-        image_size=(64, 48),
-        num_bins=4,
-        head_width=16,
-        bottleneck_width=8,
-        bottleneck_batch_norm=True,
-    )
-    trainer = pl.Trainer(
-        max_epochs=1,
-        limit_train_batches=2,
-        limit_val_batches=1,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-    )
+    model = tiny_ursonet(backbone="resnet18_half", num_bins=4, head_width=16, bottleneck_batch_norm=True, lr=1e-3)
+    trainer = quiet_trainer(max_epochs=1, limit_train_batches=2, limit_val_batches=1)
     trainer.fit(model, datamodule=SpacecraftDataModule(data, image_size=(64, 48), batch_size=4))
     path = root / "tiny.ckpt"
     trainer.save_checkpoint(path)

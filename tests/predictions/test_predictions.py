@@ -19,10 +19,8 @@ from pepso_lightning.data import conventions as cv
 from pepso_lightning.data.formats import read_speed, read_urso_poses
 from pepso_lightning.data.mesh import soyuz_mesh
 from pepso_lightning.data.render import render_image
-from pepso_lightning.pose import URSONet
 from pepso_lightning.runs.predictions import PosePredictionWriter, draw_pose_overlay, write_pose_file
-
-TINY_MODEL = dict(backbone="mobilenet_v3_small", image_size=(64, 48), num_bins=4, head_width=16, bottleneck_width=8)
+from support import quiet_trainer, tiny_ursonet
 
 
 def _poses(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -137,16 +135,8 @@ def trained(tmp_path_factory):
         root / "data", 16, size=(64, 48), seed=2, workers=1, progress=False, max_angle_deg=30.0, depth_range=(5.0, 15.0)
     )
     pl.seed_everything(0, verbose=False)
-    model = URSONet(**TINY_MODEL)
-    trainer = pl.Trainer(
-        max_epochs=1,
-        limit_train_batches=2,
-        limit_val_batches=1,
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-    )
+    model = tiny_ursonet(num_bins=4, head_width=16, lr=1e-3, log_train_metrics=True)
+    trainer = quiet_trainer(max_epochs=1, limit_train_batches=2, limit_val_batches=1)
     trainer.fit(model, datamodule=SpacecraftDataModule(data, image_size=(64, 48), batch_size=4))
     with torch.no_grad():  # 2 steps do not teach it depth; put its guesses in front of the camera (the readers
         model.net.position_head[-1].bias[2] += 10.0  # refuse z <= 0)

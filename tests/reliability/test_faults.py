@@ -15,6 +15,7 @@ from toys import DictData, RecordingModel, loader, make_trainer
 from pepso_lightning import PSOSlackCallback
 from pepso_lightning.data import SpacecraftDataModule
 from pepso_lightning.pose import URSONet
+from support import tiny_ursonet
 
 BAD = {2: float("nan"), 5: float("inf"), 6: float("-inf"), 9: float("nan")}  # global step -> injected value
 
@@ -111,16 +112,7 @@ class NaNLossURSONet(URSONet):
 
 def test_urso_net_with_nonfinite_losses_trains_on_and_logs_the_count(tiny_dataset, tmp_path):
     pl.seed_everything(0, verbose=False)
-    model = NaNLossURSONet(
-        backbone="mobilenet_v3_small",
-        image_size=(64, 48),
-        num_bins=6,
-        head_width=32,
-        bottleneck_width=8,
-        lr=0.01,
-        log_train_metrics=False,
-        gradient_clip_val=None,
-    )
+    model = tiny_ursonet(NaNLossURSONet, gradient_clip_val=None)
     dm = SpacecraftDataModule(tiny_dataset, image_size=(64, 48), batch_size=4, seed=0)
     pso = PSOSlackCallback(fitness_keys=("loss", "loss_position", "loss_orientation"), seed=0, history_file=None)
     checker, metrics = BestsStayFinite(pso), EpochMetrics()

@@ -18,6 +18,7 @@ from pepso_lightning.data import SeededEpochSampler, SpacecraftDataModule
 from pepso_lightning.data.loader import ResumableDataLoader
 from pepso_lightning.pose import URSONet
 from pepso_lightning.runs.checkpoint import AtomicCheckpointIO
+from support import tiny_ursonet
 
 
 def datamodule(root: Path, **kwargs) -> SpacecraftDataModule:
@@ -154,15 +155,7 @@ class Trace(Callback):
 
 def fit(root: Path, out: Path, *, crash_at: int | None = None, resume: bool = False, plain_loader: bool = False):
     pl.seed_everything(0, workers=True, verbose=False)
-    model = URSONet(
-        backbone="mobilenet_v3_small",
-        image_size=(64, 48),
-        num_bins=6,
-        head_width=32,
-        bottleneck_width=8,
-        lr=0.01,
-        log_train_metrics=False,
-    )
+    model = tiny_ursonet()
     dm = datamodule(root)
     if plain_loader:  # the same batches from a plain DataLoader: what Lightning cannot resume
 

@@ -25,16 +25,19 @@ import io
 import json
 import os
 import signal
+import sys
 from pathlib import Path
 
 import lightning.pytorch as pl
 import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
-from pepso_lightning import PSOSlackCallback
-from pepso_lightning.data import SpacecraftDataModule
-from pepso_lightning.pose import URSONet
-from pepso_lightning.runs.checkpoint import AtomicCheckpointIO
+sys.path.insert(0, str(Path(__file__).parents[1]))  # run as a script: tests/support.py
+from pepso_lightning import PSOSlackCallback  # noqa: E402
+from pepso_lightning.data import SpacecraftDataModule  # noqa: E402
+from pepso_lightning.pose import URSONet  # noqa: E402
+from pepso_lightning.runs.checkpoint import AtomicCheckpointIO  # noqa: E402
+from support import tiny_ursonet  # noqa: E402
 
 HOOKS = ("batch_start", "batch_end", "epoch_end", "validation", "save")
 
@@ -145,15 +148,7 @@ def assert_equal_tree(a, b, path="") -> None:
 
 
 def make_model() -> URSONet:
-    return URSONet(
-        backbone="mobilenet_v3_small",
-        image_size=(64, 48),
-        num_bins=6,
-        head_width=32,
-        bottleneck_width=8,
-        lr=0.01,
-        log_train_metrics=False,
-    )
+    return tiny_ursonet()
 
 
 def main() -> None:

@@ -383,7 +383,7 @@ def test_printed_commands_run_in_their_order_and_report(tmp_path):
     env = {**os.environ, "PEPSO_CACHE": str(tmp_path / "cache")}
     args = ["--preset", "tiny", "--out", str(out), "--seeds", "0", "--cases", "c1", "c3"]
     printed = subprocess.run(
-        [sys.executable, "-m", "pepso_lightning.study", *args, "--print-commands"],
+        [sys.executable, "-m", "pepso_lightning.cli", "study", *args, "--print-commands"],
         capture_output=True,
         text=True,
         env=env,
@@ -395,7 +395,10 @@ def test_printed_commands_run_in_their_order_and_report(tmp_path):
     assert (out / "runs" / "pretrain_hard" / "hard_pretrained.ckpt").is_file()
     assert json.loads((out / "runs" / "hard" / "c3" / "seed0" / "result.json").read_text())["test"]
     report = subprocess.run(
-        [sys.executable, "-m", "pepso_lightning.study", *args, "--report-only"], capture_output=True, text=True, env=env
+        [sys.executable, "-m", "pepso_lightning.cli", "study", *args, "--report-only"],
+        capture_output=True,
+        text=True,
+        env=env,
     )
     assert report.returncode == 0, report.stderr[-3000:]
     assert json.loads((out / "summary.json").read_text())["summary"]["missing"] == []
