@@ -9,6 +9,7 @@ import torch
 from pepso_lightning import PSOSlackCallback
 from pepso_lightning.data import SpacecraftDataModule
 from pepso_lightning.data.fixed_batches import FixedBatchSampler, IdentityCollate, compose_batches
+from support import quiet_trainer
 
 BATCH = 3
 
@@ -155,16 +156,7 @@ def test_with_the_callback_slack_element_i_always_meets_the_same_image(easy_data
     dm = module(easy_dataset)
     model = SlackRecorder()
     pso = PSOSlackCallback(seed=1, history_file=None)
-    pl.Trainer(
-        max_epochs=3,
-        callbacks=[pso],
-        logger=False,
-        enable_checkpointing=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
-        limit_val_batches=0,
-        default_root_dir=tmp_path,
-    ).fit(model, dm)
+    quiet_trainer([pso], max_epochs=3, limit_val_batches=0, default_root_dir=tmp_path).fit(model, dm)
     assert pso.swarm is not None and pso.swarm.num_particles == dm.train_batches_per_epoch
     met: dict[tuple[int, int], str] = {}
     slack_of: dict[tuple[int, int], torch.Tensor] = {}

@@ -18,7 +18,7 @@ from pepso_lightning.data import SeededEpochSampler, SpacecraftDataModule
 from pepso_lightning.data.loader import ResumableDataLoader
 from pepso_lightning.pose import URSONet
 from pepso_lightning.runs.checkpoint import AtomicCheckpointIO
-from support import tiny_ursonet
+from support import quiet_trainer, tiny_ursonet
 
 
 def datamodule(root: Path, **kwargs) -> SpacecraftDataModule:
@@ -168,13 +168,9 @@ def fit(root: Path, out: Path, *, crash_at: int | None = None, resume: bool = Fa
         omega=0.5, fitness_keys=("loss", "loss_position", "loss_orientation"), seed=3, history_file=None
     )
     trace = Trace()
-    trainer = pl.Trainer(
-        accelerator="cpu",
+    trainer = quiet_trainer(
         max_epochs=2,
-        deterministic=True,
-        logger=False,
-        enable_progress_bar=False,
-        enable_model_summary=False,
+        enable_checkpointing=True,
         limit_val_batches=0,
         default_root_dir=str(out),
         plugins=[AtomicCheckpointIO(fsync=False)],

@@ -19,15 +19,7 @@ from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from torch import Tensor
 from typing_extensions import override
 
-from pepso_lightning.callbacks.contract import (
-    batch_size,
-    callback_seed,
-    check_seed,
-    check_slack_contract,
-    require_dict_batch,
-    restorable_state,
-    write_slack,
-)
+from pepso_lightning.callbacks import contract
 from pepso_lightning.files import atomic_torch_save
 from pepso_lightning.pso import Swarm, SwarmConfig
 from pepso_lightning.seeds import derive_seed
@@ -209,7 +201,7 @@ class PSOSlackCallback(Callback):
     # ------------------------------------------------------------------ set-up
     @override
     def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        check_slack_contract(pl_module, self.slack_key, type(self).__name__)
+        contract.check_slack_contract(pl_module, self.slack_key, type(self).__name__)
         num_particles = self._num_particles(trainer)
         if num_particles == 0:
             return
@@ -245,7 +237,7 @@ class PSOSlackCallback(Callback):
         return int(batches) * trainer.world_size
 
     def _create(self, trainer: pl.Trainer, num_particles: int, dim: int, device: torch.device) -> None:
-        self._resolved_seed = callback_seed(self.seed, trainer)  # every rank must build the same swarm
+        self._resolved_seed = contract.callback_seed(self.seed, trainer)  # every rank must build the same swarm
         swarm_seed = derive_seed(self._resolved_seed, "swarm")
         self.swarm = Swarm(num_particles, dim, self.config, seed=swarm_seed, device=device)
         self._epoch_fitness = torch.full((num_particles,), float("nan"), device=device)
@@ -279,14 +271,14 @@ class PSOSlackCallback(Callback):
     def on_train_batch_start(
         self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int
     ) -> None:
-        batch = require_dict_batch(batch, self.slack_key, type(self).__name__)
-        size = batch_size(batch)
+        batch = contract.require_dict_batch(batch, self.slack_key, type(self).__name__)
+        size = contract.batch_size(batch)
         if self.swarm is None and not self._create_at_first_batch(trainer, size, pl_module.device):
             return
         assert self.swarm is not None
         self._extend_to_batch_size(size, batch_idx)
         particle, slack = self._move_particle_of(batch, batch_idx, trainer)
-        write_slack(batch, slack[: size or self.swarm.dim], self.slack_key, pl_module.device)
+        contract.write_slack(batch, slack[: size or self.swarm.dim], self.slack_key, pl_module.device)
         self._current_batch = batch_idx
         self._current_particle = particle
         self._epoch_in_progress = trainer.current_epoch
@@ -550,7 +542,7 @@ class PSOSlackCallback(Callback):
     @override
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         # Materialised at on_train_start, on the module's device (loading runs before that hook).
-        self._restored = restorable_state(state_dict, "PSOSlackCallback", _STATE_VERSION, "swarm")
+        self._restored = contract.restorable_state(state_dict, "PSOSlackCallback", _STATE_VERSION, "swarm")
 
     def _apply_changed_arguments(self, state: dict[str, Any]) -> None:
         """The callback's arguments take effect over the checkpoint's, with one warning naming each change."""
@@ -602,7 +594,7 @@ def _check_arguments(
         raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
     if particle_key is not None and (not isinstance(particle_key, str) or not particle_key):
         raise ValueError(f"`particle_key` must be a non-empty string or None, got {particle_key!r}")
-    check_seed(seed)
+    contract.check_seed(seed)
     if dimension is not None and (isinstance(dimension, bool) or not isinstance(dimension, int) or dimension < 1):
         raise ValueError(f"`dimension` must be a positive int or None, got {dimension!r}")
     if history_file is not None and (not isinstance(history_file, str) or not history_file or os.sep in history_file):

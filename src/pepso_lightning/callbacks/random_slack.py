@@ -17,15 +17,7 @@ from lightning.pytorch.callbacks import Callback
 from lightning.pytorch.utilities import rank_zero_warn
 from typing_extensions import override
 
-from pepso_lightning.callbacks.contract import (
-    batch_size,
-    callback_seed,
-    check_seed,
-    check_slack_contract,
-    require_dict_batch,
-    restorable_state,
-    write_slack,
-)
+from pepso_lightning.callbacks import contract
 from pepso_lightning.pso.config import check_bounds
 from pepso_lightning.seeds import derive_seed, seed_of_state
 
@@ -65,7 +57,7 @@ class RandomSlackCallback(Callback):
         check_bounds(lower, upper)  # the swarm's own check: the same bounds mean the same thing
         if not isinstance(slack_key, str) or not slack_key:
             raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
-        check_seed(seed)
+        contract.check_seed(seed)
         self.lower, self.upper = float(lower), float(upper)
         self.slack_key = slack_key
         self.seed = seed
@@ -79,7 +71,7 @@ class RandomSlackCallback(Callback):
 
     @override
     def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        check_slack_contract(pl_module, self.slack_key, type(self).__name__)
+        contract.check_slack_contract(pl_module, self.slack_key, type(self).__name__)
         device = pl_module.device
         self.generator = torch.Generator(device=device)
         restored, self._restored = self._restored, None
@@ -93,18 +85,18 @@ class RandomSlackCallback(Callback):
                 f"loaded on {device.type}; reseeded deterministically (seed {seed})"
             )
         else:
-            seed = derive_seed(callback_seed(self.seed, trainer), "random_slack")
+            seed = derive_seed(contract.callback_seed(self.seed, trainer), "random_slack")
         self.generator.manual_seed(seed)
 
     @override
     def on_train_batch_start(
         self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int
     ) -> None:
-        batch = require_dict_batch(batch, self.slack_key, type(self).__name__)
+        batch = contract.require_dict_batch(batch, self.slack_key, type(self).__name__)
         assert self.generator is not None
-        size = batch_size(batch) or 1
+        size = contract.batch_size(batch) or 1
         u = torch.rand((trainer.world_size, size), generator=self.generator, device=self.generator.device)
-        write_slack(
+        contract.write_slack(
             batch, self.lower + (self.upper - self.lower) * u[trainer.global_rank], self.slack_key, pl_module.device
         )
 
@@ -122,4 +114,4 @@ class RandomSlackCallback(Callback):
 
     @override
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        self._restored = restorable_state(state_dict, "RandomSlackCallback", _STATE_VERSION, "generator_state")
+        self._restored = contract.restorable_state(state_dict, "RandomSlackCallback", _STATE_VERSION, "generator_state")

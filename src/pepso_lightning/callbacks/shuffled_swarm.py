@@ -24,15 +24,7 @@ from lightning.pytorch.utilities import rank_zero_warn
 from torch import Tensor
 from typing_extensions import override
 
-from pepso_lightning.callbacks.contract import (
-    batch_size,
-    callback_seed,
-    check_seed,
-    check_slack_contract,
-    require_dict_batch,
-    restorable_state,
-    write_slack,
-)
+from pepso_lightning.callbacks import contract
 from pepso_lightning.seeds import torch_generator
 
 __all__ = ["ShuffledSwarmSlackCallback"]
@@ -86,7 +78,7 @@ class ShuffledSwarmSlackCallback(Callback):
             raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
         if particle_key is not None and (not isinstance(particle_key, str) or not particle_key):
             raise ValueError(f"`particle_key` must be a non-empty string or None, got {particle_key!r}")
-        check_seed(seed)
+        contract.check_seed(seed)
         self.history = Path(history)
         self.slack_key, self.particle_key, self.seed = slack_key, particle_key, seed
         self.positions: Tensor | None = None
@@ -120,7 +112,7 @@ class ShuffledSwarmSlackCallback(Callback):
 
     @override
     def on_train_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        check_slack_contract(pl_module, self.slack_key, type(self).__name__)
+        contract.check_slack_contract(pl_module, self.slack_key, type(self).__name__)
         self.positions = self.load_history()
         particles = self.positions.shape[1]
         batches = trainer.num_training_batches
@@ -131,7 +123,7 @@ class ShuffledSwarmSlackCallback(Callback):
                 "batches per epoch (all ranks); replay the history of a run on the same data and batch size"
             )
         if self._root is None:
-            self._root = callback_seed(self.seed, trainer)
+            self._root = contract.callback_seed(self.seed, trainer)
 
     @override
     def on_train_epoch_start(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
@@ -142,17 +134,17 @@ class ShuffledSwarmSlackCallback(Callback):
     def on_train_batch_start(
         self, trainer: pl.Trainer, pl_module: pl.LightningModule, batch: Any, batch_idx: int
     ) -> None:
-        batch = require_dict_batch(batch, self.slack_key, type(self).__name__)
+        batch = contract.require_dict_batch(batch, self.slack_key, type(self).__name__)
         assert self.positions is not None and self._order is not None
         particle = self._particle(batch, batch_idx, trainer)
         slack = self.positions[self._recorded_epoch(trainer.current_epoch), self._order[particle]]
-        size = batch_size(batch) or slack.numel()
+        size = contract.batch_size(batch) or slack.numel()
         if size > slack.numel():
             raise ValueError(
                 f"{self.history}: batch {batch_idx} has {size} samples but the recorded particles hold "
                 f"{slack.numel()} values; replay the history of a run with the same batch size"
             )
-        write_slack(batch, slack[:size], self.slack_key, pl_module.device)
+        contract.write_slack(batch, slack[:size], self.slack_key, pl_module.device)
 
     def _particle(self, batch: Any, batch_idx: int, trainer: pl.Trainer) -> int:
         identity = batch.get(self.particle_key) if self.particle_key is not None else None
@@ -181,6 +173,6 @@ class ShuffledSwarmSlackCallback(Callback):
 
     @override
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
-        state = restorable_state(state_dict, type(self).__name__, _STATE_VERSION, "seed")
+        state = contract.restorable_state(state_dict, type(self).__name__, _STATE_VERSION, "seed")
         if state is not None:
             self._root = int(state["seed"])
