@@ -20,15 +20,24 @@ from pepso_lightning.study.mechanism import (
     plan_mechanism_runs,
 )
 from pepso_lightning.study.runner import compose_run_config
-from pepso_lightning.study.stats import minimum_detectable_effect, pairs_needed
+from pepso_lightning.study.stats import central_minimum_detectable_effect, minimum_detectable_effect, pairs_needed
 
 
 def test_minimum_detectable_effect_by_hand():
     # (t(0.975, n-1) + t(0.80, n-1)) * sd / sqrt(n), t values from a printed table (e.g. NIST/SEMATECH
     # e-Handbook 1.3.6.7.2): df 9: 2.262 and 0.883; df 4: 2.776 and 0.941; df 7: 2.365 and 0.896.
-    assert minimum_detectable_effect(1.0, 10) == pytest.approx((2.262 + 0.883) / math.sqrt(10), abs=1e-3)
-    assert minimum_detectable_effect(0.01, 5) == pytest.approx((2.776 + 0.941) * 0.01 / math.sqrt(5), abs=1e-5)
-    assert minimum_detectable_effect(0.007, 8) == pytest.approx((2.365 + 0.896) * 0.007 / math.sqrt(8), abs=1e-5)
+    assert central_minimum_detectable_effect(1.0, 10) == pytest.approx((2.262 + 0.883) / math.sqrt(10), abs=1e-3)
+    assert central_minimum_detectable_effect(0.01, 5) == pytest.approx((2.776 + 0.941) * 0.01 / math.sqrt(5), abs=1e-5)
+    assert central_minimum_detectable_effect(0.007, 8) == pytest.approx(
+        (2.365 + 0.896) * 0.007 / math.sqrt(8), abs=1e-5
+    )
+    # The noncentral-t value is larger: by about 5% at 3 pairs and 0.3% at 8.
+    assert minimum_detectable_effect(1.0, 3) / central_minimum_detectable_effect(1.0, 3) == pytest.approx(
+        1.054, abs=2e-3
+    )
+    assert minimum_detectable_effect(1.0, 8) / central_minimum_detectable_effect(1.0, 8) == pytest.approx(
+        1.003, abs=1e-3
+    )
     assert minimum_detectable_effect(0.007, 8, power=0.9) > minimum_detectable_effect(0.007, 8)
     assert math.isnan(minimum_detectable_effect(1.0, 1))
     # The fewest pairs: at sd 0.007 an effect of 0.0093 needs 7 (MDE 0.00887), 6 are not enough (0.00998).

@@ -2,7 +2,20 @@ import math
 
 import pytest
 
-from pepso_lightning.study.stats import paired_summary, sign_flip_test, t_cdf, t_quantile
+from pepso_lightning.study.stats import (
+    bounds,
+    holm,
+    minimum_detectable_effect,
+    paired_summary,
+    paired_t_p_value,
+    paired_t_power,
+    pairs_needed,
+    sd_upper_bound,
+    sign_flip_power,
+    sign_flip_test,
+    t_cdf,
+    t_quantile,
+)
 
 
 @pytest.mark.parametrize(
@@ -59,3 +72,69 @@ def test_paired_summary_hand_computed():
     assert math.isnan(one.ci_low) and one.p_value == 1.0 and one.mean_difference == -0.5
     with pytest.raises(ValueError, match="pair up"):
         paired_summary([1.0, 2.0], [1.0])
+
+
+# --- power, bounds and multiplicity ----------------------------------------------------------------
+
+
+def simulated_paired_t_power(effect: float, sd: float, n: int, simulations: int = 20000) -> float:
+    """The paired t test's power by brute force: normal differences, |t| against the 97.5% quantile."""
+    import numpy as np
+
+    d = np.random.default_rng(0).normal(effect, sd, size=(simulations, n))
+    t = d.mean(1) / (d.std(1, ddof=1) / np.sqrt(n))
+    return float((np.abs(t) > t_quantile(0.975, n - 1)).mean())
+
+
+@pytest.mark.parametrize("n", [3, 8, 20])
+def test_the_minimum_detectable_effect_has_80_percent_power_by_simulation(n):
+    effect = minimum_detectable_effect(0.026, n)
+    assert paired_t_power(effect, 0.026, n) == pytest.approx(0.8, abs=1e-6)
+    assert simulated_paired_t_power(effect, 0.026, n) == pytest.approx(0.8, abs=0.012)  # 20000 draws: SE 0.003
+
+
+def test_pairs_needed_matches_g_power():
+    # G*Power 3 (Faul et al. 2007), "Means: difference from constant (one sample case)", two tails,
+    # alpha 0.05, power 0.80: effect size dz = 0.5 needs a total sample size of 34 (actual power 0.808).
+    assert pairs_needed(1.0, 0.5) == 34
+    assert paired_t_power(0.5, 1.0, 34) == pytest.approx(0.808, abs=1e-3)
+
+
+def test_sd_upper_bound_from_a_chi_square_table():
+    # chi-square 20th percentiles (e.g. NIST/SEMATECH e-Handbook 1.3.6.7.4): df 3: 1.005, df 7: 3.822
+    assert sd_upper_bound(0.026, 4) == pytest.approx(0.026 * math.sqrt(3 / 1.005), rel=1e-3)
+    assert sd_upper_bound(1.0, 8) == pytest.approx(math.sqrt(7 / 3.822), rel=1e-3)
+    with pytest.raises(ValueError, match="n >= 2"):
+        sd_upper_bound(1.0, 1)
+
+
+def test_paired_t_p_value_by_hand():
+    # differences 1, 2, 3: mean 2, sd 1, t = 2 sqrt(3) on 2 df, whose CDF has a closed form:
+    # F(t) = 1/2 + t / (2 sqrt(2 + t^2)), so p = 2 (1 - F(t))
+    t = 2 * math.sqrt(3)
+    assert paired_t_p_value([1.0, 2.0, 3.0]) == pytest.approx(2 * (0.5 - t / (2 * math.sqrt(2 + t * t))), abs=1e-12)
+    assert math.isnan(paired_t_p_value([1.0])) and paired_t_p_value([0.0, 0.0]) == 1.0
+
+
+def test_bounds_by_hand():
+    b = bounds([1.0, 2.0, 3.0])  # mean 2, sd 1; t(0.95, 2) = 2.919986, t(0.975, 2) = 4.302653 (tables)
+    assert b.lower == pytest.approx(2 - 2.919986 / math.sqrt(3), abs=1e-6)
+    assert b.upper == pytest.approx(2 + 2.919986 / math.sqrt(3), abs=1e-6)
+    assert b.tost_margin == pytest.approx(b.upper)
+    assert b.prediction_high == pytest.approx(2 + 4.302653 * math.sqrt(1 + 1 / 3), abs=1e-6)
+    assert b.prediction_low == pytest.approx(2 - 4.302653 * math.sqrt(1 + 1 / 3), abs=1e-6)
+    centred = bounds([-1.0, 1.0, -0.5, 0.5])  # mean 0: the TOST margin is the half-width of the 90% interval
+    assert centred.tost_margin == pytest.approx(-centred.lower) and centred.tost_margin == pytest.approx(centred.upper)
+
+
+def test_holm_by_hand():
+    assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+    assert holm([0.5, 0.001]) == pytest.approx([0.5, 0.002])
+    assert holm([0.4, 0.3, 0.9]) == pytest.approx([0.9, 0.9, 0.9])  # 0.3*3, then max(0.9, 0.4*2), then 0.9
+
+
+def test_the_sign_flip_test_cannot_reject_with_five_pairs_or_fewer():
+    assert sign_flip_power(100.0, 1.0, 3) == 0.0 and sign_flip_power(100.0, 1.0, 5) == 0.0
+    assert sign_flip_power(100.0, 1.0, 6, simulations=200) == 1.0  # 2/64 = 0.031 is reachable
+    strong, weak = sign_flip_power(1.0, 1.0, 10, simulations=400), sign_flip_power(0.3, 1.0, 10, simulations=400)
+    assert 0.0 < weak < strong < 1.0

@@ -1,12 +1,12 @@
 """Paired statistics for the study: PE-PSO minus conventional, paired by seed or fold.
 
-No scipy: the Student t quantile is computed here (CDF by Simpson integration of the density,
-inverted by bisection; checked against tabulated values in the tests), and the paired test is the
-sign-flip permutation test, exact (all ``2**n`` sign patterns) for ``n <= 16`` and Monte Carlo with
-a seeded generator above that. Under the null hypothesis "PE-PSO and conventional are exchangeable
-within a pair", each paired difference is equally likely to have either sign; the two-sided p-value
-is the share of sign patterns whose mean difference is at least as far from zero as the observed
-one. With ``n`` pairs the smallest possible p-value is ``2 / 2**n`` (0.25 for 3 seeds).
+The t, noncentral t and chi-square distributions are scipy's (``scipy.stats``); the paired tests are
+the t test and the sign-flip permutation test, exact (all ``2**n`` sign patterns) for ``n <= 16``
+and Monte Carlo with a seeded generator above that. Under the null hypothesis "PE-PSO and
+conventional are exchangeable within a pair", each paired difference is equally likely to have
+either sign; the two-sided p-value is the share of sign patterns whose mean difference is at least
+as far from zero as the observed one. With ``n`` pairs the smallest possible p-value is ``2 / 2**n``
+(0.25 for 3 seeds).
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ import random
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 
+from scipy import stats
+
 __all__ = [
     "t_quantile",
     "t_cdf",
@@ -25,38 +27,27 @@ __all__ = [
     "PairedSummary",
     "paired_summary",
     "minimum_detectable_effect",
+    "central_minimum_detectable_effect",
+    "paired_t_power",
+    "paired_t_p_value",
     "pairs_needed",
+    "sd_upper_bound",
+    "sign_flip_power",
+    "Bounds",
+    "bounds",
+    "holm",
 ]
 
 
-def _t_pdf(x: float, df: float) -> float:
-    log_c = math.lgamma((df + 1) / 2) - math.lgamma(df / 2) - 0.5 * math.log(df * math.pi)
-    return math.exp(log_c - (df + 1) / 2 * math.log1p(x * x / df))
-
-
 def t_cdf(x: float, df: float) -> float:
-    """CDF of Student's t with ``df`` degrees of freedom.
+    """CDF of Student's t with ``df`` degrees of freedom (``scipy.stats.t``).
 
     >>> round(t_cdf(0.0, 3), 12), round(t_cdf(1.0, 1), 6)   # Cauchy: 1/2 + atan(1)/pi
     (0.5, 0.75)
     """
     if not df > 0:
         raise ValueError(f"df must be > 0, got {df!r}")
-    if x < 0:
-        return 1.0 - t_cdf(-x, df)
-    # Integrate over u = atan(x): the density in u is smooth and bounded even for heavy tails.
-    upper = math.atan(x)
-    steps = 2048
-    h = upper / steps
-
-    def g(u: float) -> float:
-        t = math.tan(u)
-        return _t_pdf(t, df) / math.cos(u) ** 2
-
-    total = g(0.0) + g(upper)
-    for i in range(1, steps):
-        total += (4 if i % 2 else 2) * g(i * h)
-    return 0.5 + total * h / 3
+    return float(stats.t.cdf(x, df))
 
 
 @functools.lru_cache(maxsize=4096)
@@ -68,18 +59,9 @@ def t_quantile(p: float, df: float) -> float:
     """
     if not 0 < p < 1:
         raise ValueError(f"p must be in (0, 1), got {p!r}")
-    if p < 0.5:
-        return -t_quantile(1 - p, df)
-    lo, hi = 0.0, 1.0
-    while t_cdf(hi, df) < p:
-        hi *= 2
-    for _ in range(80):
-        mid = (lo + hi) / 2
-        if t_cdf(mid, df) < p:
-            lo = mid
-        else:
-            hi = mid
-    return (lo + hi) / 2
+    if not df > 0:
+        raise ValueError(f"df must be > 0, got {df!r}")
+    return float(stats.t.ppf(p, df))
 
 
 def sign_flip_test(
@@ -159,19 +141,59 @@ def paired_summary(control: Sequence[float], treatment: Sequence[float], confide
     )
 
 
-def minimum_detectable_effect(sd_difference: float, n: int, *, alpha: float = 0.05, power: float = 0.8) -> float:
-    """The smallest true mean difference a paired t test of ``n`` pairs detects with probability
-    ``power`` (two-sided level ``alpha``), given the SD of the paired differences:
-    ``(t(1 - alpha/2, n-1) + t(power, n-1)) * sd / sqrt(n)`` (the usual approximation of the
-    noncentral t; e.g. Cohen 1988, ch. 2, or any power-analysis text).
+def paired_t_power(effect: float, sd_difference: float, n: int, *, alpha: float = 0.05) -> float:
+    """Power of the two-sided paired t test of ``n`` pairs at level ``alpha`` against a true mean
+    difference ``effect``: ``P(|T| > t(1 - alpha/2, n-1))`` with ``T`` noncentral t, ``n - 1`` degrees of
+    freedom and noncentrality ``effect sqrt(n) / sd`` (e.g. Cohen 1988, ch. 2).
 
-    >>> round(minimum_detectable_effect(1.0, 10), 3)   # (2.262 + 0.883) / sqrt(10)
-    0.995
+    >>> round(paired_t_power(0.0, 1.0, 10), 6)   # no effect: the test's level
+    0.05
+    """
+    if n < 2:
+        return math.nan
+    if not sd_difference > 0:
+        raise ValueError(f"sd_difference must be > 0, got {sd_difference!r}")
+    df, critical = n - 1, t_quantile(1 - alpha / 2, n - 1)
+    shift = abs(float(effect)) * math.sqrt(n) / float(sd_difference)
+    return float(stats.nct.sf(critical, df, shift) + stats.nct.cdf(-critical, df, shift))
+
+
+def minimum_detectable_effect(sd_difference: float, n: int, *, alpha: float = 0.05, power: float = 0.8) -> float:
+    """The smallest true mean difference that the two-sided paired t test of ``n`` pairs (level
+    ``alpha``) detects with probability ``power``, given the SD of the paired differences: the root of
+    :func:`paired_t_power` (noncentral t). The usual central approximation ``(t(1 - alpha/2, n-1) +
+    t(power, n-1)) sd / sqrt(n)`` is :func:`central_minimum_detectable_effect`; it is too small by
+    about 5% at 3 pairs and 0.3% at 8.
+
+    >>> round(minimum_detectable_effect(1.0, 10), 3)
+    0.996
     """
     if n < 2:
         return math.nan
     if not (0 < alpha < 1 and 0 < power < 1):
         raise ValueError(f"alpha and power must be in (0, 1), got alpha={alpha!r}, power={power!r}")
+    if not sd_difference > 0:
+        return 0.0
+    low, high = 0.0, 2.0 * central_minimum_detectable_effect(sd_difference, n, alpha=alpha, power=power) + 1e-12
+    while paired_t_power(high, sd_difference, n, alpha=alpha) < power:
+        high *= 2
+    for _ in range(100):  # bisection: the power rises with the effect
+        mid = (low + high) / 2
+        low, high = (mid, high) if paired_t_power(mid, sd_difference, n, alpha=alpha) < power else (low, mid)
+    return high
+
+
+def central_minimum_detectable_effect(
+    sd_difference: float, n: int, *, alpha: float = 0.05, power: float = 0.8
+) -> float:
+    """``(t(1 - alpha/2, n-1) + t(power, n-1)) * sd / sqrt(n)``: the central-t approximation of
+    :func:`minimum_detectable_effect`.
+
+    >>> round(central_minimum_detectable_effect(1.0, 10), 3)   # (2.262 + 0.883) / sqrt(10)
+    0.995
+    """
+    if n < 2:
+        return math.nan
     return (t_quantile(1 - alpha / 2, n - 1) + t_quantile(power, n - 1)) * float(sd_difference) / math.sqrt(n)
 
 
@@ -181,8 +203,8 @@ def pairs_needed(
     """The fewest pairs whose :func:`minimum_detectable_effect` is at most ``effect`` (a bisection:
     the minimum detectable effect falls as ``n`` grows).
 
-    >>> pairs_needed(1.0, 0.995)
-    10
+    >>> pairs_needed(1.0, 0.9961), pairs_needed(1.0, 0.9959)   # minimum_detectable_effect(1.0, 10) = 0.99600
+    (10, 11)
     """
     if not effect > 0:
         raise ValueError(f"effect must be > 0, got {effect!r}")
@@ -197,3 +219,111 @@ def pairs_needed(
         mid = (lo + hi) // 2
         lo, hi = (lo, mid) if enough(mid) else (mid, hi)
     return hi
+
+
+def paired_t_p_value(differences: Sequence[float]) -> float:
+    """Two-sided p-value of the paired t test for a zero mean of ``differences`` (nan below 2 pairs,
+    1 when every difference is 0).
+
+    >>> round(paired_t_p_value([1.0, 2.0, 3.0]), 5)   # t = 2 / (1 / sqrt 3) = 3.464, df 2
+    0.07418
+    """
+    d = [float(v) for v in differences]
+    n = len(d)
+    if n < 2:
+        return math.nan
+    mean = sum(d) / n
+    sd = math.sqrt(sum((v - mean) ** 2 for v in d) / (n - 1))
+    if sd == 0:
+        return 1.0 if mean == 0 else 0.0
+    return float(2 * stats.t.sf(abs(mean) / (sd / math.sqrt(n)), n - 1))
+
+
+def sd_upper_bound(sd: float, n: int, confidence: float = 0.8) -> float:
+    """One-sided upper confidence bound of a normal SD estimated from ``n`` values:
+    ``sd * sqrt((n - 1) / chi2(1 - confidence, n - 1))``. A pilot's SD from 8 pairs is uncertain by a
+    factor of about 0.66-2.0 (95%); planning with the 80% upper bound gives the planned power at
+    least 80% of the time.
+
+    >>> round(sd_upper_bound(1.0, 8), 4)   # chi2(0.2, 7) = 3.8223
+    1.3533
+    """
+    if n < 2 or not 0 < confidence < 1:
+        raise ValueError(f"expected n >= 2 and 0 < confidence < 1, got n={n!r}, confidence={confidence!r}")
+    return float(sd) * math.sqrt((n - 1) / float(stats.chi2.ppf(1 - confidence, n - 1)))
+
+
+def sign_flip_power(
+    effect: float, sd_difference: float, n: int, *, alpha: float = 0.05, simulations: int = 2000, seed: int = 0
+) -> float:
+    """Power of the exact two-sided sign-flip test of ``n`` pairs at level ``alpha`` by simulation:
+    normal differences with mean ``effect`` and SD ``sd_difference``, the share with p <= ``alpha``.
+    With ``n <= 5`` the smallest attainable p is ``2 / 2**n >= 0.0625`` and the power is 0.
+
+    >>> sign_flip_power(10.0, 1.0, 5)
+    0.0
+    """
+    if 2 / 2**n > alpha:
+        return 0.0
+    rng = random.Random(seed)
+    hits = 0
+    for _ in range(simulations):
+        d = [rng.gauss(effect, sd_difference) for _ in range(n)]
+        hits += sign_flip_test(d) <= alpha
+    return hits / simulations
+
+
+@dataclass(frozen=True)
+class Bounds:
+    """What the paired differences allow, for a metric where lower is better (differences are
+    treatment - control): one-sided 95% bounds, TOST equivalence at 90%, a prediction interval."""
+
+    #: the one-sided 95% lower bound of the mean difference: no improvement larger than ``-lower``.
+    lower: float
+    #: the one-sided 95% upper bound: no harm larger than ``upper``.
+    upper: float
+    #: the smallest symmetric margin within which TOST (two one-sided 5% tests) shows equivalence:
+    #: the larger end of the 90% interval in absolute value.
+    tost_margin: float
+    #: the 95% prediction interval of one new paired difference (a single run's change).
+    prediction_low: float
+    prediction_high: float
+
+
+def bounds(differences: Sequence[float]) -> Bounds:
+    """:class:`Bounds` of ``differences`` (at least 2).
+
+    >>> b = bounds([1.0, 2.0, 3.0])   # mean 2, sd 1, t(0.95, 2) = 2.920, t(0.975, 2) = 4.303
+    >>> round(b.lower, 4), round(b.upper, 4), round(b.tost_margin, 4), round(b.prediction_high, 4)
+    (0.3141, 3.6859, 3.6859, 6.9683)
+    """
+    d = [float(v) for v in differences]
+    n = len(d)
+    if n < 2:
+        raise ValueError(f"bounds need at least 2 differences, got {n}")
+    mean = sum(d) / n
+    sd = math.sqrt(sum((v - mean) ** 2 for v in d) / (n - 1))
+    one_sided = t_quantile(0.95, n - 1) * sd / math.sqrt(n)
+    spread = t_quantile(0.975, n - 1) * sd * math.sqrt(1 + 1 / n)
+    return Bounds(
+        lower=mean - one_sided,
+        upper=mean + one_sided,
+        tost_margin=max(abs(mean - one_sided), abs(mean + one_sided)),
+        prediction_low=mean - spread,
+        prediction_high=mean + spread,
+    )
+
+
+def holm(p_values: Sequence[float]) -> list[float]:
+    """Holm's step-down adjusted p-values (family-wise error control), in the order given.
+
+    >>> holm([0.01, 0.04, 0.03])   # sorted 0.01, 0.03, 0.04 times 3, 2, 1, kept monotone
+    [0.03, 0.06, 0.06]
+    """
+    order = sorted(range(len(p_values)), key=lambda i: p_values[i])
+    adjusted = [0.0] * len(p_values)
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (len(p_values) - rank) * float(p_values[i])))
+        adjusted[i] = running
+    return adjusted
