@@ -15,8 +15,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 F = "src/pepso_lightning/pso/functional.py"
 S = "src/pepso_lightning/pso/swarm.py"
 C = "src/pepso_lightning/pso/config.py"
-CB = "src/pepso_lightning/callback.py"
-SL = "src/pepso_lightning/slack.py"
+CB = "src/pepso_lightning/callbacks/pso_slack.py"
+SL = "src/pepso_lightning/callbacks/contract.py"
 
 # (name, file, text, replacement): the first occurrence of text is replaced.
 MUTATIONS = [
@@ -127,8 +127,8 @@ MUTATIONS = [
     (
         "callback scores wrong particle",
         CB,
-        "particle = batch_idx * world + trainer.global_rank",
-        "particle = (batch_idx + 1) % self.swarm.num_particles",
+        "return batch_idx * world + trainer.global_rank, slack",
+        "return (batch_idx + 1) % self.swarm.num_particles, slack",
     ),
     (
         "callback resets mid-epoch nonfinite count",
@@ -154,8 +154,8 @@ TESTS = [
     "tests/pso",
     "tests/callback",
     "src/pepso_lightning/pso",
-    "src/pepso_lightning/callback.py",
-    "src/pepso_lightning/slack.py",
+    "src/pepso_lightning/callbacks/pso_slack.py",
+    "src/pepso_lightning/callbacks/contract.py",
 ]
 
 
