@@ -54,7 +54,7 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     from pepso_lightning.data import SpacecraftDataModule
-    from pepso_lightning.data.cache import synthetic_dataset
+    from pepso_lightning.data.synthetic import synthetic_dataset
 
     root = synthetic_dataset(args.n, "easy", args.size, 30.0, 0, root=args.cache_dir, progress=False)
     print(

@@ -93,7 +93,7 @@ def demo_model_kwargs() -> dict[str, Any]:
 
 def dataset_for(train_images: int, size: tuple[int, int], root: str | None) -> Path:
     """A synthetic easy set whose training split (80% by the renderer) holds at least ``train_images``."""
-    from pepso_lightning.data.cache import synthetic_dataset
+    from pepso_lightning.data.synthetic import synthetic_dataset
 
     n = max(10, -(-train_images * 10 // 8) + 2)
     return synthetic_dataset(n, "easy", size, 30.0, 0, root=root, progress=False)

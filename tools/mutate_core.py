@@ -66,7 +66,7 @@ MUTATIONS = [
     (
         "gbest update dropped",
         S,
-        """        self.global_best_fitness, self.global_best_position = F.global_best_update(
+        """        self.global_best_fitness, self.global_best_position = functional.global_best_update(
             best_fitness, best_position, self.global_best_fitness, self.global_best_position
         )""",
         "        pass",
@@ -76,7 +76,7 @@ MUTATIONS = [
         S,
         """        self.best_fitness[index] = best_fitness
         self.best_position[index] = best_position""",
-        """        self.global_best_fitness, self.global_best_position = F.global_best_update(
+        """        self.global_best_fitness, self.global_best_position = functional.global_best_update(
             self.best_fitness[index], self.best_position[index], self.global_best_fitness, self.global_best_position)
         self.best_fitness[index] = best_fitness
         self.best_position[index] = best_position

@@ -3,14 +3,13 @@ import math
 import numpy as np
 import pytest
 
-from pepso_lightning.data import URSONetAugment, rotate_camera
-from pepso_lightning.data import conventions as cv
+from pepso_lightning.data import URSONetAugment, conventions, rotate_camera
 from pepso_lightning.data.augment import _axis_rotation
 
 SIZE = (160, 120)
-K = cv.urso_camera_matrix(SIZE)
+K = conventions.urso_camera_matrix(SIZE)
 POSITION = np.array([0.8, -0.5, 25.0])
-QUATERNION = cv.canonical_quaternion(np.array([0.2, -0.4, 0.1, 0.85]))
+QUATERNION = conventions.canonical_quaternion(np.array([0.2, -0.4, 0.1, 0.85]))
 
 
 def _dots_image(points_uv):
@@ -41,11 +40,11 @@ def test_warped_image_matches_reprojection_with_the_updated_pose(r_delta):
     grid = np.array([[u, v, 1.0] for u in (30, 65, 100, 135) for v in (25, 60, 95)])
     depth = np.linspace(22, 28, len(grid))[:, None]
     p_cam = (grid @ np.linalg.inv(K).T) * depth
-    verts = (p_cam - POSITION) @ cv.quaternion_to_matrix(QUATERNION)  # R^T (p - t), row-wise
-    uv = cv.project_points(verts, POSITION, QUATERNION, K)
+    verts = (p_cam - POSITION) @ conventions.quaternion_to_matrix(QUATERNION)  # R^T (p - t), row-wise
+    uv = conventions.project_points(verts, POSITION, QUATERNION, K)
     img = _dots_image(np.round(uv))
     warped, t, q, h = rotate_camera(img, POSITION, QUATERNION, K, r_delta)
-    uv_new = cv.project_points(verts, t, q, K)
+    uv_new = conventions.project_points(verts, t, q, K)
     # The homography applied to the points equals the reprojection exactly.
     hom = np.c_[uv, np.ones(len(uv))] @ h.T
     assert np.allclose(hom[:, :2] / hom[:, 2:], uv_new, atol=1e-9)

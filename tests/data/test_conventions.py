@@ -4,28 +4,28 @@ import cv2
 import numpy as np
 import pytest
 
-from pepso_lightning.data import conventions as cv
+from pepso_lightning.data import conventions
 
 
 def _random_q(rng):
-    return cv.canonical_quaternion(rng.standard_normal(4))
+    return conventions.canonical_quaternion(rng.standard_normal(4))
 
 
 def test_matrix_quaternion_round_trip():
     rng = np.random.default_rng(0)
     for _ in range(50):
         q = _random_q(rng)
-        r = cv.quaternion_to_matrix(q)
+        r = conventions.quaternion_to_matrix(q)
         assert np.allclose(r @ r.T, np.eye(3), atol=1e-12) and np.isclose(np.linalg.det(r), 1.0)
-        assert np.allclose(cv.matrix_to_quaternion(r), q, atol=1e-12)
+        assert np.allclose(conventions.matrix_to_quaternion(r), q, atol=1e-12)
 
 
 def test_hamilton_product_composes_matrices():
     rng = np.random.default_rng(1)
     a, b = _random_q(rng), _random_q(rng)
     assert np.allclose(
-        cv.quaternion_to_matrix(cv.quaternion_multiply(a, b)),
-        cv.quaternion_to_matrix(a) @ cv.quaternion_to_matrix(b),
+        conventions.quaternion_to_matrix(conventions.quaternion_multiply(a, b)),
+        conventions.quaternion_to_matrix(a) @ conventions.quaternion_to_matrix(b),
         atol=1e-12,
     )
 
@@ -38,23 +38,23 @@ def test_urso_conversion_by_hand():
     [[0, -1, 0], [1, 0, 0], [0, 0, 1]], a +90 deg turn about z: Hamilton (0, 0, sin 45, cos 45).
     """
     s = math.sin(math.pi / 4)
-    t, q = cv.urso_to_internal([1.0, 2.0, 10.0], [0.0, 0.0, s, s])
+    t, q = conventions.urso_to_internal([1.0, 2.0, 10.0], [0.0, 0.0, s, s])
     assert np.allclose(t, [1.0, -2.0, 10.0])
-    assert np.allclose(cv.quaternion_to_matrix(q), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
+    assert np.allclose(conventions.quaternion_to_matrix(q), [[0, -1, 0], [1, 0, 0], [0, 0, 1]], atol=1e-12)
     # y-down camera (no mirror): the transpose alone, a -90 deg turn about z.
-    _, q2 = cv.urso_to_internal([1.0, 2.0, 10.0], [0.0, 0.0, s, s], y_up=False)
-    assert np.allclose(cv.quaternion_to_matrix(q2), [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=1e-12)
+    _, q2 = conventions.urso_to_internal([1.0, 2.0, 10.0], [0.0, 0.0, s, s], y_up=False)
+    assert np.allclose(conventions.quaternion_to_matrix(q2), [[0, 1, 0], [-1, 0, 0], [0, 0, 1]], atol=1e-12)
 
 
 def test_urso_camera_matches_field_of_view():
-    k = cv.urso_camera_matrix()
+    k = conventions.urso_camera_matrix()
     assert k[0, 0] == 640.0 and abs(k[1, 1] - 640.46) < 0.01
     assert math.isclose(2 * math.degrees(math.atan(480 / k[1, 1])), 73.7, abs_tol=1e-9)
 
 
 def test_scaled_intrinsics_follow_cv2_resize():
     """A bright pixel at a projected point stays at the scaled projection after cv2.resize."""
-    k = cv.camera_matrix(400.0, 380.0, 199.5, 149.5)
+    k = conventions.camera_matrix(400.0, 380.0, 199.5, 149.5)
     img = np.zeros((300, 400), np.float32)
     u, v = 236, 121
     img[v - 2 : v + 2, u - 2 : u + 2] = 1.0  # 4x4 block centred on (u - 0.5, v - 0.5)
@@ -62,7 +62,7 @@ def test_scaled_intrinsics_follow_cv2_resize():
     ys, xs = np.nonzero(small)
     w = small[ys, xs]
     centroid = np.array([(xs * w).sum() / w.sum(), (ys * w).sum() / w.sum()])
-    k2 = cv.scale_camera_matrix(k, (400, 300), (100, 75))
+    k2 = conventions.scale_camera_matrix(k, (400, 300), (100, 75))
     # Map the block centre with the same affine map the intrinsics use.
     expected = np.array([(u - 0.5 + 0.5) * 0.25 - 0.5, (v - 0.5 + 0.5) * 0.25 - 0.5])
     assert np.allclose(centroid, expected, atol=1e-6)
@@ -74,13 +74,13 @@ def test_scaled_intrinsics_follow_cv2_resize():
 
 def test_speed_conversion_is_reorder_only():
     q_wxyz = np.array([0.5, -0.5, 0.5, 0.5])
-    t, q = cv.speed_to_internal([1, 2, 3], q_wxyz)
+    t, q = conventions.speed_to_internal([1, 2, 3], q_wxyz)
     assert np.allclose(q, [-0.5, 0.5, 0.5, 0.5]) and np.allclose(t, [1, 2, 3])
-    r, q_back = cv.internal_to_speed(t, q)
+    r, q_back = conventions.internal_to_speed(t, q)
     assert np.allclose(q_back, q_wxyz)
 
 
 @pytest.mark.parametrize("q", [[0, 0, 0, -1.0], [0.1, 0.2, 0.3, -0.9]])
 def test_canonical_hemisphere(q):
-    c = cv.canonical_quaternion(np.array(q))
+    c = conventions.canonical_quaternion(np.array(q))
     assert c[3] >= 0 and np.isclose(np.linalg.norm(c), 1.0)

@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from pepso_lightning.data import DatasetFormatError, SeededEpochSampler, SpacecraftDataModule
-from pepso_lightning.data import conventions as cv
+from pepso_lightning.data import DatasetFormatError, SeededEpochSampler, SpacecraftDataModule, conventions
 from pepso_lightning.data import dataset as dataset_mod
 
 
@@ -76,7 +75,7 @@ def test_batches_scale_intrinsics_and_follow_split_files(easy_dataset):
     assert dm.splits["val"] == dm.index.splits["val"]
     batch = next(iter(dm.val_dataloader()))
     assert batch["image"].shape == (len(dm.splits["val"]), 3, 24, 32)
-    k = cv.scale_camera_matrix(dm.index.camera_matrix, (64, 48), (32, 24))
+    k = conventions.scale_camera_matrix(dm.index.camera_matrix, (64, 48), (32, 24))
     assert torch.allclose(batch["camera_matrix"][0], torch.tensor(k, dtype=torch.float32))
     assert np.allclose(dm.camera_matrix, k)
     first = dm.splits["val"][0]

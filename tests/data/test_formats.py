@@ -6,8 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pepso_lightning.data import DatasetFormatError, open_dataset, read_speed, read_urso
-from pepso_lightning.data import conventions as cv
+from pepso_lightning.data import DatasetFormatError, conventions, open_dataset, read_speed, read_urso
 from pepso_lightning.data.dataset import SpacecraftPoseDataset
 
 from .conftest import GOOD_ROWS, write_urso_folder
@@ -43,7 +42,7 @@ def test_q0_column_is_the_scalar(tmp_path):
 def test_default_camera_is_urso(tmp_path):
     root = write_urso_folder(tmp_path / "u", GOOD_ROWS[:1], camera=False)
     index = read_urso(root)
-    assert index.image_size == (1280, 960) and np.allclose(index.camera_matrix, cv.urso_camera_matrix())
+    assert index.image_size == (1280, 960) and np.allclose(index.camera_matrix, conventions.urso_camera_matrix())
 
 
 def test_near_unit_quaternion_is_renormalised(tmp_path):
@@ -98,11 +97,11 @@ def test_speed_folder_converts_to_the_internal_convention(tmp_path):
     assert [s.sample_id for s in index.samples] == [f"img{i:06d}" for i in range(6)]
     for sample, expected in zip(index.samples, truth, strict=True):
         assert sample.quaternion[3] >= 0
-        ours = cv.project_points(MODEL_POINTS, sample.position, sample.quaternion, index.camera_matrix)
+        ours = conventions.project_points(MODEL_POINTS, sample.position, sample.quaternion, index.camera_matrix)
         assert np.allclose(ours, expected, atol=1e-9)
         # The inverse reading (transpose) would put the points elsewhere: the test can fail.
         q_inv = sample.quaternion * [-1, -1, -1, 1]
-        wrong = cv.project_points(MODEL_POINTS, sample.position, q_inv, index.camera_matrix)
+        wrong = conventions.project_points(MODEL_POINTS, sample.position, q_inv, index.camera_matrix)
         assert not np.allclose(wrong, expected, atol=1e-3)
     ds = SpacecraftPoseDataset(index.samples, index.camera_matrix, index.image_size)
     assert ds[0]["image"].shape == (3, 16, 24)

@@ -8,8 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pepso_lightning.data import conventions as cv
-from pepso_lightning.data import ensure_dataset, open_dataset, render_dataset, soyuz_mesh
+from pepso_lightning.data import conventions, ensure_dataset, open_dataset, render_dataset, soyuz_mesh
 from pepso_lightning.data import render as render_mod
 from pepso_lightning.data.datamodule import SpacecraftDataModule
 from pepso_lightning.data.render import RenderOptions
@@ -28,11 +27,11 @@ def test_reader_loads_exactly_the_poses_written(request, which):
     assert len(index) == len(rows) and index.format == "urso"
     for i, (sample, row) in enumerate(zip(index.samples, rows, strict=True)):
         assert sample.sample_id == str(i) and sample.image_path.name == f"{i}_rgb.png"
-        t, q = cv.urso_to_internal(row[:3], np.array(row[3:]) / np.linalg.norm(row[3:]))
+        t, q = conventions.urso_to_internal(row[:3], np.array(row[3:]) / np.linalg.norm(row[3:]))
         assert np.array_equal(sample.position, t) and np.allclose(sample.quaternion, q, atol=1e-15, rtol=0)
     # ...and those are the renderer's own poses, to the 9 digits written.
     meta = json.loads((root / "dataset.json").read_text())
-    k = cv.urso_camera_matrix(tuple(meta["size"]))
+    k = conventions.urso_camera_matrix(tuple(meta["size"]))
     for i in (0, len(rows) - 1):
         rng = np.random.default_rng(render_mod.image_seed(meta["seed"], i, meta["variant"]))
         t, q = render_mod.sample_pose(rng, k, tuple(meta["size"]), None, render_mod.NOMINAL_ATTITUDE)
@@ -66,12 +65,14 @@ def test_mesh_vertices_land_on_the_rendered_spacecraft(easy_dataset):
         n, labels, stats, _ = cv2.connectedComponentsWithStats((img > 8).astype(np.uint8), connectivity=8)
         big = np.isin(labels, [i for i in range(1, n) if stats[i, cv2.CC_STAT_AREA] >= 6])
         big = cv2.dilate(big.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
-        uv = cv.project_points(verts, sample.position, sample.quaternion, index.camera_matrix)
+        uv = conventions.project_points(verts, sample.position, sample.quaternion, index.camera_matrix)
         inside = (uv[:, 0] >= 0) & (uv[:, 0] <= 63) & (uv[:, 1] >= 0) & (uv[:, 1] <= 47)
         px = np.round(uv[inside]).astype(int)
         hits += big[px[:, 1], px[:, 0]].sum()
         total += len(px)
-        centre = cv.project_points(np.zeros((1, 3)), sample.position, sample.quaternion, index.camera_matrix)[0]
+        centre = conventions.project_points(np.zeros((1, 3)), sample.position, sample.quaternion, index.camera_matrix)[
+            0
+        ]
         c = np.round(centre).astype(int)
         assert 0 <= c[0] < 64 and 0 <= c[1] < 48, "the body centre is in view"
     assert total > 0 and hits / total > 0.9, hits / total
@@ -79,14 +80,14 @@ def test_mesh_vertices_land_on_the_rendered_spacecraft(easy_dataset):
 
 def test_mask_matches_projection_and_mirror_would_not():
     size = (96, 72)
-    k = cv.urso_camera_matrix(size)
+    k = conventions.urso_camera_matrix(size)
     verts = soyuz_mesh().vertices
     good, mirrored = [], []
     for i in range(6):
         out = render_mod.render_image(np.random.default_rng(i), k, size, "easy", with_mask=True)
         mask = cv2.dilate(out.mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
         for q, acc in ((out.quaternion, good), (out.quaternion * [-1, 1, -1, 1], mirrored)):
-            uv = np.round(cv.project_points(verts, out.position, q, k)).astype(int)
+            uv = np.round(conventions.project_points(verts, out.position, q, k)).astype(int)
             ok = (uv[:, 0] >= 0) & (uv[:, 0] < size[0]) & (uv[:, 1] >= 0) & (uv[:, 1] < size[1])
             acc.append(mask[uv[ok, 1], uv[ok, 0]].mean())
     assert min(good) > 0.97 and np.mean(mirrored) < np.mean(good) - 0.1
@@ -131,17 +132,19 @@ def test_interrupted_run_leaves_no_folder(tmp_path, monkeypatch):
 
 def test_max_angle_and_sun_options():
     size = (64, 48)
-    k = cv.urso_camera_matrix(size)
+    k = conventions.urso_camera_matrix(size)
     nominal = np.array(render_mod.NOMINAL_ATTITUDE)
     for i in range(30):
         rng = np.random.default_rng(i)
         t, q = render_mod.sample_pose(rng, k, size, 20.0, nominal)
-        assert cv.quaternion_angle_deg(q, nominal) <= 20.0 + 1e-9
+        assert conventions.quaternion_angle_deg(q, nominal) <= 20.0 + 1e-9
         assert render_mod.DEPTH_RANGE[0] <= t[2] <= render_mod.DEPTH_RANGE[1]
         s = render_mod.sample_sun(rng, t, "camera_side")
         assert np.dot(s, -t) > 0
     angles = [
-        cv.quaternion_angle_deg(render_mod.sample_pose(np.random.default_rng(i), k, size, None, nominal)[1], nominal)
+        conventions.quaternion_angle_deg(
+            render_mod.sample_pose(np.random.default_rng(i), k, size, None, nominal)[1], nominal
+        )
         for i in range(200)
     ]
     assert max(angles) > 120  # uniform over SO(3) reaches far from the nominal attitude
@@ -149,7 +152,7 @@ def test_max_angle_and_sun_options():
 
 def test_depth_range_option(tmp_path):
     size = (64, 48)
-    k = cv.urso_camera_matrix(size)
+    k = conventions.urso_camera_matrix(size)
     nominal = np.array(render_mod.NOMINAL_ATTITUDE)
     depths = [
         render_mod.sample_pose(np.random.default_rng(i), k, size, 20.0, nominal, (5.0, 8.0))[0][2] for i in range(50)
@@ -296,14 +299,14 @@ def test_renders_in_the_old_convention_are_rebuilt_not_reused(tmp_path):
 
 def test_hard_variant_draws_its_own_poses_and_suns():
     """Issue 12, section 6: the variant is part of each image's random stream."""
-    k = cv.urso_camera_matrix((64, 48))
+    k = conventions.urso_camera_matrix((64, 48))
     for i in range(20):
         easy = render_mod.render_image(np.random.default_rng(render_mod.image_seed(0, i, "easy")), k, (64, 48))
         hard = render_mod.render_image(
             np.random.default_rng(render_mod.image_seed(0, i, "hard")), k, (64, 48), variant="hard"
         )
         assert not np.allclose(easy.position, hard.position)
-        assert cv.quaternion_angle_deg(easy.quaternion, hard.quaternion) > 1e-3
+        assert conventions.quaternion_angle_deg(easy.quaternion, hard.quaternion) > 1e-3
     with pytest.raises(ValueError, match="variant="):
         render_mod.image_seed(0, 0, "medium")
     # Renderer version 3: image i of variant v is the stream ("render_image" = 1, v, i) of the seed.

@@ -25,8 +25,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pepso_lightning.data import DatasetFormatError, SpacecraftDataModule, open_dataset
-from pepso_lightning.data import conventions as cv
+from pepso_lightning.data import DatasetFormatError, SpacecraftDataModule, conventions, open_dataset
 from pepso_lightning.data.dataset import SpacecraftPoseDataset
 from pepso_lightning.data.formats import read_speed, read_speedplus, write_speed_labels
 
@@ -160,9 +159,11 @@ def test_speed_release_reads_with_the_builtin_camera(tmp_path):
     diffs, wrong = [], []
     for s, e in zip(index.splits["train"], train, strict=True):
         ref = ref_project_keypoints(e["q_vbs2tango"], e["r_Vo2To_vbs_true"], ref_speed_camera(), [0] * 5, points)
-        diffs.append(np.abs(cv.project_points(points, s.position, s.quaternion, index.camera_matrix) - ref).max())
+        diffs.append(
+            np.abs(conventions.project_points(points, s.position, s.quaternion, index.camera_matrix) - ref).max()
+        )
         inverse = s.quaternion * [-1, -1, -1, 1]
-        wrong.append(np.abs(cv.project_points(points, s.position, inverse, index.camera_matrix) - ref).max())
+        wrong.append(np.abs(conventions.project_points(points, s.position, inverse, index.camera_matrix) - ref).max())
     print(f"SPEED reader vs quat2dcm/project: max {max(diffs):.3g} px, mean {np.mean(diffs):.3g} px")
     assert max(diffs) < 1e-6 and min(wrong) > 1.0
 
@@ -219,7 +220,7 @@ def test_speed_release_bad_entries_name_file_entry_key(tmp_path, entry, needle):
 def test_speed_writer_is_what_esa_projection_reads(tmp_path):
     rng = np.random.default_rng(3)
     ts = [np.array([rng.uniform(-2, 2), rng.uniform(-2, 2), rng.uniform(5, 30)]) for _ in range(20)]
-    qs = [cv.canonical_quaternion(rng.standard_normal(4)) for _ in range(20)]
+    qs = [conventions.canonical_quaternion(rng.standard_normal(4)) for _ in range(20)]
     names = [f"img{i:06d}.jpg" for i in range(20)]
     points = rng.uniform(-1, 1, (10, 3))
     k = np.array(ref_speed_camera())
@@ -228,7 +229,7 @@ def test_speed_writer_is_what_esa_projection_reads(tmp_path):
         for e, t, q in zip(entries, ts, qs, strict=True):
             assert set(e) == {"filename", key, "r_Vo2To_vbs_true"} and e[key][0] >= 0
             ref = ref_project_keypoints(e[key], e["r_Vo2To_vbs_true"], k, [0] * 5, points)
-            assert np.abs(cv.project_points(points, t, q, k) - ref).max() < 1e-6
+            assert np.abs(conventions.project_points(points, t, q, k) - ref).max() < 1e-6
     unlabelled = json.loads(write_speed_labels(tmp_path / "test.json", names[:2]).read_text())
     assert unlabelled == [{"filename": names[0]}, {"filename": names[1]}]
 
@@ -251,11 +252,13 @@ def test_speedplus_release_reads_with_distortion(tmp_path):
     diffs, pinhole = [], []
     for s, e in zip(index.splits["train"] + index.splits["val"], labels, strict=True):
         ref = ref_project_keypoints(e["q_vbs2tango_true"], e["r_Vo2To_vbs_true"], k, dist, points)
-        ours = cv.project_points(points, s.position, s.quaternion, index.camera_matrix, index.dist_coeffs)
+        ours = conventions.project_points(points, s.position, s.quaternion, index.camera_matrix, index.dist_coeffs)
         diffs.append(np.abs(ours - ref).max())
-        pinhole.append(np.abs(cv.project_points(points, s.position, s.quaternion, index.camera_matrix) - ref).max())
+        pinhole.append(
+            np.abs(conventions.project_points(points, s.position, s.quaternion, index.camera_matrix) - ref).max()
+        )
         # cv2.projectPoints gives the same pixels.
-        rvec, _ = cv2.Rodrigues(cv.quaternion_to_matrix(s.quaternion))
+        rvec, _ = cv2.Rodrigues(conventions.quaternion_to_matrix(s.quaternion))
         cv_uv, _ = cv2.projectPoints(points, rvec, s.position, np.array(k), np.array(dist))
         assert np.abs(cv_uv.reshape(-1, 2) - ours).max() < 1e-6
     print(
@@ -333,8 +336,8 @@ def test_speedplus_bad_input(tmp_path, mutate, needle):
 def test_project_points_distortion_by_hand():
     """One point worked by hand: x/z = 0.1, y/z = -0.05, k1 = 0.2 only: r2 = 0.0125, factor 1.0025,
     x_d = 0.10025, y_d = -0.050125; u = 1000 * 0.10025 + 50 = 150.25, v = 1000 * -0.050125 + 40 = -10.125."""
-    k = cv.camera_matrix(1000.0, 1000.0, 50.0, 40.0)
-    uv = cv.project_points(
+    k = conventions.camera_matrix(1000.0, 1000.0, 50.0, 40.0)
+    uv = conventions.project_points(
         np.array([[0.0, 0.0, 0.0]]), np.array([1.0, -0.5, 10.0]), np.array([0, 0, 0, 1.0]), k, [0.2, 0, 0, 0, 0]
     )
     assert np.allclose(uv, [[150.25, -10.125]], atol=1e-12)

@@ -6,8 +6,7 @@ import pytest
 
 from pepso_lightning import cli
 from pepso_lightning.cli.synth import main as synth_main
-from pepso_lightning.data import conventions as cv
-from pepso_lightning.data import open_dataset
+from pepso_lightning.data import conventions, open_dataset
 
 
 def test_pepso_synth_via_cli_dispatch(tmp_path, capsys):
@@ -40,7 +39,7 @@ def test_pepso_synth_via_cli_dispatch(tmp_path, capsys):
     assert len(index) == 6 and index.image_size == (48, 36) and index.metadata["max_angle_deg"] == 30.0
     assert index.metadata["depth_range"] == [6.0, 9.0] and all(6 <= s.position[2] <= 9 for s in index.samples)
     nominal = np.array(index.metadata["nominal_attitude"])
-    assert all(cv.quaternion_angle_deg(s.quaternion, nominal) <= 30 + 1e-6 for s in index.samples)
+    assert all(conventions.quaternion_angle_deg(s.quaternion, nominal) <= 30 + 1e-6 for s in index.samples)
 
 
 def test_pepso_synth_refuses_bad_arguments(tmp_path, capsys):

@@ -27,9 +27,8 @@ import cv2
 import numpy as np
 import pytest
 
-from pepso_lightning.data import conventions as cv
+from pepso_lightning.data import conventions, render_dataset, soyuz_mesh
 from pepso_lightning.data import render as render_mod
-from pepso_lightning.data import render_dataset, soyuz_mesh
 from pepso_lightning.data.augment import rotate_camera
 from pepso_lightning.data.formats import read_urso, read_urso_poses, write_urso_poses
 
@@ -126,7 +125,7 @@ def _file_poses(rng, n):
 
 
 def _ours_k():
-    k = cv.urso_camera_matrix()
+    k = conventions.urso_camera_matrix()
     assert k[1, 1] > 0
     return k
 
@@ -156,10 +155,10 @@ def test_reader_poses_project_where_ursonet_draws(tmp_path):
     for (t, q, _), tf, qf in zip(poses, t_file, q_file, strict=True):
         points = rng.uniform(-4, 4, (30, 3))
         ref = ref_project(points @ F, qf, tf, k_ref)
-        diffs.append(np.abs(cv.project_points(points, t, q, k) - ref).max())
+        diffs.append(np.abs(conventions.project_points(points, t, q, k) - ref).max())
         # The reading before issue 12 (q taken as the Hamilton body -> camera rotation, y-mirrored).
-        q_old = cv.canonical_quaternion(qf * [-1, 1, -1, 1])
-        wrong.append(np.abs(cv.project_points(points, t, q_old, k) - ref).max())
+        q_old = conventions.canonical_quaternion(qf * [-1, 1, -1, 1])
+        wrong.append(np.abs(conventions.project_points(points, t, q_old, k) - ref).max())
     print(
         f"URSO reader vs UrsoNet visualize_axes: max {max(diffs):.3g} px, mean {np.mean(diffs):.3g} px over "
         f"{len(diffs)} poses x 30 points; the old reading: max {max(wrong):.0f} px, mean {np.mean(wrong):.0f} px"
@@ -184,7 +183,7 @@ def test_real_layout_folder_reads_in_ursonet_convention(tmp_path):
     assert index.image_size == (1280, 960)
     points = rng.uniform(-3, 3, (20, 3))
     for s, tf, qf in zip(index.samples, t_file, q_file, strict=True):
-        ours = cv.project_points(points, s.position, s.quaternion, index.camera_matrix)
+        ours = conventions.project_points(points, s.position, s.quaternion, index.camera_matrix)
         assert np.abs(ours - ref_project(points @ F, qf, tf, ref_camera())).max() < 1e-4
 
 
@@ -192,7 +191,7 @@ def test_writer_is_what_ursonet_reads(tmp_path):
     """Internal poses written by write_urso_poses draw (UrsoNet's way) at our pixels."""
     rng = np.random.default_rng(4)
     ts = [np.array([rng.uniform(-3, 3), rng.uniform(-2, 2), rng.uniform(10, 30)]) for _ in range(50)]
-    qs = [cv.canonical_quaternion(rng.standard_normal(4)) for _ in range(50)]
+    qs = [conventions.canonical_quaternion(rng.standard_normal(4)) for _ in range(50)]
     path = write_urso_poses(tmp_path / "gt.csv", ts, qs)
     with open(path) as f:
         rows = list(csv.DictReader(f))
@@ -203,7 +202,7 @@ def test_writer_is_what_ursonet_reads(tmp_path):
         qf = np.array([float(row[c]) for c in ("q1", "q2", "q3", "q4")])
         assert qf[3] >= 0
         ref = ref_project(points @ F, qf, tf, ref_camera())
-        assert np.abs(cv.project_points(points, t, q, _ours_k()) - ref).max() < 1e-4
+        assert np.abs(conventions.project_points(points, t, q, _ours_k()) - ref).max() < 1e-4
 
 
 @pytest.mark.parametrize("kind", ["camera_rotation", "roll"])
@@ -221,22 +220,24 @@ def test_augmentation_from_file_labels_matches_rotate_cam(kind):
         else:  # rotate_cam(magnitude=20): (rand(3) - 0.5) * 20 per angle
             r_change = ref_euler2SO3_left(*rng.uniform(-10, 10, 3))
         t_ref, q_ref = ref_rotate_cam_pose(tf, qf, r_change)
-        t, q = cv.urso_to_internal(tf, qf)
+        t, q = conventions.urso_to_internal(tf, qf)
         _, t_new, q_new, h = rotate_camera(np.zeros((4, 4, 3), np.uint8), t, q, k, F @ r_change @ F)
         points = rng.uniform(-4, 4, (30, 3))
         ref = ref_project(points @ F, q_ref, t_ref, k_ref)
-        diffs.append(np.abs(cv.project_points(points, t_new, q_new, k) - ref).max())
+        diffs.append(np.abs(conventions.project_points(points, t_new, q_new, k) - ref).max())
         # Written back, the labels are UrsoNet's (up to the sign of q).
-        tw, qw = cv.internal_to_urso(t_new, q_new)
+        tw, qw = conventions.internal_to_urso(t_new, q_new)
         assert np.allclose(tw, t_ref, atol=1e-9)
-        angles.append(cv.quaternion_angle_deg(qw, q_ref))
+        angles.append(conventions.quaternion_angle_deg(qw, q_ref))
         # The warp is UrsoNet's M = K R_change K^-1 (with its negative fy).
         m = k_ref @ r_change @ np.linalg.inv(k_ref)
         assert np.allclose(h / h[2, 2], m / m[2, 2], atol=1e-9)
         # The old reading (Hamilton q, y mirror) rotated the same way, against UrsoNet's label.
-        t_o, q_o = tf * [1, -1, 1], cv.canonical_quaternion(qf * [-1, 1, -1, 1])
+        t_o, q_o = tf * [1, -1, 1], conventions.canonical_quaternion(qf * [-1, 1, -1, 1])
         _, _, q_on, _ = rotate_camera(np.zeros((4, 4, 3), np.uint8), t_o, q_o, k, F @ r_change @ F)
-        old_angles.append(cv.quaternion_angle_deg(cv.canonical_quaternion(q_on * [-1, 1, -1, 1]), q_ref))
+        old_angles.append(
+            conventions.quaternion_angle_deg(conventions.canonical_quaternion(q_on * [-1, 1, -1, 1]), q_ref)
+        )
     print(
         f"{kind}: our augmented labels vs UrsoNet's: max {max(diffs):.3g} px, mean {np.mean(diffs):.3g} px, "
         f"max {max(angles):.2g} deg; the old reading was off by a mean of {np.mean(old_angles):.1f} deg"
@@ -250,7 +251,7 @@ def test_warped_dots_land_where_ursonet_projects_the_new_label():
     land where UrsoNet projects rotate_cam's new label."""
     size, scale = (320, 240), 0.25
     k_ref = ref_camera(scale)
-    k = cv.scale_camera_matrix(_ours_k(), (1280, 960), size)
+    k = conventions.scale_camera_matrix(_ours_k(), (1280, 960), size)
     # The half-pixel shift of the scaled principal point is a constant: compare in our pixels.
     shift = k[:2, 2] - k_ref[:2, 2]
     qf = np.array([0.3, -0.5, 0.2, 0.787])
@@ -262,7 +263,7 @@ def test_warped_dots_land_where_ursonet_projects_the_new_label():
     img = np.zeros((size[1], size[0], 3), np.float32)
     for u, v in np.round(uv).astype(int):
         img[v - 1 : v + 2, u - 1 : u + 2] = 1.0
-    t, q = cv.urso_to_internal(tf, qf)
+    t, q = conventions.urso_to_internal(tf, qf)
     warped, _, _, h = rotate_camera(img, t, q, k, F @ r_change @ F)
     t_ref, q_ref = ref_rotate_cam_pose(tf, qf, r_change)
     target = ref_project(points @ F, q_ref, t_ref, k_ref) + shift
@@ -291,7 +292,7 @@ def test_renderer_writes_what_ursonet_draws_on_the_image(tmp_path):
     k_ref = np.array([[cam["fx"], 0, cam["cx"]], [0, -cam["fy"], cam["cy"]], [0, 0, 1]])
     with open(root / "gt.csv") as f:
         rows = [[float(v) for v in r] for r in list(csv.reader(f))[1:]]
-    k = cv.urso_camera_matrix(size)
+    k = conventions.urso_camera_matrix(size)
     ious, old_ious = [], []
     for i, row in enumerate(rows):
         rng = np.random.default_rng(render_mod.image_seed(3, i, "easy"))

@@ -14,8 +14,7 @@ import pytest
 import torch
 
 from pepso_lightning import cli
-from pepso_lightning.data import SpacecraftDataModule, render_dataset
-from pepso_lightning.data import conventions as cv
+from pepso_lightning.data import SpacecraftDataModule, conventions, render_dataset
 from pepso_lightning.data.formats import read_speed, read_urso_poses
 from pepso_lightning.data.mesh import soyuz_mesh
 from pepso_lightning.data.render import render_image
@@ -26,12 +25,12 @@ from support import quiet_trainer, tiny_ursonet
 def _poses(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     rng = np.random.default_rng(seed)
     t = np.column_stack([rng.uniform(-1, 1, n), rng.uniform(-1, 1, n), rng.uniform(5, 20, n)])
-    q = np.array([cv.canonical_quaternion(v) for v in rng.normal(size=(n, 4))])
+    q = np.array([conventions.canonical_quaternion(v) for v in rng.normal(size=(n, 4))])
     return t, q
 
 
 def _angle(a: np.ndarray, b: np.ndarray) -> float:
-    return cv.quaternion_angle_deg(a, b)
+    return conventions.quaternion_angle_deg(a, b)
 
 
 @pytest.mark.parametrize("y_up", [True, False])
@@ -80,7 +79,7 @@ def test_pose_file_refuses_mismatched_lengths_and_unknown_format(tmp_path):
 
 def test_overlay_outline_follows_the_rendered_spacecraft():
     size = (160, 120)
-    k = cv.urso_camera_matrix(size)
+    k = conventions.urso_camera_matrix(size)
     rendered = render_image(
         np.random.default_rng(3), k, size, max_angle_deg=30.0, with_mask=True, depth_range=(6.0, 8.0)
     )
@@ -89,7 +88,7 @@ def test_overlay_outline_follows_the_rendered_spacecraft():
         black, k, rendered.position, rendered.quaternion, triangles=soyuz_mesh().triangles, axis_length=1e-6, width=None
     )
     outline = (drawn == np.array([0, 150, 255], np.uint8)).all(axis=2)  # the predicted pose's colour
-    u, v = cv.project_points(np.zeros((1, 3)), rendered.position, rendered.quaternion, k)[0]
+    u, v = conventions.project_points(np.zeros((1, 3)), rendered.position, rendered.quaternion, k)[0]
     rows, cols = np.mgrid[: size[1], : size[0]]
     outline &= (rows - v) ** 2 + (cols - u) ** 2 > 8**2  # leave out the dot drawn at the body origin
     assert outline.sum() > 50
@@ -113,7 +112,7 @@ def test_overlay_outline_follows_the_rendered_spacecraft():
 
 
 def test_overlay_of_a_pose_behind_the_camera_says_so():
-    k = cv.camera_matrix(32, 32, 31.5, 23.5)
+    k = conventions.camera_matrix(32, 32, 31.5, 23.5)
     image = draw_pose_overlay(
         np.zeros((48, 64, 3), np.uint8),
         k,
@@ -223,5 +222,5 @@ def test_speedplus_pose_file_names_the_quaternion_as_speedplus_does(tmp_path):
     path = write_pose_file(tmp_path / "predictions.json", ["a.jpg", "b.jpg"], t, q, "speedplus")
     entries = json.loads(path.read_text())
     assert set(entries[0]) == {"filename", "q_vbs2tango_true", "r_Vo2To_vbs_true"}
-    r, q_wxyz = cv.internal_to_speed(t[1], q[1])
+    r, q_wxyz = conventions.internal_to_speed(t[1], q[1])
     np.testing.assert_allclose(entries[1]["q_vbs2tango_true"], q_wxyz)

@@ -21,7 +21,7 @@ import math
 import cv2
 import numpy as np
 
-from . import conventions as cv
+from . import conventions
 
 
 def _axis_rotation(axis: int, angle_rad: float) -> np.ndarray:
@@ -44,8 +44,8 @@ def rotate_camera(
     if warped.ndim < image.ndim:  # cv2 drops a trailing channel axis of size 1
         warped = warped[..., None]
     t_new = r_delta @ np.asarray(position, np.float64)
-    q_new = cv.canonical_quaternion(
-        cv.quaternion_multiply(cv.matrix_to_quaternion(r_delta), np.asarray(quaternion, np.float64))
+    q_new = conventions.canonical_quaternion(
+        conventions.quaternion_multiply(conventions.matrix_to_quaternion(r_delta), np.asarray(quaternion, np.float64))
     )
     return warped, t_new, q_new, h
 

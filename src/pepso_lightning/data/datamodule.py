@@ -125,7 +125,7 @@ class SpacecraftDataModule(pl.LightningDataModule):
         data_dir: an URSO folder (``gt.csv`` ...) or a SPEED folder (label JSONs + ``camera.json``);
             None = a synthetic Soyuz set (the ``synthetic_*`` options) rendered once into
             ``synthetic_root`` (default ``$PEPSO_CACHE`` or ``~/.cache/pepso_lightning``) and reused
-            while its options match (:func:`~pepso_lightning.data.cache.synthetic_dataset`).
+            while its options match (:func:`~pepso_lightning.data.synthetic.synthetic_dataset`).
         image_size: (width, height) served to the model (intrinsics scaled); None = as the files.
         batch_size: 4 as in the PE-PSO paper.
         num_workers, pin_memory, persistent_workers: DataLoader settings (persistent by default
@@ -276,7 +276,7 @@ class SpacecraftDataModule(pl.LightningDataModule):
 
     # --- Lightning hooks ---------------------------------------------------------------------------
     def _synthetic_dir(self) -> Path:
-        from .cache import synthetic_dataset
+        from .synthetic import synthetic_dataset
 
         return synthetic_dataset(progress=True, **self.synthetic)
 

@@ -21,7 +21,7 @@ from torch.utils.data import Dataset, Sampler
 
 from ..files import atomic_path
 from ..seeds import numpy_generator, torch_generator
-from . import conventions as cv
+from . import conventions
 from .augment import URSONetAugment
 from .formats import DatasetFormatError, PoseSample
 
@@ -97,7 +97,7 @@ class SpacecraftPoseDataset(Dataset):
         if len(samples) == 0:
             raise ValueError(f"{name}: no samples; expected a non-empty split")
         self.samples = list(samples)
-        if augment is not None and cv.has_distortion(dist_coeffs):
+        if augment is not None and conventions.has_distortion(dist_coeffs):
             raise ValueError(
                 f"{name}: augment with a distorted camera (distCoeffs={np.asarray(dist_coeffs).tolist()}): the "
                 "camera-rotation warp K R K^-1 is exact only for a pinhole camera, and warping distorted images "
@@ -111,7 +111,7 @@ class SpacecraftPoseDataset(Dataset):
         self.image_size = self.source_size if image_size is None else (int(image_size[0]), int(image_size[1]))
         if min(self.image_size) < 1:
             raise ValueError(f"image_size={image_size!r}: expected positive (width, height)")
-        self.camera_matrix = cv.scale_camera_matrix(camera_matrix, self.source_size, self.image_size)
+        self.camera_matrix = conventions.scale_camera_matrix(camera_matrix, self.source_size, self.image_size)
         self.augment = augment
         self.seed = int(seed)
         self.cache = cache

@@ -23,7 +23,7 @@ import numpy as np
 
 from ..errors import InputError
 from ..files import write_text_atomic
-from . import conventions as cv
+from . import conventions
 
 SPLITS = ("train", "val", "test")
 POSE_COLUMNS = ("x", "y", "z", "q1", "q2", "q3", "q4")
@@ -114,10 +114,10 @@ def _check_pose(t: np.ndarray, q: np.ndarray, where: str, depth_name: str) -> np
     norm = float(np.linalg.norm(q))
     if norm < 1e-12:
         raise DatasetFormatError(f"{where}: the quaternion is zero; expected a unit quaternion")
-    if abs(norm - 1.0) > cv.UNIT_NORM_TOLERANCE:
+    if abs(norm - 1.0) > conventions.UNIT_NORM_TOLERANCE:
         raise DatasetFormatError(
             f"{where}: the quaternion has norm {norm:.6g}; expected a unit quaternion "
-            f"(|norm - 1| <= {cv.UNIT_NORM_TOLERANCE:g}; closer ones are renormalised)"
+            f"(|norm - 1| <= {conventions.UNIT_NORM_TOLERANCE:g}; closer ones are renormalised)"
         )
     if not t[2] > 0:
         raise DatasetFormatError(
@@ -147,7 +147,7 @@ def _read_camera_json(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
 
     if "width" in data or "height" in data:
         width, height = int(num("width")), int(num("height"))
-        k = cv.camera_matrix(num("fx"), abs(num("fy")), num("cx"), num("cy"))
+        k = conventions.camera_matrix(num("fx"), abs(num("fy")), num("cx"), num("cy"))
     elif "Nu" in data:
         width, height = int(num("Nu")), int(num("Nv"))
         if "cameraMatrix" in data:
@@ -156,7 +156,7 @@ def _read_camera_json(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
                 raise DatasetFormatError(f"{path}: cameraMatrix must be a finite 3x3 list of lists")
         else:  # SPEED v1: focal length in metres and the pixel pitch
             fx, fy = num("fx") / num("ppx"), num("fy") / num("ppy")
-            k = cv.camera_matrix(fx, fy, width / 2.0, height / 2.0)
+            k = conventions.camera_matrix(fx, fy, width / 2.0, height / 2.0)
     else:
         raise DatasetFormatError(
             f"{path}: expected keys width,height,fx,fy,cx,cy (or SPEED's Nu,Nv,cameraMatrix); found {sorted(data)}"
@@ -241,7 +241,7 @@ def read_urso_poses(path: Path, y_up: bool = True) -> list[tuple[np.ndarray, np.
             values = [_number(row[i], path, where, c) for i, c in zip(index, columns, strict=True)]
             t, q = np.array(values[:3]), np.array(values[3:])
             q = _check_pose(t, q, where, "z")
-            t, q = cv.urso_to_internal(t, q, y_up=y_up)
+            t, q = conventions.urso_to_internal(t, q, y_up=y_up)
             out.append((t, q, line))
     return out
 
@@ -261,7 +261,7 @@ def urso_pose_rows(
             raise ValueError(
                 f"pose {i}: position {t.tolist()} / quaternion {q.tolist()}; expected 3 and 4 finite numbers"
             )
-        tu, qu = cv.internal_to_urso(t, q, y_up)
+        tu, qu = conventions.internal_to_urso(t, q, y_up)
         rows.append(",".join(f"{v:.9g}" for v in (*tu, *qu)))  # 9 digits: float32-exact, float64 to ~1e-9
     return rows
 
@@ -401,8 +401,8 @@ def read_urso(root: str | Path, y_up: bool = True) -> DatasetIndex:
     if camera_json.is_file():
         k, size = _read_camera_json(camera_json)
     else:
-        size = (cv.URSO_WIDTH, cv.URSO_HEIGHT)
-        k = cv.urso_camera_matrix(size)
+        size = (conventions.URSO_WIDTH, conventions.URSO_HEIGHT)
+        k = conventions.urso_camera_matrix(size)
     return DatasetIndex(root, "urso", k, size, samples, splits, _read_metadata(root))
 
 
@@ -465,7 +465,7 @@ def _speed_list(path: Path, stem: str) -> tuple[bool, list[PoseSample], str | No
         q = np.array([_number(v, path, where, f"{q_key}[{i}]") for i, v in enumerate(q_raw)])
         r = np.array([_number(v, path, where, f"{SPEED_POSITION_KEY}[{i}]") for i, v in enumerate(r_raw)])
         q = _check_pose(r, q, where, f"{SPEED_POSITION_KEY}[2]")
-        t, q = cv.speed_to_internal(r, q)
+        t, q = conventions.speed_to_internal(r, q)
         out.append(PoseSample(Path(file_name).stem, image, t, q, where))
     return labelled, out, q_key_used
 
@@ -481,7 +481,7 @@ def _speed_camera(root: Path, speedplus_keys: bool) -> tuple[np.ndarray, tuple[i
             f"{root / 'camera.json'}: file not found (nor in {root.parent}); the labels use "
             "SPEED+'s q_vbs2tango_true, and a SPEED+ folder needs speedplus/camera.json"
         )
-    return cv.speed_camera_matrix(), (cv.SPEED_WIDTH, cv.SPEED_HEIGHT), None
+    return conventions.speed_camera_matrix(), (conventions.SPEED_WIDTH, conventions.SPEED_HEIGHT), None
 
 
 def _speed_index(root: Path, lists: list[tuple[Path, str, str]], fmt: str) -> DatasetIndex:
@@ -585,7 +585,7 @@ def speed_label_entries(
         t, q = np.asarray(t, np.float64).ravel(), np.asarray(q, np.float64).ravel()
         if t.shape != (3,) or q.shape != (4,) or not (np.isfinite(t).all() and np.isfinite(q).all()):
             raise ValueError(f"entry {i + 1} ({n}): expected a position of 3 and a quaternion of 4 finite numbers")
-        r, q_wxyz = cv.internal_to_speed(t, q)
+        r, q_wxyz = conventions.internal_to_speed(t, q)
         out.append({"filename": n, q_key: [float(v) for v in q_wxyz], SPEED_POSITION_KEY: [float(v) for v in r]})
     return out
 

@@ -38,8 +38,7 @@ import cv2
 import numpy as np
 
 from .. import seeds
-from . import conventions as cv
-from . import formats
+from . import conventions, formats
 from .formats import write_urso_folder_labels
 from .mesh import TriangleMesh, soyuz_mesh
 
@@ -59,10 +58,16 @@ SPLIT_FRACTIONS = (0.8, 0.1, 0.1)
 #: across the image, tilted, and the wings' cell side is turned towards the camera.
 NOMINAL_ATTITUDE = tuple(
     float(v)
-    for v in cv.matrix_to_quaternion(
-        cv.quaternion_to_matrix(np.array([math.sin(math.radians(-35) / 2), 0, 0, math.cos(math.radians(-35) / 2)]))
-        @ cv.quaternion_to_matrix(np.array([0, math.sin(math.radians(25) / 2), 0, math.cos(math.radians(25) / 2)]))
-        @ cv.quaternion_to_matrix(np.array([0, 0, math.sin(math.radians(20) / 2), math.cos(math.radians(20) / 2)]))
+    for v in conventions.matrix_to_quaternion(
+        conventions.quaternion_to_matrix(
+            np.array([math.sin(math.radians(-35) / 2), 0, 0, math.cos(math.radians(-35) / 2)])
+        )
+        @ conventions.quaternion_to_matrix(
+            np.array([0, math.sin(math.radians(25) / 2), 0, math.cos(math.radians(25) / 2)])
+        )
+        @ conventions.quaternion_to_matrix(
+            np.array([0, 0, math.sin(math.radians(20) / 2), math.cos(math.radians(20) / 2)])
+        )
         @ np.diag([1.0, -1.0, -1.0])  # body z (cell side) -> camera -z (towards the camera)
     ).round(12)
 )
@@ -123,7 +128,7 @@ def renderer_hash() -> str:
 
 def _random_unit_quaternion(rng: np.random.Generator) -> np.ndarray:
     q = rng.standard_normal(4)  # isotropic in R^4 -> uniform on S^3 -> uniform on SO(3)
-    return cv.canonical_quaternion(q)
+    return conventions.canonical_quaternion(q)
 
 
 def _random_rotation_within(rng: np.random.Generator, max_angle_deg: float) -> np.ndarray:
@@ -151,8 +156,8 @@ def sample_pose(
     if max_angle_deg is None:
         q = _random_unit_quaternion(rng)
     else:
-        q = cv.canonical_quaternion(
-            cv.quaternion_multiply(_random_rotation_within(rng, max_angle_deg), np.asarray(nominal, float))
+        q = conventions.canonical_quaternion(
+            conventions.quaternion_multiply(_random_rotation_within(rng, max_angle_deg), np.asarray(nominal, float))
         )
     depth = rng.uniform(float(depth_range[0]), float(depth_range[1]))
     width, height = size
@@ -254,7 +259,7 @@ def draw_spacecraft(
     mask: np.ndarray | None = None,
 ) -> None:
     """Paint the mesh into ``image`` (BGR, in place); also into ``mask`` (uint8) when given."""
-    r = cv.quaternion_to_matrix(quaternion)
+    r = conventions.quaternion_to_matrix(quaternion)
     tris = mesh.triangles @ r.T + position  # [T, 3, 3] camera frame
     normals = mesh.normals @ r.T
     centroids = tris.mean(axis=1)
@@ -442,7 +447,7 @@ _WORKER: dict = {}
 
 def _worker_init(options: RenderOptions, out_dir: str) -> None:
     cv2.setNumThreads(1)  # one process per core already
-    _WORKER.update(options=options, out_dir=out_dir, k=cv.urso_camera_matrix(options.size))
+    _WORKER.update(options=options, out_dir=out_dir, k=conventions.urso_camera_matrix(options.size))
 
 
 def _render_one(index: int) -> tuple[int, np.ndarray, np.ndarray]:
@@ -474,7 +479,7 @@ def _write_layout(tmp: Path, options: RenderOptions, poses: list[tuple[np.ndarra
         [t for t, _ in poses],
         [q for _, q in poses],
         groups,
-        cv.urso_camera_matrix(options.size),
+        conventions.urso_camera_matrix(options.size),
         options.size,
         camera_note=note,
     )

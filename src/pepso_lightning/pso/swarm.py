@@ -9,7 +9,7 @@ from typing import Any
 import torch
 from torch import Tensor
 
-from pepso_lightning.pso import functional as F
+from pepso_lightning.pso import functional
 from pepso_lightning.pso.config import SwarmConfig
 from pepso_lightning.seeds import derive_seed, seed_of_state
 
@@ -172,7 +172,7 @@ class Swarm:
         r = torch.rand((2, m, self.dim), generator=self.generator, device=self.device, dtype=self.dtype)
         cfg = self.config
         position, velocity = self.position[index], self.velocity[index]
-        new_velocity = F.velocity_update(
+        new_velocity = functional.velocity_update(
             position,
             velocity,
             self.best_position[index],
@@ -186,7 +186,7 @@ class Swarm:
             # The global best is +inf until a finite fitness arrives, never NaN or -inf.
             has_global_best=self.global_best_fitness < float("inf"),
         )
-        position, velocity = F.position_update(
+        position, velocity = functional.position_update(
             position,
             velocity,
             new_velocity,
@@ -205,15 +205,15 @@ class Swarm:
         fitness = torch.as_tensor(fitness).to(device=self.device, dtype=self.dtype).reshape(-1)
         if fitness.numel() != m:
             raise ValueError(f"`fitness` has {fitness.numel()} values for {m} selected particles")
-        finite = F.is_finite(fitness)
-        best_fitness, best_position, _ = F.personal_best_update(
+        finite = functional.is_finite(fitness)
+        best_fitness, best_position, _ = functional.personal_best_update(
             fitness, self.position[index], self.best_fitness[index], self.best_position[index], finite
         )
         self.best_fitness[index] = best_fitness
         self.best_position[index] = best_position
         self.evaluated[index] = True
         self.nonfinite_count += (~finite).sum()
-        self.global_best_fitness, self.global_best_position = F.global_best_update(
+        self.global_best_fitness, self.global_best_position = functional.global_best_update(
             best_fitness, best_position, self.global_best_fitness, self.global_best_position
         )
 

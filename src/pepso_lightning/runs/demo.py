@@ -142,7 +142,7 @@ def predict_test_split(checkpoint: Path, datamodule: Any, out_dir: Path, progres
 
 
 def _dataset(cfg: DemoConfig, cache_dir: Path | None) -> Path:
-    from pepso_lightning.data.cache import synthetic_dataset
+    from pepso_lightning.data.synthetic import synthetic_dataset
 
     print(
         f"[1/4] dataset: {cfg.n_images} synthetic Soyuz images ({cfg.variant}, {cfg.image_size[0]}x"

@@ -29,7 +29,7 @@ import numpy as np
 import torch
 from lightning.pytorch.callbacks import BasePredictionWriter
 
-from pepso_lightning.data import conventions as cv
+from pepso_lightning.data import conventions
 from pepso_lightning.data.formats import (
     POSE_COLUMNS,
     DatasetFormatError,
@@ -154,10 +154,10 @@ def _outline(
 ) -> list[np.ndarray]:
     """Contours (pixel polylines) of the projected silhouette of a triangle mesh."""
     pts = triangles.reshape(-1, 3)
-    depth = (pts @ cv.quaternion_to_matrix(quaternion).T + position)[:, 2]
+    depth = (pts @ conventions.quaternion_to_matrix(quaternion).T + position)[:, 2]
     if (depth <= 0.05).any():  # behind the camera: no silhouette to speak of
         return []
-    uv = cv.project_points(pts, position, quaternion, k, dist).reshape(-1, 3, 2)
+    uv = conventions.project_points(pts, position, quaternion, k, dist).reshape(-1, 3, 2)
     margin = 4 * max(size)
     uv = np.clip(np.round(uv * 4), -margin * 4, margin * 4).astype(np.int32)  # 2 fractional bits
     mask = np.zeros((size[1], size[0]), np.uint8)
@@ -187,12 +187,12 @@ def _draw_pose(
             image, _outline(triangles, position, quaternion, k, size, dist), True, colour, thickness, cv2.LINE_AA
         )
     if edges is not None:
-        uv = cv.project_points(edges.reshape(-1, 3), position, quaternion, k, dist).reshape(-1, 2, 2)
+        uv = conventions.project_points(edges.reshape(-1, 3), position, quaternion, k, dist).reshape(-1, 2, 2)
         for a, b in uv:
             if np.isfinite([*a, *b]).all():
                 cv2.line(image, _pixel(a), _pixel(b), colour, thickness, cv2.LINE_AA)
     axes = np.vstack([np.zeros(3), np.eye(3) * axis_length])
-    uv = cv.project_points(axes, position, quaternion, k, dist)
+    uv = conventions.project_points(axes, position, quaternion, k, dist)
     for i in range(3):
         cv2.arrowedLine(
             image, _pixel(uv[0]), _pixel(uv[i + 1]), _AXIS_COLOURS[i], thickness + 1, cv2.LINE_AA, tipLength=0.15
@@ -249,7 +249,7 @@ def _resized(image: np.ndarray, k: np.ndarray, width: int | None) -> tuple[np.nd
     if width is None or image.shape[1] == width:
         return image.copy(), k
     height = max(1, int(round(image.shape[0] * width / image.shape[1])))
-    k = cv.scale_camera_matrix(k, (image.shape[1], image.shape[0]), (width, height))
+    k = conventions.scale_camera_matrix(k, (image.shape[1], image.shape[0]), (width, height))
     shrink = width < image.shape[1]
     return cv2.resize(image, (width, height), interpolation=cv2.INTER_AREA if shrink else cv2.INTER_LINEAR), k
 
@@ -294,7 +294,7 @@ def render_prediction(
     image = cv2.imread(str(p.sample.image_path), cv2.IMREAD_COLOR)
     if image is None:
         raise DatasetFormatError(f"{p.sample.image_path} ({p.sample.origin}): not a readable image")
-    k = cv.scale_camera_matrix(camera_matrix, image_size, (image.shape[1], image.shape[0]))
+    k = conventions.scale_camera_matrix(camera_matrix, image_size, (image.shape[1], image.shape[0]))
     return draw_pose_overlay(
         image,
         k,
