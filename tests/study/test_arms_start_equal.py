@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from pepso_lightning.runs.hydra import fit_config
+from pepso_lightning.runs.layout import study_run_dir
 from pepso_lightning.study.mechanism import ARMS, COMPARISONS, get_mechanism_preset, plan_mechanism_runs
 from pepso_lightning.study.runner import compose_run_config
 
@@ -36,7 +37,7 @@ def arm_starts(tmp_path_factory):
     starts = {}
     for spec in plan_mechanism_runs(preset, root, cache_dir=root / "cache"):
         recorder = StartRecorder()
-        fit_config(compose_run_config(spec.overrides), root / spec.run_id, [recorder])
+        fit_config(compose_run_config(spec.overrides), study_run_dir(root, spec.run_id), [recorder])
         starts[spec.case] = recorder
     return starts
 
@@ -57,11 +58,9 @@ def test_the_arms_of_a_comparison_start_from_the_same_weights_and_batches(arm_st
 
 def test_the_controls_have_their_treatments_network():
     # The head-input network has one more input feature per head; its control must have it too.
-    seeds = get_mechanism_preset("mechanism-tiny")
+    preset = get_mechanism_preset("mechanism-tiny").replace(arms=tuple(ARMS))
+    modes = {
+        r.case: compose_run_config(r.overrides).model.slack_mode for r in plan_mechanism_runs(preset, "x")[: len(ARMS)]
+    }
     for treatment, control, _ in COMPARISONS:
-        modes = []
-        for arm in (treatment, control):
-            spec = next(r for r in plan_mechanism_runs(seeds.replace(arms=(arm, "conventional")), "x") if r.case == arm)
-            modes.append(compose_run_config(spec.overrides).model.slack_mode)
-        head_input = [mode == "input" for mode in modes]
-        assert head_input[0] == head_input[1], (treatment, control, modes)
+        assert (modes[treatment] == "input") == (modes[control] == "input"), (treatment, control, modes)

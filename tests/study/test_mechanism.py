@@ -59,7 +59,15 @@ def test_plan_pairs_every_arm_by_seed_in_seed_major_order(tmp_path):
     seed0 = [r for r in runs if r.seed == 0]
     common = set.intersection(*(set(r.overrides) for r in seed0))
     for run in seed0:
-        assert set(run.overrides) - common <= set(ARMS[run.case].overrides)
+        own = set(ARMS[run.case].overrides)
+        if ARMS[run.case].replays:  # the control matched to the swarm replays its treatment's run of the seed
+            source = f"{ARMS[run.case].replays}/seed0"
+            assert run.after == (source,)
+            own.add(f"pso.history='{tmp_path.resolve() / 'runs' / source / 'logs' / 'pso_history.pt'}'")
+        else:
+            assert run.after == ()
+        assert set(run.overrides) - common <= own
+    assert any(run.after for run in seed0)
 
 
 @pytest.mark.parametrize(
@@ -147,22 +155,33 @@ def test_tiny_mechanism_study_end_to_end(tmp_path):
         "--cache-dir",
         str(cache),
         "--arms",
+        "random_pixel",  # given out of order: the study runs shuffled_pixel after the pso_pixel it replays
+        "shuffled_pixel",
         "conventional",
         "pso_pixel",
-        "random_pixel",
     ]
     assert main(argv) == 0
-    for arm in ("conventional", "pso_pixel", "random_pixel"):
+    for arm in ("conventional", "pso_pixel", "shuffled_pixel", "random_pixel"):
         for seed in (0, 1):
             result = json.loads((study / "runs" / arm / f"seed{seed}" / "result.json").read_text())
             assert result["test"]["test/esa_score"] > 0
+    assert json.loads((study / "runs" / "shuffled_pixel" / "seed0" / "result.json").read_text())["name"] == (
+        "shuffled-swarm"
+    )
     report = (study / "report.md").read_text()
-    assert "Runs finished: 6 of 6." in report
+    assert "Runs finished: 8 of 8." in report
     assert "| `pso_pixel` - `random_pixel` | ESA score | 2 |" in report
-    assert "3 comparisons of the ESA score" in report and "Minimum detectable effect" in report
+    assert "4 comparisons of the ESA score" in report and "Minimum detectable effect" in report
+    assert "## The pre-registered comparison" in report and "Pairs run: 2" in report
+    assert "Holm-adjusted p" in report and "no harm larger than" in report and "TOST" in report
     assert "-29.1% orientation" in report  # the paper's own numbers beside ours
     summary = json.loads((study / "summary.json").read_text())
     assert {r["treatment"] for r in summary["paired"]} == {"pso_pixel", "random_pixel"}
+    roles = {(r["treatment"], r["control"]): r["role"] for r in summary["paired"]}
+    assert roles[("pso_pixel", "conventional")] == "primary" and roles[("pso_pixel", "shuffled_pixel")] == "secondary"
+    assert roles[("random_pixel", "conventional")] == "exploratory"
+    holm_rows = [r for r in summary["paired"] if "holm_p_value" in r]
+    assert len(holm_rows) == 2 and all(r["holm_p_value"] >= r["t_p_value"] for r in holm_rows)
     # Resumes: nothing left to run, same numbers.
     assert main(argv) == 0
     assert json.loads((study / "summary.json").read_text())["paired"] == summary["paired"]

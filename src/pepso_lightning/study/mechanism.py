@@ -32,7 +32,7 @@ from pathlib import Path
 from typing import Any
 
 from pepso_lightning.runs.figures import figure
-from pepso_lightning.runs.layout import FIGURES_DIR
+from pepso_lightning.runs.layout import FIGURES_DIR, pso_history_path, study_run_dir
 from pepso_lightning.study.invocation import Invocation, report_head, write_study_files
 from pepso_lightning.study.presets import _demo_overrides, _tiny, check_seeds_and_counts
 from pepso_lightning.study.report import (
@@ -44,8 +44,8 @@ from pepso_lightning.study.report import (
     load_results,
     metric_by_metric,
 )
-from pepso_lightning.study.runner import RunSpec, _budget, base_overrides, seed_overrides
-from pepso_lightning.study.stats import minimum_detectable_effect, paired_summary
+from pepso_lightning.study.runner import RunSpec, _budget, _quote, base_overrides, seed_overrides
+from pepso_lightning.study.stats import bounds, holm, minimum_detectable_effect, paired_summary, paired_t_p_value
 
 __all__ = [
     "Arm",
@@ -67,11 +67,14 @@ _FIXED = "data.train_batches=fixed"
 
 @dataclass(frozen=True)
 class Arm:
-    """One arm of the study: a name (its run folder), a label and the Hydra overrides that make it."""
+    """One arm of the study: a name (its run folder), a label and the Hydra overrides that make it.
+    ``replays``: the arm whose run of the same seed this one replays the slack of (its
+    ``pso_history.pt``), so it runs after that run."""
 
     name: str
     label: str
     overrides: tuple[str, ...]
+    replays: str | None = None
 
 
 ARMS: dict[str, Arm] = {
@@ -82,6 +85,12 @@ ARMS: dict[str, Arm] = {
         Arm("conventional", "conventional, fixed batches", ("model.slack_mode=pixel_offset", "pso=off", _FIXED)),
         Arm("conventional_input", "conventional, head-input network", ("model.slack_mode=input", "pso=off", _FIXED)),
         Arm("pso_pixel", "PE-PSO, pixel offset, bound", ("model.slack_mode=pixel_offset", _FIXED, _EQ5, *_W)),
+        Arm(
+            "shuffled_pixel",
+            "the swarm's slack shuffled, pixel offset",
+            ("pso=shuffled", "model.slack_mode=pixel_offset", _FIXED),
+            replays="pso_pixel",
+        ),
         Arm("random_pixel", "random slack, pixel offset", ("pso=random", "model.slack_mode=pixel_offset", _FIXED)),
         Arm(
             "pso_pixel_unbound",
@@ -103,29 +112,51 @@ ARMS: dict[str, Arm] = {
     )
 }
 
-#: The preset's arms (7 x 8 seeds; the 6-arm preset before conventional_input took 6,194 s for 48 runs on
-#: 2 cores). The binding question is asked by
-#: ``pso_pixel_unbound`` (the same batches in the same order, only the particle map differs) rather
-#: than by the reshuffled pair, which also changes the batches; ``--arms`` adds those two.
-DEFAULT_ARMS = (
+#: The preset's arms: the primary comparison's two and the control matched to the swarm. ``--arms``
+#: adds the others (``random_pixel``, ``pso_pixel_unbound``, the head-input and loss-weight readings
+#: with their controls, the reshuffled pair); the binding question is asked by ``pso_pixel_unbound``
+#: (the same batches in the same order, only the particle map differs) rather than by the reshuffled
+#: pair, which also changes the batches.
+DEFAULT_ARMS = ("conventional", "pso_pixel", "shuffled_pixel")
+#: Every arm, in an order that puts each arm after the one it replays (``--arms all``).
+ALL_ARMS = (
     "conventional",
     "pso_pixel",
+    "shuffled_pixel",
     "random_pixel",
     "pso_pixel_unbound",
     "conventional_input",
     "pso_input",
     "pso_loss_weight",
+    "conventional_reshuffled",
+    "pso_pixel_reshuffled",
 )
 
 #: (treatment, control, the question it answers). Differences are treatment - control.
 COMPARISONS: tuple[tuple[str, str, str], ...] = (
     ("pso_pixel", "conventional", "does PE-PSO (pixel offset) change the result?"),
-    ("pso_pixel", "random_pixel", "does the swarm's choice beat random slack?"),
+    ("pso_pixel", "shuffled_pixel", "does the swarm's choice beat its own values dealt at random?"),
+    ("pso_pixel", "random_pixel", "does the swarm's choice beat uniform random slack?"),
     ("random_pixel", "conventional", "does random slack (brightness noise) change the result?"),
     ("pso_pixel", "pso_pixel_unbound", "does binding particles to batches matter?"),
     ("pso_pixel_reshuffled", "conventional_reshuffled", "does PE-PSO change the result on reshuffled batches?"),
     ("pso_input", "conventional_input", "does PE-PSO (head input) change the result?"),
     ("pso_loss_weight", "conventional", "does PE-PSO (loss weight) change the result?"),
+)
+
+#: Named before the runs: the primary comparison (its metric, lower is better; the margin as a share
+#: of the control's mean, the smallest effect the design must detect at 80% power, two-sided 5%) and
+#: the secondary ones, whose p-values are Holm-adjusted as one family. Every other comparison the arms
+#: allow is exploratory.
+PRIMARY = ("pso_pixel", "conventional")
+PRIMARY_METRIC = "test/esa_score"
+PRIMARY_MARGIN = 0.03
+SECONDARY = (
+    ("pso_pixel", "shuffled_pixel"),
+    ("pso_pixel", "random_pixel"),
+    ("pso_pixel", "pso_pixel_unbound"),
+    ("pso_input", "conventional_input"),
+    ("pso_loss_weight", "conventional"),
 )
 
 #: The study's figure, in its figures/ folder.
@@ -154,7 +185,10 @@ class MechanismPreset:
     torch_threads: int = 1
     #: The largest minimum detectable effect on the ESA score the design aims at, as a fraction of
     #: the conventional score (80% power, two-sided 5%, paired).
-    mde_target: float = 0.03
+    mde_target: float = PRIMARY_MARGIN
+    #: The pairs the primary comparison needs (from a pilot; None: not planned) and how that was worked out.
+    planned_pairs: int | None = None
+    plan_note: str = ""
     notes: str = ""
 
     def __post_init__(self) -> None:
@@ -163,6 +197,10 @@ class MechanismPreset:
             raise ValueError(f"arms must be among {sorted(ARMS)}, got {unknown}")
         if "conventional" not in self.arms:
             raise ValueError("arms must include 'conventional' (the control)")
+        for i, name in enumerate(self.arms):
+            source = ARMS[name].replays
+            if source is not None and source not in self.arms[:i]:
+                raise ValueError(f"arms: {name!r} replays {source!r}'s slack, so {source!r} must come before it")
         check_seeds_and_counts(self, ("n_images", "epochs", "jobs", "torch_threads"))
 
     def replace(self, **changes: Any) -> MechanismPreset:
@@ -207,8 +245,16 @@ def plan_mechanism_runs(
     runs = []
     for seed in preset.seeds:
         for name in preset.arms:
-            overrides = (*base, *data, *ARMS[name].overrides, *seed_overrides(seed), *budget, *preset.user_overrides)
-            runs.append(RunSpec(f"{name}/seed{seed}", "grid", name, seed, "user", None, overrides))
+            replayed: tuple[str, ...] = ()
+            after: tuple[str, ...] = ()
+            source = ARMS[name].replays
+            if source is not None:
+                after = (f"{source}/seed{seed}",)
+                history = pso_history_path(study_run_dir(Path(study_dir).resolve(), after[0]))
+                replayed = (f"pso.history={_quote(str(history))}",)
+            arm = (*ARMS[name].overrides, *replayed)
+            overrides = (*base, *data, *arm, *seed_overrides(seed), *budget, *preset.user_overrides)
+            runs.append(RunSpec(f"{name}/seed{seed}", "grid", name, seed, "user", None, overrides, after))
     return runs
 
 
@@ -240,15 +286,28 @@ def summarise_mechanism(preset: MechanismPreset, runs: Sequence[RunSpec], study_
                     "treatment": treatment,
                     "control": control,
                     "question": question,
+                    "role": comparison_role(treatment, control),
                     "metric": key,
                     "label": label,
                     **s.as_dict(),
+                    "t_p_value": paired_t_p_value(diffs),
+                    **dataclasses.asdict(bounds(diffs)),
                     "sd_difference": sd,
                     "mde": mde,
                     "mde_relative": mde / s.mean_control if s.mean_control else math.nan,
                 }
             )
+    secondary = [r for r in paired if r["role"] == "secondary" and r["metric"] == PRIMARY_METRIC]
+    for row, adjusted in zip(secondary, holm([r["t_p_value"] for r in secondary]), strict=True):
+        row["holm_p_value"] = adjusted
     return {"per_arm": per_arm, "paired": paired, "missing": missing}
+
+
+def comparison_role(treatment: str, control: str) -> str:
+    """ "primary", "secondary" (Holm-adjusted as one family) or "exploratory": fixed before the runs."""
+    if (treatment, control) == PRIMARY:
+        return "primary"
+    return "secondary" if (treatment, control) in SECONDARY else "exploratory"
 
 
 def _pct(value: float) -> str:
@@ -355,6 +414,73 @@ def plot_arms(preset: MechanismPreset, per_arm: dict[str, dict[int, dict[str, fl
     return True
 
 
+def _share(value: float, control: float) -> str:
+    return f"{100 * value / control:.1f}%" if control else "-"
+
+
+def preregistered_lines(preset: MechanismPreset, summary: dict[str, Any]) -> list[str]:
+    """The primary comparison as it was named before the runs, with what its pairs show: the effect,
+    its 95% interval, both tests, the minimum detectable effect reached against the margin, the TOST
+    margin and the one-sided bounds; then the Holm-adjusted secondary comparisons."""
+    treatment, control = PRIMARY
+    planned = preset.planned_pairs
+    lines = [
+        "## The pre-registered comparison",
+        "",
+        f"Named before the runs: `{treatment}` - `{control}` (PE-PSO with the pixel-offset reading of Eq. 6 "
+        f"against the same network without slack), test ESA score (lower is better); the design is to detect "
+        f"{100 * PRIMARY_MARGIN:.0f}% of the control's score with 80% power (two-sided paired t test, 5%). "
+        f"Secondary comparisons (their p-values Holm-adjusted as one family of {len(SECONDARY)}): "
+        + ", ".join(f"`{a}` - `{b}`" for a, b in SECONDARY)
+        + "; every other comparison is exploratory.",
+        "",
+        f"Planned pairs: {planned if planned is not None else 'none (no pilot)'}"
+        + (f" ({preset.plan_note})" if preset.plan_note else "")
+        + ".",
+        "",
+    ]
+    row = next(
+        (r for r in summary["paired"] if (r["treatment"], r["control"]) == PRIMARY and r["metric"] == PRIMARY_METRIC),
+        None,
+    )
+    if row is None:
+        return [*lines, "No complete pair of the primary comparison yet.", ""]
+    c = row["mean_control"]
+    reached = "reached" if row["mde_relative"] <= PRIMARY_MARGIN else "not reached"
+    ran = f"{row['n']} of {planned} planned" if planned is not None else f"{row['n']}"
+    lines += [
+        f"Pairs run: {ran}. Difference {_fmt(row['mean_difference'])} ({_pct(row['relative_change'])} of the "
+        f"control's {_fmt(c)}), 95% CI [{_fmt(row['ci_low'])}, {_fmt(row['ci_high'])}]; paired t p = "
+        f"{_fmt(row['t_p_value'], 3)}, sign-flip p = {_fmt(row['p_value'], 3)} (its floor with {row['n']} pairs: "
+        f"{2 / 2 ** row['n']:.3g}). At the measured SD of the differences ({_fmt(row['sd_difference'])}) the "
+        f"minimum detectable effect (noncentral t, 80% power) is {_fmt(row['mde'])} = {_share(row['mde'], c)} "
+        f"of the control: the {100 * PRIMARY_MARGIN:.0f}% goal is {reached}.",
+        "",
+        f"What the interval allows (one-sided 95% bounds): no improvement larger than "
+        f"{_share(max(-row['lower'], 0.0), c)} and no harm larger than {_share(max(row['upper'], 0.0), c)} of the "
+        f"control's score. Equivalence (TOST, two one-sided 5% tests, the 90% interval): shown for any margin "
+        f"of at least {_fmt(row['tost_margin'])} = {_share(row['tost_margin'], c)}"
+        + (
+            f"; within the {100 * PRIMARY_MARGIN:.0f}% margin: "
+            + ("shown." if row["tost_margin"] < PRIMARY_MARGIN * c else "not shown.")
+        ),
+        "",
+    ]
+    secondary = [r for r in summary["paired"] if "holm_p_value" in r]
+    if secondary:
+        lines += ["Secondary comparisons (test ESA score):", ""]
+        lines += [
+            f"- `{r['treatment']}` - `{r['control']}` ({r['n']} pairs): {_fmt(r['mean_difference'])} "
+            f"({_pct(r['relative_change'])}), 95% CI [{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}], t p = "
+            f"{_fmt(r['t_p_value'], 3)}, Holm-adjusted p = {_fmt(r['holm_p_value'], 3)}; no improvement larger "
+            f"than {_share(max(-r['lower'], 0.0), r['mean_control'])}, no harm larger than "
+            f"{_share(max(r['upper'], 0.0), r['mean_control'])}; MDE {_share(r['mde'], r['mean_control'])}."
+            for r in secondary
+        ]
+        lines.append("")
+    return lines
+
+
 def _head(
     preset: MechanismPreset, runs: Sequence[RunSpec], summary: dict[str, Any], invocation: Invocation
 ) -> list[str]:
@@ -393,7 +519,7 @@ def _results(preset: MechanismPreset, summary: dict[str, Any], baseline: dict[st
         "## Paired differences (treatment - control, paired by seed)",
         "",
         "95% t interval, two-sided sign-flip permutation p (exact), and the minimum detectable effect (MDE) "
-        "at 80% power, two-sided 5%: (t(0.975, n-1) + t(0.80, n-1)) x SD of the differences / sqrt(n). "
+        "of the paired t test at 80% power, two-sided 5% (noncentral t, from the SD of the differences). "
         "Negative differences mean lower error.",
         "",
         "| treatment - control | metric | pairs | control | treatment | difference | 95% CI | relative | p | MDE |",
@@ -437,7 +563,8 @@ def write_mechanism_report(
     times); returns the report's path."""
     study = Path(study_dir)
     summary = summarise_mechanism(preset, runs, study)
-    lines = _head(preset, runs, summary, invocation) + _results(preset, summary, invocation.baseline)
+    lines = _head(preset, runs, summary, invocation) + ["", *preregistered_lines(preset, summary)]
+    lines += _results(preset, summary, invocation.baseline)
     if plot_arms(preset, summary["per_arm"], study / FIGURES_DIR / ARMS_FIGURE):
         caption = "Test ESA score of every run, one line per seed (the pairing):"
         lines += ["", *figure_lines(caption, "ESA score by arm and seed", ARMS_FIGURE)]

@@ -12,6 +12,7 @@ from typing import Any
 
 from pepso_lightning.errors import InputError
 from pepso_lightning.study.mechanism import (
+    ALL_ARMS,
     ARM_KEYS,
     MECHANISM_PRESETS,
     MechanismPreset,
@@ -166,7 +167,9 @@ class StudyRequest:
                 raise InputError(f"--cases: the {self.preset_name!r} preset has arms, not Table 1 cases (use --arms)")
             refuse_arm_keys(self.overrides)
             preset = _named(get_mechanism_preset, self.preset_name)
-            return _configured(preset, seeds=self.seeds, jobs=self.jobs, arms=self.arms, overrides=self.overrides)
+            # In the study's own order, so that an arm that replays another's slack runs after it.
+            arms = None if self.arms is None else [a for a in ALL_ARMS if a in self.arms]
+            return _configured(preset, seeds=self.seeds, jobs=self.jobs, arms=arms, overrides=self.overrides)
         if self.arms is not None:
             raise InputError(f"--arms: only the mechanism presets {sorted(MECHANISM_PRESETS)} have arms")
         return configured_preset(

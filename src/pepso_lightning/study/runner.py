@@ -64,10 +64,13 @@ class RunSpec:
     init: str  # "user" | "hard"
     fold: int | None
     overrides: tuple[str, ...]
+    #: Runs whose files this one reads (the hard pretraining's checkpoint, a PE-PSO run's history):
+    #: it starts only once they have finished.
+    after: tuple[str, ...] = ()
 
     @property
     def needs_pretrain(self) -> bool:
-        return self.init == "hard" and self.kind == "grid"
+        return PRETRAIN_ID in self.after
 
 
 def _quote(value: str) -> str:
@@ -145,7 +148,10 @@ def _grid_runs(preset: StudyPreset, base: list[str], pretrained: Path) -> list[R
             for seed in preset.seeds:
                 overrides = base + easy + _case_overrides(case, preset) + weights + seed_overrides(seed) + budget
                 run_id = f"{init}/{case}/seed{seed}"
-                runs.append(RunSpec(run_id, "grid", case, seed, init, None, (*overrides, *preset.user_overrides)))
+                after = (PRETRAIN_ID,) if init == "hard" else ()
+                runs.append(
+                    RunSpec(run_id, "grid", case, seed, init, None, (*overrides, *preset.user_overrides), after)
+                )
     return runs
 
 
@@ -192,20 +198,20 @@ def sweep_commands(runs: Sequence[RunSpec], study_dir: str | os.PathLike[str], r
             ]
         )
 
-    first = [s for s in runs if not s.needs_pretrain]
-    second = [s for s in runs if s.needs_pretrain]
+    first = [s for s in runs if not s.after]
+    second = [s for s in runs if s.after]
     if not second:
         out = [f"# {len(first)} runs, independent of each other (any order, in parallel)"]
         out += [line(s) for s in first]
     else:
-        out = [
-            f"# phase 1 of 2: {len(first)} runs, independent of each other (any order, in parallel); "
-            f"{PRETRAIN_ID} writes {pretrained_path(study)}"
-        ]
+        pretraining = any(s.needs_pretrain for s in second)
+        writes = f"; {PRETRAIN_ID} writes {pretrained_path(study)}" if pretraining else ""
+        reads = f"start from {PRETRAINED_CHECKPOINT}" if pretraining else "read the files of phase-1 runs"
+        out = [f"# phase 1 of 2: {len(first)} runs, independent of each other (any order, in parallel){writes}"]
         out += [line(s) for s in first]
         out.append(
-            f"# phase 2 of 2: {len(second)} runs that start from {PRETRAINED_CHECKPOINT}: launch them only after "
-            f"{PRETRAIN_ID} has finished (e.g. a SLURM array with --dependency=afterok on it)"
+            f"# phase 2 of 2: {len(second)} runs that {reads}: launch each only after the runs it reads have "
+            "finished (e.g. a SLURM array with --dependency=afterok on them)"
         )
         out += [line(s) for s in second]
     if report_command:
@@ -277,9 +283,8 @@ def execute_run(
 
 
 def _execute_spec(spec: RunSpec, study_dir: str, torch_threads: int) -> tuple[str, float]:
-    out = study_run_dir(study_dir, spec.run_id)
     start = time.perf_counter()
-    execute_run(spec.overrides, out, torch_threads=torch_threads)
+    execute_run(spec.overrides, study_run_dir(study_dir, spec.run_id), torch_threads=torch_threads)
     return spec.run_id, time.perf_counter() - start
 
 
@@ -316,7 +321,9 @@ def run_all(
     torch_threads: int = 1,
     log: Callable[[str], None] = print,
 ) -> dict[str, float]:
-    """Executes the unfinished runs; returns ``{run_id: seconds}`` of the runs made now."""
+    """Executes the unfinished runs in plan order, each once the runs it reads (``after``) have
+    finished, at most ``jobs`` at a time; logs each run's seconds and the load average when it ended;
+    returns ``{run_id: seconds}`` of the runs made now."""
     study = str(Path(study_dir).resolve())
     todo = [s for s in runs if not is_finished(s, study)]
     skipped = len(runs) - len(todo)
@@ -326,29 +333,50 @@ def run_all(
         shutil.rmtree(study_run_dir(study, spec.run_id), ignore_errors=True)
     if todo:
         prepare_datasets(todo)
-    first = [s for s in todo if not s.needs_pretrain]
-    second = [s for s in todo if s.needs_pretrain]
     times: dict[str, float] = {}
-    total = len(todo)
 
     def report(run_id: str, seconds: float) -> None:
         times[run_id] = seconds
-        log(f"[{len(times)}/{total}] {run_id}: {seconds:.1f} s")
+        load = f" (load average {os.getloadavg()[0]:.2f})" if hasattr(os, "getloadavg") else ""
+        log(f"[{len(times)}/{len(todo)}] {run_id}: {seconds:.1f} s{load}")
 
-    for phase in (first, second):
-        if not phase:
-            continue
-        if jobs <= 1:
-            for spec in phase:
-                report(*_execute_spec(spec, study, torch_threads))
-        else:
-            import multiprocessing
-
-            with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
-                futures = [pool.submit(_execute_spec, spec, study, torch_threads) for spec in phase]
-                for future in futures:
-                    report(*future.result())
+    if jobs <= 1:
+        for spec in todo:  # plan order puts every run after the runs it reads
+            report(*_execute_spec(spec, study, torch_threads))
+        return times
+    _run_in_parallel(todo, {s.run_id for s in runs} - {s.run_id for s in todo}, study, jobs, torch_threads, report)
     return times
+
+
+def _run_in_parallel(
+    todo: Sequence[RunSpec],
+    finished: set[str],
+    study: str,
+    jobs: int,
+    torch_threads: int,
+    report: Callable[[str, float], None],
+) -> None:
+    """Runs ``todo`` on ``jobs`` worker processes, in plan order as far as ``after`` allows."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    done, waiting = set(finished), list(todo)
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=multiprocessing.get_context("spawn")) as pool:
+        running: dict[Any, str] = {}
+        while waiting or running:
+            ready = [s for s in waiting if set(s.after) <= done]
+            for spec in ready[: jobs - len(running)]:
+                waiting.remove(spec)
+                running[pool.submit(_execute_spec, spec, study, torch_threads)] = spec.run_id
+            if not running:
+                missing = sorted({a for s in waiting for a in s.after} - done)
+                raise RuntimeError(f"runs {[s.run_id for s in waiting]} wait for runs that are not planned: {missing}")
+            finished_now, _ = wait(running, return_when=FIRST_COMPLETED)
+            for future in finished_now:
+                run_id, seconds = future.result()
+                del running[future]
+                done.add(run_id)
+                report(run_id, seconds)
 
 
 def constant_guess_of(runs: Sequence[RunSpec]) -> dict[str, float] | None:
