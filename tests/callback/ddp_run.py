@@ -16,7 +16,7 @@ import lightning.pytorch as pl
 import torch
 from lightning.pytorch.callbacks import Callback, ModelCheckpoint
 
-sys.path.insert(0, str(Path(__file__).parent))
+sys.path[:0] = [str(Path(__file__).parent), str(Path(__file__).parents[1])]  # toys.py and support.py
 from torch.utils.data import DataLoader  # noqa: E402
 from toys import DictData, RecordingModel, ShuffledFixedBatches, loader  # noqa: E402
 
