@@ -40,6 +40,12 @@ MUTATIONS = [
         "torch.where(new_position != unclipped,",
         "torch.where((new_position <= lower) | (new_position >= upper),",
     ),
+    (
+        "positions clipped in the literal reading",
+        F,
+        "new_position = unclipped.clamp(lower, upper) if bound_positions else unclipped",
+        "new_position = unclipped.clamp(lower, upper)",
+    ),
     ("mirror dropped", F, "new_velocity = torch.where(new_position != unclipped, -new_velocity, new_velocity)", "pass"),
     (
         "mirror flips every component",

@@ -209,3 +209,27 @@ def test_swarm_without_a_finite_global_best_has_no_social_pull():
     swarm.tell(T([float("nan")] * 3))
     assert torch.equal(swarm.ask(), start)
     assert torch.equal(swarm.velocity, torch.zeros(3, 2))
+
+
+def test_the_literal_reading_bounds_only_the_velocity():
+    # The paper calls LB and UB bounds of the velocity; bound_positions=False keeps only Eq. 8's clamp.
+    x, v_old = torch.tensor([[19.0, -19.0]]), torch.zeros(1, 2)
+    step = torch.tensor([[4.0, -4.0]])  # a clamped velocity, |v| <= 0.1 * (20 - -20)
+    bounded = position_update(x, v_old, step, torch.tensor([True]), lower=-20.0, upper=20.0)
+    literal = position_update(x, v_old, step, torch.tensor([True]), lower=-20.0, upper=20.0, bound_positions=False)
+    assert bounded[0].tolist() == [[20.0, -20.0]] and bounded[1].tolist() == [[-4.0, 4.0]]  # clipped, mirrored
+    assert literal[0].tolist() == [[23.0, -23.0]] and literal[1].tolist() == [[4.0, -4.0]]  # neither
+
+
+def test_an_unbounded_swarm_leaves_the_bounds_but_not_the_velocity_limit():
+    cfg = SwarmConfig(omega=1.0, omega_damp=1.0, c1=0.0, c2=0.0, lower=-1.0, upper=1.0, bound_positions=False)
+    swarm = Swarm(2, 3, cfg, seed=0)
+    swarm.tell(torch.zeros(2))  # evaluated: they move from now on
+    swarm.velocity.fill_(5.0)  # clamped to 0.1 * 2 = 0.2 by Eq. 8 at the next step
+    start = swarm.position.clone()
+    for _ in range(20):
+        swarm.ask()
+    assert torch.allclose(swarm.position, start + 20 * 0.2, atol=1e-5)  # past upper = 1, at 0.2 a step
+    assert bool((swarm.velocity == 0.2).all())
+    with pytest.raises(ValueError, match="`bound_positions` must be a bool"):
+        SwarmConfig(bound_positions="no")

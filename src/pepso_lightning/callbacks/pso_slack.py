@@ -32,7 +32,18 @@ _STATE_VERSION = 3
 NONFINITE_POLICIES = ("continue", "raise")
 _HISTORY_KEYS = ("positions", "fitness", "global_best_fitness", "omega", "epoch")
 # The arguments whose change on resume takes effect from then on (and is warned about).
-_TUNING = ("omega", "omega_damp", "c1", "c2", "lower", "upper", "velocity_fraction", "velocity_mirror", "fitness_keys")
+_TUNING = (
+    "omega",
+    "omega_damp",
+    "c1",
+    "c2",
+    "lower",
+    "upper",
+    "velocity_fraction",
+    "velocity_mirror",
+    "bound_positions",
+    "fitness_keys",
+)
 
 
 class PSOSlackCallback(Callback):
@@ -54,11 +65,15 @@ class PSOSlackCallback(Callback):
         omega_damp: inertia damping per epoch, in ``(0, 1]`` (paper: 0.5).
         c1: cognitive coefficient, ``>= 0`` (paper silent; PSO-template default 1.5).
         c2: social coefficient, ``>= 0`` (paper silent; PSO-template default 2.0).
-        lower: lower bound of every slack value (paper's LB = -20).
-        upper: upper bound (UB = 20), ``> lower``.
+        lower: lower bound LB = -20 (the paper calls LB and UB bounds of the velocity and derives
+            Eq. 8's limit from them; we read them, as the PSO template does, as bounds of every slack
+            value; ``bound_positions=False`` takes the literal reading).
+        upper: upper bound UB = 20, ``> lower``.
         velocity_fraction: velocity clamp as a fraction of ``upper - lower`` (Eq. 8: 0.1).
         velocity_mirror: reverse the velocity of every slack value that left ``[lower, upper]``
             before clipping it (the PSO template's "velocity mirror effect"); ``False`` only clips.
+        bound_positions: keep every slack value in ``[lower, upper]`` (default); ``False``: only the
+            velocity is limited and positions are not clipped (the paper's wording of LB and UB).
         fitness_keys: keys of the ``training_step`` output whose mean is the fitness. ``("loss",)``
             scores by the optimised loss; ``("loss", "loss_position", "loss_orientation")`` is the
             paper's Eq. 5. Lightning's division of ``"loss"`` by ``accumulate_grad_batches`` is undone.
@@ -145,6 +160,7 @@ class PSOSlackCallback(Callback):
         upper: float = 20.0,
         velocity_fraction: float = 0.1,
         velocity_mirror: bool = True,
+        bound_positions: bool = True,
         fitness_keys: Sequence[str] = ("loss",),
         slack_key: str = "pso_slack",
         particle_key: str | None = "pso_particle",
@@ -164,6 +180,7 @@ class PSOSlackCallback(Callback):
             upper=upper,
             velocity_fraction=velocity_fraction,
             velocity_mirror=velocity_mirror,
+            bound_positions=bound_positions,
         )
         fitness_keys = (fitness_keys,) if isinstance(fitness_keys, str) else fitness_keys
         _check_arguments(fitness_keys, slack_key, particle_key, seed, dimension, history_file, on_nonfinite)

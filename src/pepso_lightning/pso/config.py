@@ -41,6 +41,11 @@ class SwarmConfig:
         velocity_fraction: velocity clamp as a fraction of ``upper - lower`` (Eq. 8), in ``(0, 1]``.
         velocity_mirror: reverse the velocity of every component that left the bounds before the
             position is clipped (the PSO template's "velocity mirror effect"); ``False`` only clips.
+        bound_positions: keep positions in ``[lower, upper]`` (the PSO template's reading of LB and UB,
+            from which Eq. 8's velocity limit is derived). ``False`` is the paper's literal wording,
+            where LB and UB are "the upper bound and lower bound of the velocity": positions are not
+            clipped (nor mirrored), only the velocity is limited to ``velocity_fraction * (upper -
+            lower)``; initial positions are uniform in ``[lower, upper]`` either way.
 
     >>> SwarmConfig(omega=0.3, omega_damp=0.5).max_velocity
     4.0
@@ -58,6 +63,7 @@ class SwarmConfig:
     upper: float = 20.0
     velocity_fraction: float = 0.1
     velocity_mirror: bool = True
+    bound_positions: bool = True
 
     def __post_init__(self) -> None:
         for name in _NUMBERS:
@@ -73,8 +79,9 @@ class SwarmConfig:
         check_bounds(self.lower, self.upper)
         if not 0 < self.velocity_fraction <= 1:
             raise ValueError(f"`velocity_fraction` must be in (0, 1], got {self.velocity_fraction}")
-        if not isinstance(self.velocity_mirror, bool):
-            raise ValueError(f"`velocity_mirror` must be a bool, got {self.velocity_mirror!r}")
+        for flag in ("velocity_mirror", "bound_positions"):
+            if not isinstance(getattr(self, flag), bool):
+                raise ValueError(f"`{flag}` must be a bool, got {getattr(self, flag)!r}")
 
     @property
     def max_velocity(self) -> float:

@@ -62,22 +62,24 @@ def position_update(
     lower: float,
     upper: float,
     velocity_mirror: bool = True,
+    bound_positions: bool = True,
 ) -> tuple[Tensor, Tensor]:
     """Eq. 8's step ``x' = x + v'`` with ``new_velocity`` from :func:`velocity_update`, kept in the bounds;
     particles never evaluated (``evaluated[i]`` False) keep their position and ``velocity``.
 
     Every component that left ``[lower, upper]`` has its velocity reversed when ``velocity_mirror``
     is set (the "velocity mirror effect" of the Yarpiz PSO template, so that a particle bounces off
-    a wall instead of pushing against it), then the position is clipped to the bounds. Returns the
-    new positions and the new velocities.
+    a wall instead of pushing against it), then the position is clipped to the bounds. With
+    ``bound_positions`` False (LB and UB read as bounds of the velocity only) the position is neither
+    clipped nor mirrored. Returns the new positions and the new velocities.
 
     >>> x, v = torch.tensor([[0.0, 0.0]]), torch.tensor([[3.0, -3.0]])
     >>> position_update(x, torch.zeros(1, 2), v, torch.tensor([True]), lower=-1.0, upper=4.0)
     (tensor([[ 3., -1.]]), tensor([[3., 3.]]))
     """
     unclipped = position + new_velocity
-    new_position = unclipped.clamp(lower, upper)
-    if velocity_mirror:  # outside <=> x' < lower or x' > upper, i.e. the clip changed it
+    new_position = unclipped.clamp(lower, upper) if bound_positions else unclipped
+    if velocity_mirror:  # outside <=> x' < lower or x' > upper, i.e. the clip changed it (never unbounded)
         new_velocity = torch.where(new_position != unclipped, -new_velocity, new_velocity)
     moves = evaluated.unsqueeze(-1)
     return torch.where(moves, new_position, position), torch.where(moves, new_velocity, velocity)

@@ -194,6 +194,7 @@ class Swarm:
             lower=cfg.lower,
             upper=cfg.upper,
             velocity_mirror=cfg.velocity_mirror,
+            bound_positions=cfg.bound_positions,
         )
         self.position[index] = position
         self.velocity[index] = velocity
