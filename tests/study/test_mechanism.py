@@ -174,6 +174,7 @@ def test_tiny_mechanism_study_end_to_end(tmp_path):
     assert "4 comparisons of the ESA score" in report and "Minimum detectable effect" in report
     assert "## The pre-registered comparison" in report and "Pairs run: 2" in report
     assert "Holm-adjusted p" in report and "no harm larger than" in report and "TOST" in report
+    assert "## The swarm's slack beside the paper's Table 4" in report and "| ξ1 | +0.99, 7.21 |" in report
     assert "-29.1% orientation" in report  # the paper's own numbers beside ours
     summary = json.loads((study / "summary.json").read_text())
     assert {r["treatment"] for r in summary["paired"]} == {"pso_pixel", "random_pixel"}
@@ -185,3 +186,28 @@ def test_tiny_mechanism_study_end_to_end(tmp_path):
     # Resumes: nothing left to run, same numbers.
     assert main(argv) == 0
     assert json.loads((study / "summary.json").read_text())["paired"] == summary["paired"]
+
+
+def test_the_swarms_slack_by_epoch_is_averaged_over_seeds():
+    from pepso_lightning.study.mechanism import swarm_slack_by_epoch
+
+    def run(shift):  # 3 epochs of 2 elements; SDs shrink as the swarm settles
+        return {
+            "epochs": [
+                {
+                    "epoch": e,
+                    "pso/slack_mean/0": e + shift,
+                    "pso/slack_mean/1": -e,
+                    "pso/slack_std/0": 10.0 / (e + 1),
+                    "pso/slack_std/1": 1.0,
+                }
+                for e in range(3)
+            ]
+        }
+
+    slack = swarm_slack_by_epoch([run(0.0), run(2.0)])
+    assert slack["runs"] == 2
+    assert slack["first"] == {"epoch": 0, "mean": [1.0, 0.0], "std": [10.0, 1.0]}
+    assert slack["middle"] == {"epoch": 1, "mean": [2.0, -1.0], "std": [5.0, 1.0]}
+    assert slack["last"]["epoch"] == 2 and slack["last"]["mean"] == [3.0, -2.0]
+    assert swarm_slack_by_epoch([{"epochs": [{"epoch": 0}]}]) == {}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 
 import pytest
 
@@ -402,3 +403,22 @@ def test_printed_commands_run_in_their_order_and_report(tmp_path):
     )
     assert report.returncode == 0, report.stderr[-3000:]
     assert json.loads((out / "summary.json").read_text())["summary"]["missing"] == []
+
+
+def test_the_papers_single_runs_stand_beside_a_prediction_interval():
+    from pepso_lightning.study.report import _paired_row, paper_beside_us
+
+    # conventional 10, 12, 14 and PE-PSO 9, 12, 13: differences -1, 0, -1 (mean -2/3, sd 0.57735); the
+    # 95% prediction interval of one more difference is mean -+ t(0.975, 2) sd sqrt(1 + 1/3), t = 4.302653
+    row = {"study": "user init", "case": "c3", "metric": "test/position_error_m", "label": "position error (m)"}
+    row |= _paired_row([10.0, 12.0, 14.0], [9.0, 12.0, 13.0])
+    half = 4.302653 * 0.5773503 * math.sqrt(4 / 3)
+    assert row["prediction_low"] == pytest.approx(-2 / 3 - half, abs=1e-5)
+    (head, _, line) = paper_beside_us([row])
+    low, high = 100 * (-2 / 3 - half) / 12, 100 * (-2 / 3 + half) / 12
+    assert line == (
+        f"- user init, position error (m): the paper's -13.1% is inside our 95% prediction interval for one "
+        f"paired run, [{low:+.1f}%, {high:+.1f}%] (3 pairs)."
+    )
+    narrow = {**row, "prediction_low": -0.1, "prediction_high": 0.1}  # +-0.8% of 12
+    assert "is outside our 95% prediction interval" in paper_beside_us([narrow])[-1]

@@ -297,10 +297,73 @@ def summarise_mechanism(preset: MechanismPreset, runs: Sequence[RunSpec], study_
                     "mde_relative": mde / s.mean_control if s.mean_control else math.nan,
                 }
             )
+    summary_slack = swarm_slack_by_epoch(
+        [results[s.run_id] for s in runs if s.case == PRIMARY[0] and s.run_id in results]
+    )
     secondary = [r for r in paired if r["role"] == "secondary" and r["metric"] == PRIMARY_METRIC]
     for row, adjusted in zip(secondary, holm([r["t_p_value"] for r in secondary]), strict=True):
         row["holm_p_value"] = adjusted
-    return {"per_arm": per_arm, "paired": paired, "missing": missing}
+    return {"per_arm": per_arm, "paired": paired, "missing": missing, "slack": summary_slack}
+
+
+#: The paper's Table 4 (case 3, batch 4): (mean, SD) of each slack element over the particles, epochs
+#: 1, 50 and 100 of 100.
+PAPER_TABLE4 = {
+    "epoch 1": ((0.9910, 7.2056), (0.9119, 6.7317), (-1.3849, 6.2698), (1.6168, 7.3208)),
+    "epoch 50": ((0.6607, 1.2528), (1.5065, 1.4761), (-4.3527, 1.4546), (4.0583, 1.2990)),
+    "epoch 100": ((-1.0213, 1.4733), (1.0754, 1.2136), (-4.7126, 1.1934), (4.0312, 1.2177)),
+}
+
+
+def swarm_slack_by_epoch(results: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """The swarm's slack per element at its first, middle and last epoch (``pso/slack_mean/<i>`` and
+    ``pso/slack_std/<i>`` over the particles, logged at each epoch end), averaged over the runs."""
+    records = [[r for r in result["epochs"] if "pso/slack_mean/0" in r] for result in results]
+    records = [r for r in records if r]
+    if not records:
+        return {}
+    count = min(len(r) for r in records)
+    out: dict[str, Any] = {"runs": len(records)}
+    for label, index in (("first", 0), ("middle", (count - 1) // 2), ("last", count - 1)):
+        first = records[0][index]
+        elements = sorted(int(k.rsplit("/", 1)[1]) for k in first if k.startswith("pso/slack_mean/"))
+        out[label] = {
+            "epoch": int(first["epoch"]),
+            "mean": [statistics.fmean(r[index][f"pso/slack_mean/{i}"] for r in records) for i in elements],
+            "std": [statistics.fmean(r[index].get(f"pso/slack_std/{i}", math.nan) for r in records) for i in elements],
+        }
+    return out
+
+
+def slack_table_lines(slack: dict[str, Any]) -> list[str]:
+    """Our Table 4 beside the paper's: each slack element's mean and SD over the particles."""
+    if not slack:
+        return []
+    ours = [slack[k] for k in ("first", "middle", "last")]
+    head = "| element | " + " | ".join(f"ours, epoch {o['epoch'] + 1}: mean, SD" for o in ours) + " |"
+    lines = [
+        "## The swarm's slack beside the paper's Table 4",
+        "",
+        f"Mean and SD over the particles of each slack element of `{PRIMARY[0]}` at the end of its first, middle "
+        f"and last epoch (averaged over {slack['runs']} seeds; batch 8, so 8 elements), and the paper's Table 4 "
+        "(case 3, batch 4, epochs 1, 50 and 100 of 100). Our initial positions are uniform on [LB, UB] = [-20, 20] "
+        "(SD 40 / sqrt(12) = 11.5) and unmoved in the first epoch, so our first epoch shows that SD; the paper's "
+        "epoch-1 SDs of 6.3-7.3 are smaller than a uniform draw on [-20, 20] can give, so its initial positions, or "
+        "the moment it measured, differ from ours in a way the paper does not state.",
+        "",
+        head,
+        "| --- |" + " ---: |" * len(ours),
+    ]
+    for i in range(len(ours[0]["mean"])):
+        cells = [f"{o['mean'][i]:+.2f}, {o['std'][i]:.2f}" for o in ours]
+        lines.append(f"| ξ{i + 1} | " + " | ".join(cells) + " |")
+    lines += ["", "| element | " + " | ".join(f"paper, {k}: mean, SD" for k in PAPER_TABLE4) + " |"]
+    lines.append("| --- |" + " ---: |" * len(PAPER_TABLE4))
+    for i in range(4):
+        lines.append(
+            f"| ξ{i + 1} | " + " | ".join(f"{v[i][0]:+.2f}, {v[i][1]:.2f}" for v in PAPER_TABLE4.values()) + " |"
+        )
+    return [*lines, ""]
 
 
 def comparison_role(treatment: str, control: str) -> str:
@@ -466,19 +529,24 @@ def preregistered_lines(preset: MechanismPreset, summary: dict[str, Any]) -> lis
         ),
         "",
     ]
+    return lines + _secondary_lines(summary)
+
+
+def _secondary_lines(summary: dict[str, Any]) -> list[str]:
+    """The secondary comparisons that have pairs, with their Holm-adjusted p-values."""
     secondary = [r for r in summary["paired"] if "holm_p_value" in r]
-    if secondary:
-        lines += ["Secondary comparisons (test ESA score):", ""]
-        lines += [
-            f"- `{r['treatment']}` - `{r['control']}` ({r['n']} pairs): {_fmt(r['mean_difference'])} "
-            f"({_pct(r['relative_change'])}), 95% CI [{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}], t p = "
-            f"{_fmt(r['t_p_value'], 3)}, Holm-adjusted p = {_fmt(r['holm_p_value'], 3)}; no improvement larger "
-            f"than {_share(max(-r['lower'], 0.0), r['mean_control'])}, no harm larger than "
-            f"{_share(max(r['upper'], 0.0), r['mean_control'])}; MDE {_share(r['mde'], r['mean_control'])}."
-            for r in secondary
-        ]
-        lines.append("")
-    return lines
+    if not secondary:
+        return []
+    lines = ["Secondary comparisons (test ESA score):", ""]
+    lines += [
+        f"- `{r['treatment']}` - `{r['control']}` ({r['n']} pairs): {_fmt(r['mean_difference'])} "
+        f"({_pct(r['relative_change'])}), 95% CI [{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}], t p = "
+        f"{_fmt(r['t_p_value'], 3)}, Holm-adjusted p = {_fmt(r['holm_p_value'], 3)}; no improvement larger "
+        f"than {_share(max(-r['lower'], 0.0), r['mean_control'])}, no harm larger than "
+        f"{_share(max(r['upper'], 0.0), r['mean_control'])}; MDE {_share(r['mde'], r['mean_control'])}."
+        for r in secondary
+    ]
+    return [*lines, ""]
 
 
 def _head(
@@ -568,6 +636,7 @@ def write_mechanism_report(
     if plot_arms(preset, summary["per_arm"], study / FIGURES_DIR / ARMS_FIGURE):
         caption = "Test ESA score of every run, one line per seed (the pairing):"
         lines += ["", *figure_lines(caption, "ESA score by arm and seed", ARMS_FIGURE)]
+    lines += ["", *slack_table_lines(summary.get("slack", {}))]
     lines += _verdict(preset, summary)
     per_arm = {a: {str(s): v for s, v in d.items()} for a, d in summary["per_arm"].items()}
     return write_study_files(study, {**summary, "per_arm": per_arm, **invocation.record()}, lines)

@@ -25,7 +25,7 @@ from pepso_lightning.runs.layout import (
 from pepso_lightning.study.invocation import Invocation, report_head, write_study_files
 from pepso_lightning.study.presets import CASE_LABELS, StudyPreset
 from pepso_lightning.study.runner import RunSpec
-from pepso_lightning.study.stats import paired_summary
+from pepso_lightning.study.stats import bounds, paired_summary
 
 __all__ = [
     "load_results",
@@ -120,17 +120,9 @@ def summarise(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str, d
             if not seeds:
                 continue
             for key, label in TEST_KEYS + TRAIN_KEYS[:3]:
-                s = paired_summary([control[x][key] for x in seeds], [by_seed[x][key] for x in seeds])
-                summary["paired"].append(
-                    {
-                        "study": f"{init} init",
-                        "case": case,
-                        "metric": key,
-                        "label": label,
-                        "paired_by": "seed",
-                        **s.as_dict(),
-                    }
-                )
+                pairs = ([control[x][key] for x in seeds], [by_seed[x][key] for x in seeds])
+                row = {"study": f"{init} init", "case": case, "metric": key, "label": label, "paired_by": "seed"}
+                summary["paired"].append({**row, **_paired_row(*pairs)})
     per_case_fold: dict[str, dict[int, dict[str, float]]] = {}
     for spec in kfold:
         assert spec.fold is not None
@@ -142,11 +134,20 @@ def summarise(preset: StudyPreset, runs: Sequence[RunSpec], results: dict[str, d
         if case == "c1" or not folds:
             continue
         for key, label in KFOLD_KEYS:
-            s = paired_summary([control[f][key] for f in folds], [by_fold[f][key] for f in folds])
-            summary["paired"].append(
-                {"study": "K-fold", "case": case, "metric": key, "label": label, "paired_by": "fold", **s.as_dict()}
-            )
+            pairs = ([control[f][key] for f in folds], [by_fold[f][key] for f in folds])
+            row = {"study": "K-fold", "case": case, "metric": key, "label": label, "paired_by": "fold"}
+            summary["paired"].append({**row, **_paired_row(*pairs)})
     return summary
+
+
+def _paired_row(control: list[float], treatment: list[float]) -> dict[str, float]:
+    """The paired summary of ``treatment - control`` and, from 2 pairs on, the 95% prediction interval
+    of one new pair's difference (what a single paired run, as the paper reports, could show)."""
+    row: dict[str, float] = paired_summary(control, treatment).as_dict()
+    if len(control) >= 2:
+        b = bounds([t - c for c, t in zip(control, treatment, strict=True)])
+        row.update(prediction_low=b.prediction_low, prediction_high=b.prediction_high)
+    return row
 
 
 def _fmt(value: float, digits: int = 4) -> str:
@@ -494,7 +495,46 @@ def _verdict(paired: list[dict[str, Any]]) -> list[str]:
         "",
         PAPER_CHANGES,
         "",
+        *paper_beside_us(paired),
+        "",
+        "Caveats: the five K-fold folds share most of their training data, so their differences are not "
+        "independent pairs and the K-fold intervals are too narrow; every test-set inference here is "
+        "conditional on one rendered test set.",
+        "",
     ]
+
+
+#: The paper's reported changes of its case 3 (w = 0.3), each a single run: (study, metric, change).
+PAPER_CASE3 = (
+    ("user init", "test/position_error_m", -0.131),
+    ("user init", "test/orientation_error_deg", -0.291),
+    ("hard init", "test/position_error_m", -0.078),
+    ("hard init", "test/orientation_error_deg", -0.003),
+    ("K-fold", "val/position_error_m", -0.015),
+)
+
+
+def paper_beside_us(paired: list[dict[str, Any]]) -> list[str]:
+    """Like with like: each of the paper's single-run changes beside our 95% prediction interval of one
+    paired run's change (relative to our conventional mean), for case 3."""
+    lines = []
+    for study, metric, change in PAPER_CASE3:
+        row = next((r for r in paired if (r["study"], r["case"], r["metric"]) == (study, "c3", metric)), None)
+        if row is None or "prediction_low" not in row or not row["mean_control"]:
+            continue
+        low, high = (row[k] / row["mean_control"] for k in ("prediction_low", "prediction_high"))
+        inside = "inside" if low <= change <= high else "outside"
+        lines.append(
+            f"- {study}, {row['label']}: the paper's {100 * change:+.1f}% is {inside} our 95% prediction "
+            f"interval for one paired run, [{100 * low:+.1f}%, {100 * high:+.1f}%] ({row['n']} pairs)."
+        )
+    if not lines:
+        return []
+    head = (
+        "The paper's changes are single runs, our intervals above are for a mean of pairs; like with like, "
+        "each of its case-3 changes beside the 95% prediction interval of one new paired run's change:"
+    )
+    return [head, "", *lines]
 
 
 def figure_lines(caption: str, alt: str, name: str) -> list[str]:
