@@ -45,7 +45,15 @@ from pepso_lightning.study.report import (
     metric_by_metric,
 )
 from pepso_lightning.study.runner import RunSpec, _budget, _quote, base_overrides, seed_overrides
-from pepso_lightning.study.stats import bounds, holm, minimum_detectable_effect, paired_summary, paired_t_p_value
+from pepso_lightning.study.stats import (
+    bounds,
+    holm,
+    minimum_detectable_effect,
+    paired_summary,
+    paired_t_p_value,
+    pairs_needed,
+    sd_upper_bound,
+)
 
 __all__ = [
     "Arm",
@@ -158,6 +166,46 @@ SECONDARY = (
     ("pso_input", "conventional_input"),
     ("pso_loss_weight", "conventional"),
 )
+
+
+@dataclass(frozen=True)
+class PilotPlan:
+    """The pairs the primary comparison needs, worked out from a pilot of the same design: the SD of
+    the pilot's paired differences at its 80% upper confidence bound (an SD from few pairs is
+    uncertain), and the margin as a share of the pilot's control mean.
+
+    >>> plan = PilotPlan(sd=0.02, pairs=8, control_mean=0.35, source="a pilot")
+    >>> round(plan.sd_bound, 4), round(plan.effect, 4), plan.planned_pairs
+    (0.0271, 0.0105, 55)
+    """
+
+    sd: float
+    pairs: int
+    control_mean: float
+    source: str
+    margin: float = PRIMARY_MARGIN
+
+    @property
+    def sd_bound(self) -> float:
+        return sd_upper_bound(self.sd, self.pairs, 0.8)
+
+    @property
+    def effect(self) -> float:
+        return self.margin * self.control_mean
+
+    @property
+    def planned_pairs(self) -> int:
+        return pairs_needed(self.sd_bound, self.effect)
+
+    def note(self) -> str:
+        """How the number of pairs was worked out, for the report."""
+        return (
+            f"{self.source}: SD of the {self.pairs} paired ESA differences {self.sd:.4g}, its 80% upper confidence "
+            f"bound {self.sd_bound:.4g} (chi-square, {self.pairs - 1} df); {100 * self.margin:.0f}% of the pilot's "
+            f"control mean {self.control_mean:.4g} is {self.effect:.4g}; the paired t test (two-sided 5%) detects it "
+            f"with 80% power (noncentral t) from {self.planned_pairs} pairs"
+        )
+
 
 #: The study's figure, in its figures/ folder.
 ARMS_FIGURE = "mechanism_esa_by_seed.png"
@@ -448,8 +496,6 @@ def mechanism_verdict(preset: MechanismPreset, summary: dict[str, Any]) -> list[
 
 def _pairs_for_target(row: dict[str, Any], target: float) -> str:
     """How many pairs the measured spread would need for a minimum detectable effect of ``target``."""
-    from pepso_lightning.study.stats import pairs_needed
-
     if not row["mean_control"] or not row["sd_difference"] > 0:
         return "the spread is zero"
     try:
