@@ -103,6 +103,12 @@ def test_each_arm_composes_to_what_it_says(tmp_path, arm, callback, slack_mode, 
         assert (made.lower, made.upper) == (-20.0, 20.0)
 
 
+def test_the_matched_control_needs_the_arm_it_replays(tmp_path):
+    with pytest.raises(InputError, match="replays the slack of 'pso_pixel'.*must include 'pso_pixel'"):
+        main(["--preset", "mechanism-tiny", "--out", str(tmp_path), "--arms", "shuffled_pixel", "conventional"])
+    assert not (tmp_path / "runs").exists()
+
+
 def test_overrides_the_arms_set_are_refused(tmp_path, capsys):
     for override in ("model.slack_mode=input", "data.train_batches=fixed", "pso.omega=0.5"):
         with pytest.raises(InputError, match="arms set|study sets"):

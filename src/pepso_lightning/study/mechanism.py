@@ -248,7 +248,10 @@ class MechanismPreset:
         for i, name in enumerate(self.arms):
             source = ARMS[name].replays
             if source is not None and source not in self.arms[:i]:
-                raise ValueError(f"arms: {name!r} replays {source!r}'s slack, so {source!r} must come before it")
+                raise ValueError(
+                    f"arms: {name!r} replays the slack of {source!r} (its run of the same seed), so the arms must "
+                    f"include {source!r} before it"
+                )
         check_seeds_and_counts(self, ("n_images", "epochs", "jobs", "torch_threads"))
 
     def replace(self, **changes: Any) -> MechanismPreset:
