@@ -80,6 +80,14 @@ def write_slack(batch: MutableMapping[str, Any], slack: Tensor, slack_key: str, 
     batch[slack_key] = slack.to(device=like.device if like is not None else fallback, dtype=torch.float32, copy=True)
 
 
+def check_batch_keys(slack_key: Any, particle_key: Any = None) -> None:
+    """Raises a ValueError unless ``slack_key`` is a non-empty string and ``particle_key`` None or one."""
+    if not isinstance(slack_key, str) or not slack_key:
+        raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
+    if particle_key is not None and (not isinstance(particle_key, str) or not particle_key):
+        raise ValueError(f"`particle_key` must be a non-empty string or None, got {particle_key!r}")
+
+
 def check_seed(seed: Any) -> None:
     """Raises a ValueError unless ``seed`` is None or an int >= 0 (what a SeedSequence takes)."""
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):

@@ -607,10 +607,7 @@ def _check_arguments(
     what is allowed (the swarm's arguments are :class:`SwarmConfig`'s to check)."""
     if not fitness_keys or not all(isinstance(k, str) and k for k in fitness_keys):
         raise ValueError(f"`fitness_keys` must be a non-empty sequence of non-empty strings, got {fitness_keys!r}")
-    if not isinstance(slack_key, str) or not slack_key:
-        raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
-    if particle_key is not None and (not isinstance(particle_key, str) or not particle_key):
-        raise ValueError(f"`particle_key` must be a non-empty string or None, got {particle_key!r}")
+    contract.check_batch_keys(slack_key, particle_key)
     contract.check_seed(seed)
     if dimension is not None and (isinstance(dimension, bool) or not isinstance(dimension, int) or dimension < 1):
         raise ValueError(f"`dimension` must be a positive int or None, got {dimension!r}")

@@ -55,8 +55,7 @@ class RandomSlackCallback(Callback):
     ) -> None:
         super().__init__()
         check_bounds(lower, upper)  # the swarm's own check: the same bounds mean the same thing
-        if not isinstance(slack_key, str) or not slack_key:
-            raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
+        contract.check_batch_keys(slack_key)
         contract.check_seed(seed)
         self.lower, self.upper = float(lower), float(upper)
         self.slack_key = slack_key

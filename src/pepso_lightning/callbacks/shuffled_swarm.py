@@ -74,10 +74,7 @@ class ShuffledSwarmSlackCallback(Callback):
         super().__init__()
         if not isinstance(history, (str, os.PathLike)) or not str(history):
             raise ValueError(f"`history` must be the path of a pso_history.pt file, got {history!r}")
-        if not isinstance(slack_key, str) or not slack_key:
-            raise ValueError(f"`slack_key` must be a non-empty string, got {slack_key!r}")
-        if particle_key is not None and (not isinstance(particle_key, str) or not particle_key):
-            raise ValueError(f"`particle_key` must be a non-empty string or None, got {particle_key!r}")
+        contract.check_batch_keys(slack_key, particle_key)
         contract.check_seed(seed)
         self.history = Path(history)
         self.slack_key, self.particle_key, self.seed = slack_key, particle_key, seed
