@@ -46,7 +46,11 @@ def test_minimum_detectable_effect_by_hand():
 
 def test_plan_pairs_every_arm_by_seed_in_seed_major_order(tmp_path):
     preset = get_mechanism_preset("mechanism")
-    assert preset.arms == DEFAULT_ARMS and len(preset.seeds) == 8 and preset.epochs == 16
+    # The pilot's SD 0.019811 at its 80% bound, 0.019811 * sqrt(7 / 3.822) = 0.02681, against 3% of 0.34047:
+    # dz = 0.010214 / 0.02681 = 0.381, which the noncentral t (as G*Power computes it) puts at 57 pairs.
+    assert preset.arms == DEFAULT_ARMS and preset.planned_pairs == 57 and preset.epochs == 16
+    assert preset.seeds == tuple(range(57))
+    preset = preset.replace(seeds=tuple(range(8)))
     runs = plan_mechanism_runs(preset, tmp_path)
     assert len(runs) == len(DEFAULT_ARMS) * 8
     assert [r.seed for r in runs[: len(DEFAULT_ARMS)]] == [0] * len(DEFAULT_ARMS)  # seed 0 complete first
@@ -217,3 +221,14 @@ def test_the_swarms_slack_by_epoch_is_averaged_over_seeds():
     assert slack["middle"] == {"epoch": 1, "mean": [2.0, -1.0], "std": [5.0, 1.0]}
     assert slack["last"]["epoch"] == 2 and slack["last"]["mean"] == [3.0, -2.0]
     assert swarm_slack_by_epoch([{"epochs": [{"epoch": 0}]}]) == {}
+
+
+def test_the_bounds_are_read_in_words():
+    from pepso_lightning.study.mechanism import _allowed
+
+    row = {"mean_control": 0.5, "lower": -0.01, "upper": 0.02}  # 2% improvement, 4% harm allowed
+    assert _allowed(row) == "no improvement larger than 2.0% and no harm larger than 4.0% of the control's score"
+    harm = {"mean_control": 0.5, "lower": 0.005, "upper": 0.02}  # the interval excludes any improvement
+    assert _allowed(harm).startswith("no improvement at all (the lower bound is a harm of 1.0%)")
+    gain = {"mean_control": 0.5, "lower": -0.02, "upper": -0.005}
+    assert _allowed(gain).endswith("no harm at all (the upper bound is an improvement of 1.0%) of the control's score")

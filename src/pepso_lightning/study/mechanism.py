@@ -207,6 +207,17 @@ class PilotPlan:
         )
 
 
+#: The pilot the primary comparison's pairs come from (docs/PILOT.md): 8 pairs of pso_pixel and
+#: conventional, seeds 100-107, on the design of the study (the same network, fixed batches, the
+#: demo's recipe), run on commit a8dd7e9, before the random streams moved to pepso_lightning.seeds
+#: (that changed which draws each run makes, not the design whose spread the pilot estimates).
+PILOT = PilotPlan(
+    sd=0.019811,
+    pairs=8,
+    control_mean=0.34047,
+    source="pilot of 8 pairs (seeds 100-107; docs/PILOT.md)",
+)
+
 #: The study's figure, in its figures/ folder.
 ARMS_FIGURE = "mechanism_esa_by_seed.png"
 
@@ -263,8 +274,12 @@ class MechanismPreset:
 
 
 def _mechanism_cpu() -> MechanismPreset:
+    planned = PILOT.planned_pairs
     return MechanismPreset(
         name="mechanism",
+        seeds=tuple(range(planned)),
+        planned_pairs=planned,
+        plan_note=PILOT.note(),
         base_overrides=_demo_overrides(),
         notes="the demo's model and data, 16 epochs of 120 batches of 8",
     )
@@ -568,9 +583,8 @@ def preregistered_lines(preset: MechanismPreset, summary: dict[str, Any]) -> lis
         f"minimum detectable effect (noncentral t, 80% power) is {_fmt(row['mde'])} = {_share(row['mde'], c)} "
         f"of the control: the {100 * PRIMARY_MARGIN:.0f}% goal is {reached}.",
         "",
-        f"What the interval allows (one-sided 95% bounds): no improvement larger than "
-        f"{_share(max(-row['lower'], 0.0), c)} and no harm larger than {_share(max(row['upper'], 0.0), c)} of the "
-        f"control's score. Equivalence (TOST, two one-sided 5% tests, the 90% interval): shown for any margin "
+        f"What the interval allows (one-sided 95% bounds): {_allowed(row)}. Equivalence (TOST, two one-sided "
+        f"5% tests, the 90% interval): shown for any margin "
         f"of at least {_fmt(row['tost_margin'])} = {_share(row['tost_margin'], c)}"
         + (
             f"; within the {100 * PRIMARY_MARGIN:.0f}% margin: "
@@ -579,6 +593,20 @@ def preregistered_lines(preset: MechanismPreset, summary: dict[str, Any]) -> lis
         "",
     ]
     return lines + _secondary_lines(summary)
+
+
+def _allowed(row: dict[str, Any]) -> str:
+    """The one-sided 95% bounds of a row in words: the largest improvement and harm they allow."""
+    c = row["mean_control"]
+    if row["lower"] > 0:
+        improvement = f"no improvement at all (the lower bound is a harm of {_share(row['lower'], c)})"
+    else:
+        improvement = f"no improvement larger than {_share(-row['lower'], c)}"
+    if row["upper"] < 0:
+        harm = f"no harm at all (the upper bound is an improvement of {_share(-row['upper'], c)})"
+    else:
+        harm = f"no harm larger than {_share(row['upper'], c)}"
+    return f"{improvement} and {harm} of the control's score"
 
 
 def _secondary_lines(summary: dict[str, Any]) -> list[str]:
@@ -590,9 +618,8 @@ def _secondary_lines(summary: dict[str, Any]) -> list[str]:
     lines += [
         f"- `{r['treatment']}` - `{r['control']}` ({r['n']} pairs): {_fmt(r['mean_difference'])} "
         f"({_pct(r['relative_change'])}), 95% CI [{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}], t p = "
-        f"{_fmt(r['t_p_value'], 3)}, Holm-adjusted p = {_fmt(r['holm_p_value'], 3)}; no improvement larger "
-        f"than {_share(max(-r['lower'], 0.0), r['mean_control'])}, no harm larger than "
-        f"{_share(max(r['upper'], 0.0), r['mean_control'])}; MDE {_share(r['mde'], r['mean_control'])}."
+        f"{_fmt(r['t_p_value'], 3)}, Holm-adjusted p = {_fmt(r['holm_p_value'], 3)}; one-sided 95% bounds: "
+        f"{_allowed(r)}; MDE {_share(r['mde'], r['mean_control'])}."
         for r in secondary
     ]
     return [*lines, ""]
