@@ -7,6 +7,7 @@ reads the step's losses back.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -32,18 +33,7 @@ _STATE_VERSION = 3
 NONFINITE_POLICIES = ("continue", "raise")
 _HISTORY_KEYS = ("positions", "fitness", "global_best_fitness", "omega", "epoch")
 # The arguments whose change on resume takes effect from then on (and is warned about).
-_TUNING = (
-    "omega",
-    "omega_damp",
-    "c1",
-    "c2",
-    "lower",
-    "upper",
-    "velocity_fraction",
-    "velocity_mirror",
-    "bound_positions",
-    "fitness_keys",
-)
+_TUNING = (*(f.name for f in dataclasses.fields(SwarmConfig)), "fitness_keys")
 
 
 class PSOSlackCallback(Callback):
