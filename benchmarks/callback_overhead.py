@@ -90,20 +90,30 @@ class StepTimer(Callback):
 
 
 class TimedPSO(PSOSlackCallback):
-    """The real callback, with the time inside its per-batch hooks recorded."""
+    """The real callback, with the time inside its per-batch hooks recorded, step by step.
+
+    ``hook_times[i]`` is step i's time in both hooks; the score of a step is told to the swarm at the
+    next batch start, and the last step's of an epoch at the epoch end: that tell is timed too and
+    counted in the last step.
+    """
 
     hook_times: list[float]
 
-    def _timed(self, fn, *args):
+    def _timed(self, fn, *args) -> float:
         start = time.perf_counter()
         fn(*args)
-        self.hook_times.append(time.perf_counter() - start)
+        return time.perf_counter() - start
 
     def on_train_batch_start(self, *args):
-        self._timed(super().on_train_batch_start, *args)
+        self.hook_times.append(self._timed(super().on_train_batch_start, *args))
 
     def on_train_batch_end(self, *args):
-        self._timed(super().on_train_batch_end, *args)
+        self.hook_times[-1] += self._timed(super().on_train_batch_end, *args)
+
+    def on_train_epoch_end(self, *args):
+        if self.hook_times:
+            self.hook_times[-1] += self._timed(self._tell_unscored)  # the last step's score
+        super().on_train_epoch_end(*args)
 
 
 def demo_model(size: tuple[int, int]) -> pl.LightningModule:
@@ -198,7 +208,7 @@ def main() -> None:
         with_ += times
         hooks += hook_times
     m_without, m_with = statistics.median(without), statistics.median(with_)
-    hook_per_step = 2 * statistics.median(hooks)  # two hooks per step
+    hook_per_step = statistics.median(hooks)  # each entry: one step's time in both hooks
     print(
         f"device {args.device}, {torch.get_num_threads()} threads, {args.arch} at {width}x{height}, batch "
         f"{args.batch_size}, {args.rounds} interleaved rounds x {args.steps} steps; {load()}"

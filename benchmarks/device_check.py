@@ -272,6 +272,9 @@ def check_environment(ctx: Context) -> dict[str, Any]:
     return verdict(result)
 
 
+PSO_DISPATCH_GOALS = {"on_train_batch_start": 20, "on_train_batch_end": 0}
+
+
 def _fit_pso(ctx: Context, precision: str) -> dict[str, Any]:
     from pepso_lightning import PSOSlackCallback
 
@@ -280,12 +283,18 @@ def _fit_pso(ctx: Context, precision: str) -> dict[str, Any]:
     result = {"precision": precision, **swarm_summary(pso), **probe_summary(pso)}
     loss = trainer.callback_metrics.get("train/loss")
     result["train_loss"] = None if loss is None else float(loss)
-    worst = max(v for v in result["dispatches_per_hook_max"].values() if v is not None)
+    # The batch start tells the previous step's score (<= 10 dispatches) and moves this batch's
+    # particle (<= 10); the batch end only keeps the step's losses.
+    over = [
+        f"{hook} made {n} dispatches (goal <= {PSO_DISPATCH_GOALS[hook]})"
+        for hook, n in result["dispatches_per_hook_max"].items()
+        if n is not None and n > PSO_DISPATCH_GOALS[hook]
+    ]
     return verdict(
         result,
         "host reads (synchronisations) inside the hooks" if result["host_reads_in_hooks"] else "",
         "" if result["swarm_finite"] else "a non-finite swarm",
-        f"a hook made {worst} dispatches (goal <= 10)" if worst > 10 else "",
+        *over,
     )
 
 

@@ -51,7 +51,9 @@ def test_the_quick_cpu_run_passes_every_check_without_hydra_or_jsonargparse(tmp_
     for name in ("fit_pso_32", "fit_pso_16_mixed", "fit_pso_bf16_mixed"):
         result = report["checks"][name]
         assert result["host_reads_in_hooks"] == [] and result["swarm_finite"]
-        assert max(result["dispatches_per_hook_max"].values()) <= 10
+        # The start tells the last step's score and moves the next particle; the end only keeps losses.
+        assert result["dispatches_per_hook_max"]["on_train_batch_start"] <= 20
+        assert result["dispatches_per_hook_max"]["on_train_batch_end"] == 0
     assert report["checks"]["checkpoint_resume"]["fields_differing_from_saved"] == []
     table = proc.stdout.splitlines()
     assert table[0].startswith("device check on cpu") and all(any(line.startswith(n) for line in table) for n in names)

@@ -1,10 +1,13 @@
-"""The callback's per-batch hooks inside a real fit: no tensor value read on the host, and at most
-10 dispatches each (the goal of the swarm's rounds: one draw per epoch, fused operations on rows)."""
+"""The callback's per-batch hooks inside a real fit: no tensor value read on the host, at most 10
+dispatches for a move and 10 for a score (the goal of the swarm's rounds: one draw per epoch, fused
+operations on rows), all of them in ``on_train_batch_start`` (the score of a step is told there, before
+the next move), and the swarm seen from outside with every finished step's score."""
 
 from __future__ import annotations
 
 import pytest
 import torch
+from lightning.pytorch.callbacks import Callback
 from host_reads import DispatchCount, HostReadProbe
 from toys import RecordingModel, loader, make_trainer
 
@@ -70,7 +73,7 @@ class CountedPSO(PSOSlackCallback):
         self._counted(super().on_train_batch_end, trainer, pl_module, outputs, batch, batch_idx)
 
 
-DISPATCH_GOAL = 10
+DISPATCH_GOAL = 10  # for each of the two parts of a step: the move and the score
 
 
 @pytest.mark.parametrize(
@@ -80,12 +83,45 @@ DISPATCH_GOAL = 10
         (("loss", "loss_a"), 2),  # the loss scaled back by the accumulation
     ],
 )
-def test_each_per_batch_hook_makes_at_most_10_dispatches(tmp_path, fitness_keys, accumulate):
+def test_a_step_makes_at_most_10_dispatches_to_move_and_10_to_score_all_at_the_batch_start(
+    tmp_path, fitness_keys, accumulate
+):
     torch.manual_seed(0)
     # Bounds that the particles hit: the clip and the mirror run; three epochs: particles move.
     pso = CountedPSO(fitness_keys=fitness_keys, lower=-0.5, upper=0.5, seed=0, history_file=None)
     make_trainer([pso], tmp_path, max_epochs=3, accumulate_grad_batches=accumulate).fit(RecordingModel(), loader(n=24))
-    for hook, counts in pso.counts.items():
-        assert len(counts) == 6 * 3, hook
-        assert min(counts) >= 5, (hook, pso.ops[hook])  # the probe sees the hook's work
-        assert max(counts) <= DISPATCH_GOAL, (hook, counts, pso.ops[hook])
+    starts, ends = pso.counts["on_train_batch_start"], pso.counts["on_train_batch_end"]
+    assert len(starts) == len(ends) == 6 * 3
+    assert ends == [0] * 18  # the end of a step keeps its losses and does no tensor work
+    first_of_epoch = starts[0::6]  # nothing to score yet: the epoch's end scored the previous epoch's last step
+    later = [n for i, n in enumerate(starts) if i % 6]
+    assert 5 <= min(first_of_epoch) and max(first_of_epoch) <= DISPATCH_GOAL, (first_of_epoch, pso.ops)
+    assert min(later) > max(first_of_epoch), (later, pso.ops)  # the probe sees the score's work too
+    assert max(later) <= 2 * DISPATCH_GOAL, (later, pso.ops)
+
+
+class SeenAfterEachStep(Callback):
+    """Another callback, after PSOSlackCallback: what the swarm says at the end of every step."""
+
+    def __init__(self, pso: PSOSlackCallback) -> None:
+        self.pso = pso
+        self.fitness: list[float] = []
+        self.saved_fitness: list[float] = []
+
+    def on_train_batch_end(self, trainer, pl_module, outputs, batch, batch_idx):
+        # A checkpoint written now (ModelCheckpoint(every_n_train_steps=...) saves in this hook) first.
+        self.saved_fitness.append(float(self.pso.state_dict()["swarm"]["round_fitness"][batch_idx]))
+        swarm = self.pso.swarm
+        assert swarm is not None
+        self.fitness.append(float(swarm.round_fitness[batch_idx]))
+
+
+def test_the_swarm_and_its_state_after_a_step_hold_that_steps_score(tmp_path):
+    torch.manual_seed(0)
+    pso = PSOSlackCallback(seed=0, history_file=None)
+    seen = SeenAfterEachStep(pso)
+    model = RecordingModel(extra_outputs=False)
+    make_trainer([pso, seen], tmp_path, max_epochs=2).fit(model, loader(n=24))
+    losses = [loss for _, _, loss in model.step_losses]
+    assert seen.saved_fitness == pytest.approx(losses, rel=1e-6)
+    assert seen.fitness == pytest.approx(losses, rel=1e-6)

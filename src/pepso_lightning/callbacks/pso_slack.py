@@ -48,8 +48,15 @@ class PSOSlackCallback(Callback):
     particle is scored by the step's loss (Eq. 5) and the personal and global bests are updated.
     After each epoch the inertia weight is damped: ``w <- w * omega_damp``. Each epoch is one round
     of the swarm (:meth:`Swarm.begin_round <pepso_lightning.pso.Swarm.begin_round>`): r1 and r2 of
-    every particle are drawn at the epoch start in one call, so that each per-batch hook is a
-    handful of fused tensor operations (at most 10 dispatches, none of which waits for the device).
+    every particle are drawn at the epoch start in one call, so that a step's swarm work is a
+    handful of fused tensor operations, none of which waits for the device. The score is told to the
+    swarm at its next use rather than in ``on_train_batch_end``: that hook only keeps a reference to
+    the step's loss values, and the next ``on_train_batch_start`` tells the swarm before it moves the
+    next particle (the order of Algorithm 1 either way). So all of a step's tensor work runs in one
+    hook, the one that follows the light data fetch rather than the optimiser's step, whose work
+    leaves the CPU's caches cold (``benchmarks/callback_overhead.py``: 10-15% less time in the hooks
+    than scoring in ``on_train_batch_end``). The epoch's end, :meth:`state_dict` and every read of
+    :attr:`swarm` tell a kept score first, so nothing outside the callback sees the swarm without it.
 
     The model adopts PE-PSO by returning dict batches and reading ``batch["pso_slack"]``::
 
@@ -95,7 +102,8 @@ class PSOSlackCallback(Callback):
             scored as unimproved (never a best), the value is counted (``pso/nonfinite_fitness``) and
             training goes on; a warning gives the epoch's count at its end. ``"raise"``: the step's
             ``on_train_batch_end`` raises ``FloatingPointError`` (epoch, batch, particle, values)
-            before the swarm is touched; this reads the fitness on the host once per step.
+            before the swarm is touched; this reads the fitness on the host once per step, and
+            the score is told to the swarm in that hook, not at the next batch.
 
     Raises:
         ValueError: if an argument is outside its allowed range.
@@ -188,7 +196,8 @@ class PSOSlackCallback(Callback):
         self.log_slack_stats = log_slack_stats
         self.on_nonfinite = on_nonfinite
 
-        self.swarm: Swarm | None = None
+        self._swarm: Swarm | None = None
+        self._unscored: _Unscored | None = None  # the last step's loss values, not yet told to the swarm
         self._restored: dict[str, Any] | None = None
         self._resolved_seed: int | None = None
         self._current_batch: int | None = None
@@ -199,6 +208,17 @@ class PSOSlackCallback(Callback):
         self._nonfinite_at_epoch_start: Tensor | None = None
         self._history: dict[str, list[Tensor]] = {key: [] for key in _HISTORY_KEYS}
         self._warned_no_output = False
+
+    @property
+    def swarm(self) -> Swarm | None:
+        """The swarm (``None`` before training starts), with every finished step's score told."""
+        self._tell_unscored()
+        return self._swarm
+
+    @swarm.setter
+    def swarm(self, swarm: Swarm | None) -> None:
+        self._unscored = None
+        self._swarm = swarm
 
     @property
     @override
@@ -280,13 +300,14 @@ class PSOSlackCallback(Callback):
     ) -> None:
         batch = contract.require_dict_batch(batch, self.slack_key, type(self).__name__)
         size = contract.batch_size(batch)
-        if self.swarm is None and not self._create_at_first_batch(trainer, size, pl_module.device):
+        if self._swarm is None and not self._create_at_first_batch(trainer, size, pl_module.device):
             return
-        assert self.swarm is not None
+        swarm = self.swarm  # tells the previous step's score: Algorithm 1 scores a particle before the next moves
+        assert swarm is not None
         self._extend_to_batch_size(size, batch_idx)
         with torch.no_grad():
             particle, slack = self._move_particle_of(batch, batch_idx, trainer)
-            if size is not None and size < self.swarm.dim:
+            if size is not None and size < swarm.dim:
                 slack = slack[:size]
             contract.write_slack(batch, slack, self.slack_key, pl_module.device)  # a copy: the swarm's row moves on
         self._current_batch = batch_idx
@@ -341,27 +362,46 @@ class PSOSlackCallback(Callback):
     def on_train_batch_end(
         self, trainer: pl.Trainer, pl_module: pl.LightningModule, outputs: Any, batch: Any, batch_idx: int
     ) -> None:
-        if self.swarm is None or self._current_batch != batch_idx:
+        if self._swarm is None or self._current_batch != batch_idx:
             return
         self._current_batch = None
-        with torch.no_grad():  # no detach needed: each call is a dispatch on the hot path
-            fitness = self._fitness(outputs, trainer, pl_module)
-            if fitness is not None:
-                self._score(trainer, outputs, fitness, batch_idx)
+        terms = self._fitness_terms(outputs, trainer, pl_module)
+        if terms is None:
+            return
+        assert self._current_particle is not None
+        # Kept, not told: the next batch start (or the epoch end, a checkpoint, a read of `swarm`)
+        # tells it, in one hook with the next move. No detach: the kept values are let go before the
+        # next training_step builds its graph.
+        kept_outputs = outputs if self.on_nonfinite == "raise" else None  # for the error message only
+        self._unscored = _Unscored(self._current_particle, terms, kept_outputs, trainer.current_epoch, batch_idx)
+        if self.on_nonfinite == "raise":
+            self._tell_unscored()  # raise at the step that made the value
 
-    def _score(self, trainer: pl.Trainer, outputs: Any, fitness: Tensor, batch_idx: int) -> None:
-        assert self.swarm is not None
-        particle = self._current_particle
-        assert particle is not None
+    def _tell_unscored(self) -> None:
+        """Tells the swarm the kept score of the last step, if any (Eq. 5's mean of its loss terms)."""
+        unscored, self._unscored = self._unscored, None
+        if unscored is None or self._swarm is None:
+            return
+        with torch.no_grad():
+            terms = [_loss_term(value, factor) for value, factor in unscored.terms]
+            # The swarm casts to its own device and dtype in `tell_one`.
+            fitness = (
+                terms[0] if len(terms) == 1 else torch.stack([t.to(terms[0].device, torch.float32) for t in terms]).mean()
+            )
+            self._score(unscored, fitness)
+
+    def _score(self, unscored: _Unscored, fitness: Tensor) -> None:
+        assert self._swarm is not None
+        particle, outputs = unscored.particle, unscored.outputs
         if self.on_nonfinite == "raise" and not bool(torch.isfinite(fitness)):
             values = {k: outputs[k] for k in self.fitness_keys} if isinstance(outputs, Mapping) else outputs
             raise FloatingPointError(
-                f"PSOSlackCallback: non-finite fitness {float(fitness)} at epoch {trainer.current_epoch}, batch "
-                f"{batch_idx} (particle {particle}); fitness_keys {list(self.fitness_keys)}: {values}. "
+                f"PSOSlackCallback: non-finite fitness {float(fitness)} at epoch {unscored.epoch}, batch "
+                f"{unscored.batch_idx} (particle {particle}); fitness_keys {list(self.fitness_keys)}: {values}. "
                 "Pass on_nonfinite='continue' to score it as unimproved and go on; Trainer(detect_anomaly=True) "
                 "finds where a NaN starts."
             )
-        self.swarm.tell_one(particle, fitness)
+        self._swarm.tell_one(particle, fitness)
 
     def _batch_identity(self, batch: Mapping[str, Any], batch_idx: int) -> int | None:
         """The particle named by ``batch[particle_key]``, or None when the batch carries no identity."""
@@ -400,7 +440,11 @@ class PSOSlackCallback(Callback):
             self._moved_cells = self._moved_here.unbind(0)
         return self._moved_cells
 
-    def _fitness(self, outputs: Any, trainer: pl.Trainer, pl_module: pl.LightningModule) -> Tensor | None:
+    def _fitness_terms(
+        self, outputs: Any, trainer: pl.Trainer, pl_module: pl.LightningModule
+    ) -> tuple[tuple[Any, int], ...] | None:
+        """The step's loss terms, each with the factor that undoes Lightning's accumulation scaling;
+        checked here, reduced when told (no tensor work: a Python check of the output's keys)."""
         if outputs is None:
             if not self._warned_no_output:
                 rank_zero_warn(
@@ -423,25 +467,16 @@ class PSOSlackCallback(Callback):
                 f"output; missing {missing}, present {sorted(map(str, outputs))}."
             )
         scale_loss = pl_module.automatic_optimization and trainer.accumulate_grad_batches > 1
-        terms = []
-        for key in self.fitness_keys:
-            value = outputs[key]
-            if not isinstance(value, Tensor):
-                value = torch.as_tensor(value, dtype=torch.float32)
-            if value.dim() > 0:
-                value = value.float().mean()  # per-sample losses
-            if key == "loss" and scale_loss:
-                value = value * trainer.accumulate_grad_batches  # Lightning divided it; score the true loss
-            terms.append(value)
-        # The swarm casts to its own device and dtype in `tell`.
-        return (
-            terms[0] if len(terms) == 1 else torch.stack([t.to(terms[0].device, torch.float32) for t in terms]).mean()
+        # Lightning divided "loss" by the accumulation: the factor gives the true loss back.
+        return tuple(
+            (outputs[key], trainer.accumulate_grad_batches if key == "loss" and scale_loss else 1)
+            for key in self.fitness_keys
         )
 
     # ------------------------------------------------------------------ per epoch
     @override
     def on_train_epoch_end(self, trainer: pl.Trainer, pl_module: pl.LightningModule) -> None:
-        if self.swarm is not None and self._epoch_in_progress is not None:
+        if self.swarm is not None and self._epoch_in_progress is not None:  # `swarm` tells the last step's score
             self._finish_epoch(trainer, pl_module)
 
     def _finish_epoch(self, trainer: pl.Trainer, pl_module: pl.LightningModule | None) -> None:
@@ -614,6 +649,26 @@ def _check_arguments(
         raise ValueError(f"`history_file` must be a plain file name or None, got {history_file!r}")
     if on_nonfinite not in NONFINITE_POLICIES:
         raise ValueError(f"`on_nonfinite` must be one of {NONFINITE_POLICIES}, got {on_nonfinite!r}")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Unscored:
+    """A finished step's loss values, kept by ``on_train_batch_end`` until the swarm is next used."""
+
+    particle: int
+    terms: tuple[tuple[Any, int], ...]  # (the output's value, factor undoing the accumulation scaling)
+    outputs: Any  # the step's output, kept for the message of on_nonfinite="raise" only
+    epoch: int
+    batch_idx: int
+
+
+def _loss_term(value: Any, factor: int) -> Tensor:
+    """One term of the fitness: a 0-d tensor (per-sample losses averaged), times ``factor``."""
+    if not isinstance(value, Tensor):
+        value = torch.as_tensor(value, dtype=torch.float32)
+    if value.dim() > 0:
+        value = value.float().mean()  # per-sample losses
+    return value * factor if factor != 1 else value
 
 
 def _loader_batch_size(loader: Any) -> int | None:
