@@ -7,8 +7,8 @@ from __future__ import annotations
 
 import pytest
 import torch
-from lightning.pytorch.callbacks import Callback
 from host_reads import DispatchCount, HostReadProbe
+from lightning.pytorch.callbacks import Callback
 from toys import RecordingModel, loader, make_trainer
 
 from pepso_lightning import PSOSlackCallback

@@ -386,7 +386,9 @@ class PSOSlackCallback(Callback):
             terms = [_loss_term(value, factor) for value, factor in unscored.terms]
             # The swarm casts to its own device and dtype in `tell_one`.
             fitness = (
-                terms[0] if len(terms) == 1 else torch.stack([t.to(terms[0].device, torch.float32) for t in terms]).mean()
+                terms[0]
+                if len(terms) == 1
+                else torch.stack([t.to(terms[0].device, torch.float32) for t in terms]).mean()
             )
             self._score(unscored, fitness)
 
