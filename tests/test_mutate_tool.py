@@ -63,6 +63,8 @@ def test_every_module_mutation_applies_to_the_code_once(tool):
         for name, path, old, _ in group:
             assert (root / path).read_text().count(old) == 1, name
             assert path in tests, name  # the module's own doctests run with its tests
+    for mutation in tool.MUTATION_LIST:  # the PSO core's too: a mutation whose code moved would test nothing
+        assert (root / mutation.path).read_text().count(mutation.old) == 1, mutation.name
     assert len({m.name for m in tool.MUTATION_LIST}) == len(tool.MUTATION_LIST)
     assert not [m.name for m in tool.MUTATION_LIST if "|" in m.name]  # a table cell each
 

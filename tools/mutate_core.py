@@ -246,7 +246,7 @@ MUTATIONS = [
         "return self.velocity_fraction * self.upper",
     ),
     ("callback skips end_epoch", CB, "        swarm.end_epoch()\n", "        pass\n"),
-    ("callback keeps accumulation scaling", CB, "value = value * trainer.accumulate_grad_batches", "value = value"),
+    ("callback keeps accumulation scaling", CB, "return value * factor if factor != 1 else value", "return value"),
     (
         "callback resume keeps old inertia",
         CB,
@@ -291,11 +291,30 @@ MUTATIONS = [
         "pass  # r1, r2 of every particle for this epoch",
     ),
     ("callback DDP moved mask not set", CB, "self._moved(trainer)[particle].fill_(True)", "pass"),
+    # The deferred score: told before anything reads the swarm, and before the next move.
+    (
+        "callback swarm read without the kept score",
+        CB,
+        "        self._tell_unscored()\n        return self._swarm",
+        "        return self._swarm",
+    ),
+    (
+        "callback state without the kept score",
+        CB,
+        "        swarm = self.swarm  # tells the kept score: a checkpoint",
+        "        swarm = self._swarm  # tells the kept score: a checkpoint",
+    ),
+    (
+        "callback raise policy defers the check",
+        CB,
+        "            self._tell_unscored()  # raise at the step that made the value",
+        "            pass",
+    ),
     (
         "callback scores with autograd",
         CB,
-        "        with torch.no_grad():  # no detach needed",
-        "        if True:  # no detach needed",
+        "        with torch.no_grad():\n            terms = [_loss_term(",
+        "        if True:\n            terms = [_loss_term(",
     ),
     (
         "callback does not close the round before the merge",

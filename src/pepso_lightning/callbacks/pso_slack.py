@@ -579,11 +579,12 @@ class PSOSlackCallback(Callback):
     # ------------------------------------------------------------------ state
     @override
     def state_dict(self) -> dict[str, Any]:
-        if self.swarm is None:
+        swarm = self.swarm  # tells the kept score: a checkpoint written at a step's end holds it
+        if swarm is None:
             return dict(self._restored) if self._restored is not None else {}
         return {
             "version": _STATE_VERSION,
-            "swarm": self.swarm.state_dict(),
+            "swarm": swarm.state_dict(),
             "arguments": self._arguments(),
             "seed": self._resolved_seed,
             "nonfinite_at_epoch_start": int(self._nonfinite_at_epoch_start.item())
