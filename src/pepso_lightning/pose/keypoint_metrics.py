@@ -10,11 +10,10 @@ sum and a count (``dist_reduce_fx="sum"``), so under DDP its value is the mean o
 
 from __future__ import annotations
 
-from typing import Any
-
-import torch
+import torch  # noqa: F401  (the doctests use it)
 from torch import Tensor
-from torchmetrics import Metric
+
+from pepso_lightning.pose.metrics import SampleMean
 
 __all__ = ["KeypointError", "PoseFoundRate", "keypoint_errors_px"]
 
@@ -39,26 +38,7 @@ def keypoint_errors_px(keypoints_pred: Tensor, keypoints_true: Tensor, visible: 
     return errors[visible.bool()]
 
 
-class _Mean(Metric):
-    is_differentiable = False
-    full_state_update = False
-    total: Tensor
-    count: Tensor
-
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(**kwargs)
-        self.add_state("total", default=torch.tensor(0.0, dtype=torch.float64), dist_reduce_fx="sum")
-        self.add_state("count", default=torch.tensor(0, dtype=torch.long), dist_reduce_fx="sum")
-
-    def _accumulate(self, values: Tensor) -> None:
-        self.total += values.double().sum()
-        self.count += values.numel()
-
-    def compute(self) -> Tensor:
-        return (self.total / self.count).to(torch.float32)
-
-
-class KeypointError(_Mean):
+class KeypointError(SampleMean):
     """Mean pixel error of the visible keypoints.
 
     >>> metric = KeypointError()
@@ -73,7 +53,7 @@ class KeypointError(_Mean):
         self._accumulate(keypoint_errors_px(keypoints_pred.detach(), keypoints_true.detach(), visible))
 
 
-class PoseFoundRate(_Mean):
+class PoseFoundRate(SampleMean):
     """The fraction of frames with a pose.
 
     >>> metric = PoseFoundRate()
@@ -87,4 +67,4 @@ class PoseFoundRate(_Mean):
     def update(self, found: Tensor) -> None:
         if found.ndim != 1:
             raise ValueError(f"found must be [B] booleans, got shape {tuple(found.shape)}")
-        self._accumulate(found.bool())
+        self._accumulate(found.bool().double())

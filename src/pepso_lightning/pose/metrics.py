@@ -270,8 +270,9 @@ _POS = ("position_pred", "position_true")
 _QUAT = ("quaternion_pred", "quaternion_true")
 
 
-class _MeanPoseError(Metric):
-    """Mean of a per-sample error: sum and count states, summed across processes.
+class SampleMean(Metric):
+    """Mean of a per-sample value: sum and count states, summed across processes (the base of the
+    pose metrics here and of the keypoint metrics in :mod:`.keypoint_metrics`).
 
     Inputs are converted to float64 before the error is computed.
     """
@@ -296,7 +297,7 @@ class _MeanPoseError(Metric):
         return _mean_compute(self.total, self.count).to(torch.float32)
 
 
-class PositionError(_MeanPoseError):
+class PositionError(SampleMean):
     """Mean position error ``||t_hat - t||`` (metres); the paper's Eq. 10.
 
     >>> metric = PositionError()
@@ -309,7 +310,7 @@ class PositionError(_MeanPoseError):
         self._accumulate(position_error(*_pair(position_pred, position_true, _POS, 3)))
 
 
-class OrientationError(_MeanPoseError):
+class OrientationError(SampleMean):
     """Mean orientation error ``2 * arccos(|q_hat . q|)`` (degrees).
 
     >>> s = math.sqrt(0.5)
@@ -323,7 +324,7 @@ class OrientationError(_MeanPoseError):
         self._accumulate(orientation_error_deg(*_pair(quaternion_pred, quaternion_true, _QUAT, 4)))
 
 
-class ESAScore(_MeanPoseError):
+class ESAScore(SampleMean):
     """Mean ESA pose score (relative position error + orientation error in radians).
 
     Args:
@@ -348,7 +349,7 @@ class ESAScore(_MeanPoseError):
         self._accumulate(esa_score(*poses, self.speed_plus_thresholds))
 
 
-class PoseScore(_MeanPoseError):
+class PoseScore(SampleMean):
     """Mean score of the error rules "spec2019" (default) or "spec2021" (module docstring); lower
     is better. The joint rule is :class:`SpeedPlusAccuracy` (higher is better); :func:`score_metric`
     picks the class of a rule.
@@ -373,7 +374,7 @@ class PoseScore(_MeanPoseError):
         self._accumulate(pose_score(*poses, self.rule))
 
 
-class SpeedPlusAccuracy(_MeanPoseError):
+class SpeedPlusAccuracy(SampleMean):
     """Fraction of frames correct by the SPEED+ baseline's joint rule: orientation error below
     0.5 deg and position error over the true distance below 0.005 (module docstring).
 
@@ -404,7 +405,7 @@ def score_metric(rule: str) -> PoseScore | SpeedPlusAccuracy:
     return SpeedPlusAccuracy() if rule == "speedplus_joint" else PoseScore(rule)
 
 
-class _PaperError(_MeanPoseError):
+class _PaperError(SampleMean):
     """A mean of one of the paper's errors; ``sign_invariant``: Eq. 11 as ``min(||q_hat - q||, ||q_hat + q||)``."""
 
     def __init__(self, sign_invariant: bool = False, **kwargs: Any) -> None:
