@@ -25,9 +25,18 @@ DEMO_MODELS = ("ursonet", "keypoints", "both")
 #: Baselines' Adam at 1e-3, heatmaps at stride 4, a deconvolution head narrowed to 64 channels (from
 #: 256) for a 2-core CPU. Sigma 3 cells, not 1.5: on 240 images at 128x96 (7 epochs, validation
 #: split) sigma 1.5 stayed on the all-zero plateau of the heatmap loss (keypoint error 35-40 px,
-#: 8-17% of the images posed), sigma 3 left it in 2 epochs (8.4 px, all posed).
+#: 8-17% of the images posed), sigma 3 left it in 2 epochs (8.4 px, all posed). RANSAC's inlier
+#: threshold 3 px, not the class default 8: on the validation split of the demo's set, with the
+#: model the demo trained (16 epochs), 3 px gave a mean orientation error of 22.9 deg and a position
+#: error of 1.28 m, 8 px 29.8 deg and 1.56 m (1.5 px: 25.1 deg, 1.11 m, 12% of the images unposed).
 KEYPOINT_RECIPE: dict[str, Any] = dict(
-    heatmap_stride=4, head_channels=64, heatmap_sigma=3.0, lr=1e-3, min_keypoint_confidence=0.1, min_keypoints=6
+    heatmap_stride=4,
+    head_channels=64,
+    heatmap_sigma=3.0,
+    lr=1e-3,
+    min_keypoint_confidence=0.1,
+    min_keypoints=6,
+    pnp_reprojection_px=3.0,
 )
 
 
