@@ -38,9 +38,11 @@ def test_fast_dev_run_in_an_optimising_sweep_is_refused_up_front(tmp_path, capsy
         ["sweep", "experiment=optuna_omega", "hydra.sweeper.n_trials=2", "trainer.fast_dev_run=true", *TINY]
     )
     assert code == 2
-    err = capsys.readouterr().err.strip()
+    captured = capsys.readouterr()
+    err = captured.err.strip()
     assert "Traceback" not in err, err
-    line = err.splitlines()[-1]  # after Optuna's "A new study created in memory"
+    assert len(err.splitlines()) == 1 and not captured.out.strip(), captured  # refused before Optuna starts
+    line = err.splitlines()[-1]
     assert line.startswith("pepso sweep: error: trainer.fast_dev_run=True: a check run measures nothing"), line
     assert "test/esa_score" in line and "optuna" in line
     assert _folders(tmp_path) == []  # no multirun/<date>/<time>/

@@ -21,7 +21,14 @@ from hydra.types import RunMode
 from omegaconf import DictConfig
 
 from pepso_lightning.errors import InputError
-from pepso_lightning.runs.hydra import CONFIG_MODULE, MonitorNotMeasured, input_error, register_schemas, run
+from pepso_lightning.runs.hydra import (
+    CONFIG_MODULE,
+    MonitorNotMeasured,
+    check_measurable_before_sweeping,
+    input_error,
+    register_schemas,
+    run,
+)
 from pepso_lightning.runs.layout import CONFIG_FILE
 
 #: The sweep folder and the runs finished in it, of the jobs that ran in this process.
@@ -81,6 +88,8 @@ def main(argv: Sequence[str] | None = None, prog: str = "pepso sweep") -> int:
     :class:`~pepso_lightning.errors.InputError` or an error of Hydra's that the dispatcher
     (:mod:`pepso_lightning.cli`) prints as one line, exit status 2."""
     register_schemas()
+    arguments = list(sys.argv[1:] if argv is None else argv)
+    check_measurable_before_sweeping([a for a in arguments if not a.startswith("-")])  # before Optuna starts
     saved_argv, saved_env = sys.argv, os.environ.get("HYDRA_FULL_ERROR")
     if argv is not None:
         sys.argv = [prog, *argv]

@@ -174,24 +174,53 @@ def fit_config(cfg: DictConfig, out_dir: str | Path, extra_callbacks: Sequence[C
     )
 
 
+def _optimising(target: str) -> str | None:
+    return None if target in ("", "hydra._internal.core_plugins.basic_sweeper.BasicSweeper") else target
+
+
 def optimising_sweeper() -> str | None:
     """The sweeper of this Hydra run when it reads the runs' values (Optuna's, Nevergrad's ...), else None."""
     if not HydraConfig.initialized():
         return None
-    target = str(HydraConfig.get().sweeper.get("_target_", ""))
-    return None if target in ("", "hydra._internal.core_plugins.basic_sweeper.BasicSweeper") else target
+    return _optimising(str(HydraConfig.get().sweeper.get("_target_", "")))
 
 
-def check_measurable(cfg: DictConfig) -> None:
+def check_measurable(cfg: DictConfig, sweeper: str | None = None) -> None:
     """A check run (``trainer.fast_dev_run``) under a sweeper that optimises ``monitor`` is refused
-    before it starts: it measures nothing, so every trial would fail."""
-    sweeper = optimising_sweeper()
+    before it starts: it measures nothing, so every trial would fail. ``sweeper``: the sweeper's
+    ``_target_`` where no Hydra run is under way (else this run's)."""
+    sweeper = optimising_sweeper() if sweeper is None else _optimising(sweeper)
     if sweeper is not None and cfg.trainer.get("fast_dev_run"):
         raise InputError(
             f"trainer.fast_dev_run={cfg.trainer.fast_dev_run}: a check run measures nothing, so the sweeper "
             f"({sweeper.rsplit('.', 1)[-1]}, e.g. experiment=optuna_omega) has no {cfg.monitor} to optimise; "
             "drop fast_dev_run, or check without the optimising sweeper"
         )
+
+
+def check_measurable_before_sweeping(overrides: Sequence[str]) -> None:
+    """:func:`check_measurable` on the config that ``overrides`` compose, before Hydra runs, so that the
+    refusal comes before the sweeper starts (and prints, or makes, anything). Only when an override
+    names ``fast_dev_run`` (else there is nothing to refuse) and none is a sweep (``a,b``, ``range(...)``:
+    composing cannot take those; the check inside the run still applies)."""
+    if not any("fast_dev_run" in o for o in overrides):
+        return
+    from hydra import compose, initialize_config_module
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    try:
+        parsed = OverridesParser.create().parse_overrides(list(overrides))
+    except Exception:  # a bad override: Hydra's own run reports it, as without this check
+        return
+    if any(o.is_sweep_override() for o in parsed) or GlobalHydra.instance().is_initialized():
+        return
+    try:
+        with initialize_config_module(config_module=CONFIG_MODULE, version_base="1.3"):
+            cfg = compose("config", overrides=list(overrides), return_hydra_config=True)
+    except Exception:
+        return
+    check_measurable(cfg, str(cfg.hydra.sweeper.get("_target_", "")))
 
 
 def run(cfg: DictConfig, out_dir: str | Path | None = None) -> float:
