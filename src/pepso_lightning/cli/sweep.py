@@ -88,8 +88,9 @@ def main(argv: Sequence[str] | None = None, prog: str = "pepso sweep") -> int:
     :class:`~pepso_lightning.errors.InputError` or an error of Hydra's that the dispatcher
     (:mod:`pepso_lightning.cli`) prints as one line, exit status 2."""
     register_schemas()
-    arguments = list(sys.argv[1:] if argv is None else argv)
-    check_measurable_before_sweeping([a for a in arguments if not a.startswith("-")])  # before Optuna starts
+    arguments = [a for a in (sys.argv[1:] if argv is None else argv) if a not in ("-m", "--multirun")]
+    if not any(a.startswith("-") for a in arguments):  # another flag (--config-name ...): the run checks
+        check_measurable_before_sweeping(arguments)  # before Optuna starts
     saved_argv, saved_env = sys.argv, os.environ.get("HYDRA_FULL_ERROR")
     if argv is not None:
         sys.argv = [prog, *argv]
