@@ -271,3 +271,29 @@ def test_the_mechanism_figure_draws_each_seed_across_the_arms(tmp_path, monkeypa
     monkeypatch.undo()
     assert plot_arms(preset, per_arm, tmp_path / "real.png") and (tmp_path / "real.png").stat().st_size > 1000
     assert not plot_arms(preset, {}, tmp_path / "none.png") and not (tmp_path / "none.png").exists()
+
+
+def test_the_report_names_the_secondary_comparisons_that_did_not_run():
+    from pepso_lightning.study.mechanism import _secondary_lines
+
+    row = {
+        "treatment": "pso_pixel",
+        "control": "shuffled_pixel",
+        "n": 3,
+        "mean_difference": 0.01,
+        "relative_change": 0.02,
+        "ci_low": -0.01,
+        "ci_high": 0.03,
+        "t_p_value": 0.2,
+        "holm_p_value": 0.2,
+        "mean_control": 0.5,
+        "lower": -0.005,
+        "upper": 0.025,
+        "mde": 0.02,
+    }
+    lines = "\n".join(_secondary_lines({"paired": [row]}))
+    assert "Of the 5 named secondary comparisons, 1 had both arms in this study" in lines
+    assert "not run here: `pso_pixel` - `random_pixel`, `pso_pixel` - `pso_pixel_unbound`" in lines
+    assert "`pso_loss_weight` - `conventional` (`--arms` adds their arms). Holm adjusts over the 1 that ran." in lines
+    assert "- `pso_pixel` - `shuffled_pixel` (3 pairs): 0.01 (+2.0%)" in lines
+    assert "`pso_pixel` - `shuffled_pixel` (`--arms`" not in lines  # a comparison that ran is not listed as absent

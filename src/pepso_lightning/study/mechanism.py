@@ -621,11 +621,23 @@ def _allowed(row: dict[str, Any]) -> str:
 
 
 def _secondary_lines(summary: dict[str, Any]) -> list[str]:
-    """The secondary comparisons that have pairs, with their Holm-adjusted p-values."""
+    """The secondary comparisons that have pairs, with their Holm-adjusted p-values, and the named ones
+    whose arms did not run."""
     secondary = [r for r in summary["paired"] if "holm_p_value" in r]
+    ran = {(r["treatment"], r["control"]) for r in secondary}
+    absent = [pair for pair in SECONDARY if pair not in ran]
+    lines = []
+    if absent:
+        # Holm over the tests made: a comparison that did not run cannot make a false finding.
+        lines += [
+            f"Of the {len(SECONDARY)} named secondary comparisons, {len(ran)} had both arms in this study; "
+            f"not run here: " + ", ".join(f"`{a}` - `{b}`" for a, b in absent) + " (`--arms` adds their arms). "
+            f"Holm adjusts over the {len(ran)} that ran.",
+            "",
+        ]
     if not secondary:
-        return []
-    lines = ["Secondary comparisons (test ESA score):", ""]
+        return lines
+    lines += ["Secondary comparisons (test ESA score):", ""]
     lines += [
         f"- `{r['treatment']}` - `{r['control']}` ({r['n']} pairs): {_fmt(r['mean_difference'])} "
         f"({_pct(r['relative_change'])}), 95% CI [{_fmt(r['ci_low'])}, {_fmt(r['ci_high'])}], t p = "
