@@ -297,3 +297,43 @@ def test_the_report_names_the_secondary_comparisons_that_did_not_run():
     assert "`pso_loss_weight` - `conventional` (`--arms` adds their arms). Holm adjusts over the 1 that ran." in lines
     assert "- `pso_pixel` - `shuffled_pixel` (3 pairs): 0.01 (+2.0%)" in lines
     assert "`pso_pixel` - `shuffled_pixel` (`--arms`" not in lines  # a comparison that ran is not listed as absent
+
+
+def test_the_papers_single_runs_stand_beside_one_new_pairs_prediction_interval():
+    from pepso_lightning.study.mechanism import single_run_lines
+
+    def row(metric, label, control, low, high):
+        return {
+            "treatment": "pso_pixel",
+            "control": "conventional",
+            "metric": metric,
+            "label": label,
+            "n": 9,
+            "mean_control": control,
+            "prediction_low": low,
+            "prediction_high": high,
+        }
+
+    paired = [
+        # position: [-0.2, 0.3] m of 1.0 m is [-20%, +30%]: the paper's -13.1% is inside
+        row("test/position_error_m", "position error (m)", 1.0, -0.2, 0.3),
+        # orientation: [-2, 3] deg of 20 deg is [-10%, +15%]: the paper's -29.1% is outside
+        row("test/orientation_error_deg", "orientation error (deg)", 20.0, -2.0, 3.0),
+        {**row("test/position_error_m", "position error (m)", 1.0, -9.0, 9.0), "control": "shuffled_pixel"},
+    ]
+    lines = "\n".join(single_run_lines({"paired": paired}))
+    assert (
+        "- position error (m): the paper's -13.1% is inside our 95% prediction interval for one paired run, "
+        "[-20.0%, +30.0%] (9 pairs)." in lines
+    )
+    assert (
+        "- orientation error (deg): the paper's -29.1% is outside our 95% prediction interval for one paired "
+        "run, [-10.0%, +15.0%] (9 pairs)." in lines
+    )
+    assert lines.count("- position error") == 1  # only the primary comparison's rows
+    assert single_run_lines({"paired": []}) == []
+    # an interval wholly below the paper's change: -29.1% lies above [-50%, -35%]
+    below = [row("test/orientation_error_deg", "orientation error (deg)", 20.0, -10.0, -7.0)]
+    assert "-29.1% is outside our 95% prediction interval for one paired run, [-50.0%, -35.0%]" in "\n".join(
+        single_run_lines({"paired": below})
+    )

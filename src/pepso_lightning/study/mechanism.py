@@ -43,6 +43,7 @@ from pepso_lightning.study.report import (
     figure_lines,
     load_results,
     metric_by_metric,
+    prediction_reading,
 )
 from pepso_lightning.study.runner import RunSpec, _budget, _quote, base_overrides, seed_overrides
 from pepso_lightning.study.scoring import check_study_score, score_keys
@@ -717,10 +718,37 @@ def _verdict(preset: MechanismPreset, summary: dict[str, Any]) -> list[str]:
         "",
         PAPER_CHANGES,
         "",
+        *single_run_lines(summary),
     ]
     if summary["missing"]:
         lines += [f"Unfinished runs: {', '.join(summary['missing'])}.", ""]
     return lines
+
+
+#: The paper's single-run changes on the test set from COCO weights (its case 3, w = 0.3).
+PAPER_TEST_CHANGES = (("test/position_error_m", -0.131), ("test/orientation_error_deg", -0.291))
+
+
+def single_run_lines(summary: dict[str, Any]) -> list[str]:
+    """Like with like: the paper's single-run test-set changes beside the 95% prediction interval of
+    one new pair of the primary comparison (a single run's change, relative to our control's mean)."""
+    lines = []
+    for metric, change in PAPER_TEST_CHANGES:
+        row = next(
+            (r for r in summary["paired"] if (r["treatment"], r["control"]) == PRIMARY and r["metric"] == metric),
+            None,
+        )
+        if row is None or not row["mean_control"] or math.isnan(row.get("prediction_low", math.nan)):
+            continue
+        lines.append(f"- {row['label']}: {prediction_reading(change, row)}")
+    if not lines:
+        return []
+    head = (
+        f"The paper's changes are single runs; like with like, the 95% prediction interval of one new pair of "
+        f"`{PRIMARY[0]}` - `{PRIMARY[1]}` beside its test-set changes from COCO weights (ours start from random "
+        f"weights, a smaller network and a synthetic set: a reading, not a replication):"
+    )
+    return [head, "", *lines, ""]
 
 
 def write_mechanism_report(

@@ -517,6 +517,17 @@ PAPER_CASE3 = (
 )
 
 
+def prediction_reading(change: float, row: dict[str, Any]) -> str:
+    """A single run's relative ``change`` against the 95% prediction interval of one new pair of
+    ``row`` (relative to its control's mean), in words."""
+    low, high = (row[k] / row["mean_control"] for k in ("prediction_low", "prediction_high"))
+    inside = "inside" if low <= change <= high else "outside"
+    return (
+        f"the paper's {100 * change:+.1f}% is {inside} our 95% prediction interval for one paired run, "
+        f"[{100 * low:+.1f}%, {100 * high:+.1f}%] ({row['n']} pairs)."
+    )
+
+
 def paper_beside_us(paired: list[dict[str, Any]]) -> list[str]:
     """Like with like: each of the paper's single-run changes beside our 95% prediction interval of one
     paired run's change (relative to our conventional mean), for case 3."""
@@ -525,12 +536,7 @@ def paper_beside_us(paired: list[dict[str, Any]]) -> list[str]:
         row = next((r for r in paired if (r["study"], r["case"], r["metric"]) == (study, "c3", metric)), None)
         if row is None or "prediction_low" not in row or not row["mean_control"]:
             continue
-        low, high = (row[k] / row["mean_control"] for k in ("prediction_low", "prediction_high"))
-        inside = "inside" if low <= change <= high else "outside"
-        lines.append(
-            f"- {study}, {row['label']}: the paper's {100 * change:+.1f}% is {inside} our 95% prediction "
-            f"interval for one paired run, [{100 * low:+.1f}%, {100 * high:+.1f}%] ({row['n']} pairs)."
-        )
+        lines.append(f"- {study}, {row['label']}: {prediction_reading(change, row)}")
     if not lines:
         return []
     head = (
