@@ -2,7 +2,7 @@
 
 ``tiny`` is for tests (seconds). ``cpu`` takes the demo's model settings (read from
 :class:`pepso_lightning.runs.recipe.CpuRecipe` when the preset is built, so that tuning the demo tunes the
-study) with 8 epochs of 100 batches per run: 45 minutes on 2 cores (:data:`CPU_BUDGET_NOTE`).
+study) with 8 epochs of 100 batches per run: about 50 minutes on 2 cores (:data:`CPU_BUDGET_NOTE`).
 ``paper`` is the paper's budget for a GPU.
 """
 
@@ -27,11 +27,12 @@ CASE_LABELS = {
 }
 
 CPU_BUDGET_NOTE = """\
-Measured by `pepso study --preset cpu --out runs/study-cpu` on the 2-core machine with the demo's
-model (resnet18_half, 128x96, batch 8): 41 runs (5 cases x 3 seeds x 2 initialisations, the hard
-pretraining, 2 methods x 5 folds) on 2 worker processes of one thread each took 5,226 run-seconds
-(grid runs median 125 s, range 113-157 s; K-fold runs median 126 s) and 2,715 s = 45 min of wall
-time, rendering included. A more loaded machine takes longer; the study resumes where it stopped.
+Measured by `pepso study --preset cpu` on the 2-core machine with the demo's model (resnet18_half,
+128x96, batch 8): 41 runs (5 cases x 3 seeds x 2 initialisations, the hard pretraining, 2 methods x
+5 folds) on 2 worker processes of one thread each took 5,711 run-seconds (grid runs median 135 s,
+range 116-181 s; K-fold runs median 132 s) and 2,956 s = 49 min of wall time, rendering included
+(2026-12-18; an earlier run of the same preset took 2,715 s). A more loaded machine takes longer;
+the study resumes where it stopped.
 (docs/RESULTS.md, docs/PERFORMANCE.md)"""
 
 

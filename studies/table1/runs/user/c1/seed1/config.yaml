@@ -1,0 +1,117 @@
+model:
+  _target_: pepso_lightning.pose.URSONet
+  backbone: resnet18_half
+  weights: null
+  image_size:
+  - 128
+  - 96
+  bottleneck_width: 32
+  bottleneck_batch_norm: true
+  bottleneck_activation: relu
+  orientation_activation: none
+  location_loss: per_sample
+  head_width: 1024
+  orientation: soft_classification
+  num_bins: 10
+  beta: 3.0
+  bin_decoding: volume_weighted
+  position_weight: 1.0
+  orientation_weight: 1.0
+  slack_mode: input
+  slack_key: pso_slack
+  slack_scale: 0.05
+  slack_temperature: 10.0
+  eval_slack: neutral
+  lr: 0.002
+  momentum: 0.9
+  weight_decay: 0.0001
+  gradient_clip_val: 5.0
+  freeze_bn: false
+  bn_momentum: null
+  lr_scheduler: cosine
+  lr_step_size: 30
+  lr_gamma: 0.1
+  speed_plus_thresholds: false
+  log_train_metrics: true
+  score: null
+data:
+  _target_: pepso_lightning.data.SpacecraftDataModule
+  data_dir: null
+  image_size:
+  - 128
+  - 96
+  batch_size: 8
+  num_workers: 0
+  pin_memory: false
+  seed: 1
+  split: auto
+  split_fractions:
+  - 0.8
+  - 0.1
+  - 0.1
+  num_folds: null
+  fold: 0
+  augment: false
+  augment_p: 0.5
+  max_rotation_deg: 10.0
+  max_roll_deg: 85.0
+  cache: memory
+  cache_dir: null
+  predict_split: test
+  drop_last: false
+  persistent_workers: null
+  urso_y_up: true
+  synthetic_n: 1200
+  synthetic_variant: easy
+  synthetic_size: null
+  synthetic_max_angle_deg: 30.0
+  synthetic_seed: 0
+  synthetic_root: /work/cache-main
+  synthetic_depth_range:
+  - 5.0
+  - 15.0
+  speedplus_domain: synthetic
+  train_batches: reshuffled
+  particle_key: pso_particle
+  keypoints: false
+pso: {}
+trainer:
+  accelerator: cpu
+  strategy: auto
+  devices: 1
+  num_nodes: 1
+  precision: null
+  fast_dev_run: false
+  max_epochs: 8
+  min_epochs: null
+  max_steps: -1
+  min_steps: null
+  max_time: null
+  limit_train_batches: 100
+  limit_val_batches: null
+  limit_test_batches: null
+  limit_predict_batches: null
+  overfit_batches: 0.0
+  val_check_interval: null
+  check_val_every_n_epoch: 1
+  num_sanity_val_steps: null
+  log_every_n_steps: 1
+  enable_checkpointing: false
+  enable_progress_bar: false
+  enable_model_summary: false
+  accumulate_grad_batches: 1
+  gradient_clip_val: null
+  gradient_clip_algorithm: null
+  deterministic: true
+  benchmark: null
+  inference_mode: true
+  use_distributed_sampler: true
+  detect_anomaly: false
+  barebones: false
+  sync_batchnorm: false
+  reload_dataloaders_every_n_epochs: 0
+  enable_autolog_hparams: true
+seed: 1
+monitor: test/esa_score
+run_test: true
+save_weights: null
