@@ -146,7 +146,8 @@ def test_verdict_counts_comparisons_and_states_power():
             preset, {"paired": [row, {**row, "treatment": "pso_input", "ci_low": -0.01, "mde_relative": 0.02}]}
         )
     )
-    assert "2 comparisons" in lines and "p < 0.025" in lines and "cannot go below p = 0.00781" in lines
+    assert "2 comparisons" in lines and "p < 0.025" in lines
+    assert "sign-flip p is exact: all 256 sign patterns, the floor with 8 pairs 0.00781" in lines
     assert "pso_pixel worse than conventional" in lines and "includes zero" in lines
     assert "run from 2.0% to 3.8% of the control's score; the design aimed at 3%: not met" in lines
     # sd 0.011 against 3% of 0.32 = 0.0096: (t(.975, n-1) + t(.8, n-1)) * 0.011 / sqrt(n) <= 0.0096 first at n = 13
@@ -337,3 +338,32 @@ def test_the_papers_single_runs_stand_beside_one_new_pairs_prediction_interval()
     assert "-29.1% is outside our 95% prediction interval for one paired run, [-50.0%, -35.0%]" in "\n".join(
         single_run_lines({"paired": below})
     )
+
+
+def test_the_report_says_how_each_sign_flip_p_was_got():
+    from pepso_lightning.study.mechanism import _p_method
+
+    def summary(*sizes):
+        return {"paired": [{"n": n} for n in sizes]}
+
+    assert _p_method(summary(3, 8)) == "exact"  # 2^8 = 256 patterns, all counted
+    sampled = _p_method(summary(23, 57))
+    assert sampled.startswith("estimated from 100,000 random sign patterns") and "floor 1e-05" in sampled
+    mixed = _p_method(summary(8, 23))
+    assert mixed.startswith("exact up to 16 pairs; with more, estimated from 100,000 random sign patterns")
+    # the boundary: 16 pairs are still counted exactly (2^16 = 65,536 patterns), as sign_flip_test does
+    assert _p_method(summary(16)) == "exact"
+    assert _p_method(summary(16, 17)).startswith("exact up to 16 pairs; with more")
+
+
+def test_the_stated_sign_flip_method_is_the_one_the_test_uses():
+    from pepso_lightning.study.stats import sign_flip_method, sign_flip_test
+
+    # n equal differences: only all-plus and all-minus reach the observed sum, 2 of 2^n patterns.
+    # Counted exactly at 16 pairs: 2 / 65,536. Sampled at 40 pairs: 100,000 draws meet neither (each
+    # draw does with probability 2^-39), so the estimate is its floor, 1 / 100,001.
+    assert sign_flip_test([1.0] * 16) == 2 / 2**16
+    assert sign_flip_method(16) == "exact: all 65,536 sign patterns, the floor with 16 pairs 3.05e-05"
+    assert sign_flip_test([1.0] * 40) == 1 / 100_001
+    assert sign_flip_method(40).startswith("estimated from 100,000 random sign patterns")
+    assert sign_flip_method(17).startswith("estimated from")  # the first size that is sampled

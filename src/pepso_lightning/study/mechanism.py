@@ -48,6 +48,7 @@ from pepso_lightning.study.report import (
 from pepso_lightning.study.runner import RunSpec, _budget, _quote, base_overrides, seed_overrides
 from pepso_lightning.study.scoring import check_study_score, score_keys
 from pepso_lightning.study.stats import (
+    SIGN_FLIP_EXACT_MAX_N,
     bounds,
     holm,
     minimum_detectable_effect,
@@ -55,6 +56,7 @@ from pepso_lightning.study.stats import (
     paired_t_p_value,
     pairs_needed,
     sd_upper_bound,
+    sign_flip_method,
 )
 
 __all__ = [
@@ -490,8 +492,8 @@ def mechanism_verdict(preset: MechanismPreset, summary: dict[str, Any]) -> list[
     lines = [
         f"{m} comparisons of the ESA score (lower is better), each with its own 95% interval (no correction "
         f"for multiplicity): with {m} of them, about {0.05 * m:.2g} would exclude zero by chance alone if no arm "
-        f"differed; a Bonferroni reading asks p < {0.05 / m:.2g}. With {n} pairs the sign-flip test cannot go "
-        f"below p = {2 / 2**n:.3g}.",
+        f"differed; a Bonferroni reading asks p < {0.05 / m:.2g}. With {n} pairs the sign-flip p is "
+        f"{sign_flip_method(n)}.",
         "",
     ]
     for r in rows:
@@ -590,8 +592,8 @@ def preregistered_lines(preset: MechanismPreset, summary: dict[str, Any]) -> lis
     lines += [
         f"Pairs run: {ran}. Difference {_fmt(row['mean_difference'])} ({_pct(row['relative_change'])} of the "
         f"control's {_fmt(c)}), 95% CI [{_fmt(row['ci_low'])}, {_fmt(row['ci_high'])}]; paired t p = "
-        f"{_fmt(row['t_p_value'], 3)}, sign-flip p = {_fmt(row['p_value'], 3)} (its floor with {row['n']} pairs: "
-        f"{2 / 2 ** row['n']:.3g}). At the measured SD of the differences ({_fmt(row['sd_difference'])}) the "
+        f"{_fmt(row['t_p_value'], 3)}, sign-flip p = {_fmt(row['p_value'], 3)} ({sign_flip_method(row['n'])}). "
+        f"At the measured SD of the differences ({_fmt(row['sd_difference'])}) the "
         f"minimum detectable effect (noncentral t, 80% power) is {_fmt(row['mde'])} = {_share(row['mde'], c)} "
         f"of the control: the {100 * PRIMARY_MARGIN:.0f}% goal is {reached}.",
         "",
@@ -667,6 +669,18 @@ def _head(
     return lines + [f"- `{name}`: {ARMS[name].label}: `{' '.join(ARMS[name].overrides)}`" for name in preset.arms]
 
 
+def _p_method(summary: dict[str, Any]) -> str:
+    """How the table's sign-flip p-values were got: exact, sampled, or each by its number of pairs."""
+    sizes = sorted({r["n"] for r in summary["paired"]})
+    if not sizes:
+        return "exact up to 16 pairs"
+    if max(sizes) <= SIGN_FLIP_EXACT_MAX_N:
+        return "exact"
+    if min(sizes) > SIGN_FLIP_EXACT_MAX_N:
+        return sign_flip_method(max(sizes))
+    return f"exact up to {SIGN_FLIP_EXACT_MAX_N} pairs; with more, {sign_flip_method(max(sizes))}"
+
+
 def _results(preset: MechanismPreset, summary: dict[str, Any], baseline: dict[str, float] | None) -> list[str]:
     """The per-arm table, the constant guess, and the table of paired differences."""
     lines = [
@@ -686,9 +700,9 @@ def _results(preset: MechanismPreset, summary: dict[str, Any], baseline: dict[st
         "",
         "## Paired differences (treatment - control, paired by seed)",
         "",
-        "95% t interval, two-sided sign-flip permutation p (exact), and the minimum detectable effect (MDE) "
-        "of the paired t test at 80% power, two-sided 5% (noncentral t, from the SD of the differences). "
-        "Negative differences mean lower error.",
+        f"95% t interval, two-sided sign-flip permutation p ({_p_method(summary)}), and the minimum detectable "
+        "effect (MDE) of the paired t test at 80% power, two-sided 5% (noncentral t, from the SD of the "
+        "differences). Negative differences mean lower error.",
         "",
         "| treatment - control | metric | pairs | control | treatment | difference | 95% CI | relative | p | MDE |",
         "| --- | --- | ---: | ---: | ---: | ---: | --- | ---: | ---: | ---: |",

@@ -36,6 +36,7 @@ __all__ = [
     "Bounds",
     "bounds",
     "holm",
+    "sign_flip_method",
 ]
 
 
@@ -64,8 +65,35 @@ def t_quantile(p: float, df: float) -> float:
     return float(stats.t.ppf(p, df))
 
 
+#: Up to this many pairs the sign-flip test counts every sign pattern; above, it samples patterns.
+SIGN_FLIP_EXACT_MAX_N = 16
+#: The random sign patterns of the sampled test.
+SIGN_FLIP_SAMPLES = 100_000
+
+
+def sign_flip_method(n: int) -> str:
+    """How :func:`sign_flip_test` gets its p with ``n`` pairs and the smallest p it can give, in words.
+
+    >>> sign_flip_method(3)
+    'exact: all 8 sign patterns, the floor with 3 pairs 0.25'
+    >>> sign_flip_method(40)   # sqrt(0.05 x 0.95 / 100,000) = 0.00069; 1 / 100,001
+    'estimated from 100,000 random sign patterns: standard error 0.0007 at p = 0.05, floor 1e-05'
+    """
+    if n <= SIGN_FLIP_EXACT_MAX_N:
+        return f"exact: all {2**n:,} sign patterns, the floor with {n} pairs {2 / 2**n:.3g}"
+    se = math.sqrt(0.05 * 0.95 / SIGN_FLIP_SAMPLES)
+    return (
+        f"estimated from {SIGN_FLIP_SAMPLES:,} random sign patterns: standard error {se:.1g} at p = 0.05, "
+        f"floor {1 / (SIGN_FLIP_SAMPLES + 1):.1g}"
+    )
+
+
 def sign_flip_test(
-    differences: Sequence[float], *, exact_max_n: int = 16, samples: int = 100_000, seed: int = 0
+    differences: Sequence[float],
+    *,
+    exact_max_n: int = SIGN_FLIP_EXACT_MAX_N,
+    samples: int = SIGN_FLIP_SAMPLES,
+    seed: int = 0,
 ) -> float:
     """Two-sided sign-flip permutation p-value for a zero mean of paired differences.
 
