@@ -1,13 +1,13 @@
 """The README's study sections quote the studies' reports word for word: every decimal number there
 appears, as written, in a report that a command printed (docs/RESULTS.md, the mechanism study's
-report kept in studies/mechanism, or the pilot's page)."""
+report kept in studies/mechanism, the pilot's page, or the first mechanism study's page)."""
 
 import re
 from pathlib import Path
 
 ROOT = Path(__file__).parents[2]
 #: The reports the README may quote: each written by `pepso study` (RESULTS.md by `--publish`).
-SOURCES = ("docs/RESULTS.md", "studies/mechanism/report.md", "docs/PILOT.md")
+SOURCES = ("docs/RESULTS.md", "studies/mechanism/report.md", "docs/PILOT.md", "docs/MECHANISM_SIX_ARMS.md")
 #: A decimal number with its sign and per cent sign, not part of a word, a version or a path.
 NUMBER = re.compile(r"(?<![\w.])[-+]?\d+\.\d+%?(?![\w.]*\w)")
 
