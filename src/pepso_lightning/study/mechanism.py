@@ -559,6 +559,13 @@ def _share(value: float, control: float) -> str:
     return f"{100 * value / control:.1f}%" if control else "-"
 
 
+def primary_row(summary: dict[str, Any], metric: str) -> dict[str, Any] | None:
+    """The primary comparison's paired row of ``metric``, or None before its first complete pairs."""
+    return next(
+        (r for r in summary["paired"] if (r["treatment"], r["control"]) == PRIMARY and r["metric"] == metric), None
+    )
+
+
 def preregistered_lines(preset: MechanismPreset, summary: dict[str, Any]) -> list[str]:
     """The primary comparison as it was named before the runs, with what its pairs show: the effect,
     its 95% interval, both tests, the minimum detectable effect reached against the margin, the TOST
@@ -580,10 +587,7 @@ def preregistered_lines(preset: MechanismPreset, summary: dict[str, Any]) -> lis
         + ".",
         "",
     ]
-    row = next(
-        (r for r in summary["paired"] if (r["treatment"], r["control"]) == PRIMARY and r["metric"] == PRIMARY_METRIC),
-        None,
-    )
+    row = primary_row(summary, PRIMARY_METRIC)
     if row is None:
         return [*lines, "No complete pair of the primary comparison yet.", ""]
     c = row["mean_control"]
@@ -673,7 +677,7 @@ def _p_method(summary: dict[str, Any]) -> str:
     """How the table's sign-flip p-values were got: exact, sampled, or each by its number of pairs."""
     sizes = sorted({r["n"] for r in summary["paired"]})
     if not sizes:
-        return "exact up to 16 pairs"
+        return f"exact up to {SIGN_FLIP_EXACT_MAX_N} pairs"
     if max(sizes) <= SIGN_FLIP_EXACT_MAX_N:
         return "exact"
     if min(sizes) > SIGN_FLIP_EXACT_MAX_N:
@@ -748,10 +752,7 @@ def single_run_lines(summary: dict[str, Any]) -> list[str]:
     one new pair of the primary comparison (a single run's change, relative to our control's mean)."""
     lines = []
     for metric, change in PAPER_TEST_CHANGES:
-        row = next(
-            (r for r in summary["paired"] if (r["treatment"], r["control"]) == PRIMARY and r["metric"] == metric),
-            None,
-        )
+        row = primary_row(summary, metric)
         if row is None or not row["mean_control"] or math.isnan(row.get("prediction_low", math.nan)):
             continue
         lines.append(f"- {row['label']}: {prediction_reading(change, row)}")
