@@ -234,6 +234,32 @@ def test_speed_writer_is_what_esa_projection_reads(tmp_path):
     assert unlabelled == [{"filename": names[0]}, {"filename": names[1]}]
 
 
+def test_speed_labelled_test_list_stays_the_test_split_under_auto(tmp_path):
+    """A SPEED folder whose test.json carries poses and which has no val.json: "auto" keeps test.json
+    as the test split and draws val from train.json only; no test image reaches training."""
+    rng = np.random.default_rng(2)
+    root = write_speed_release(tmp_path / "speed", rng)
+    test = _labels(rng, 3, "img5", "q_vbs2tango")
+    (root / "test.json").write_text(json.dumps(test))
+    _gray_jpgs(root / "images" / "test", test)
+    train_names = {e["filename"] for e in json.loads((root / "train.json").read_text())}
+    dm = SpacecraftDataModule(root, image_size=(240, 150), batch_size=2, split_fractions=(0.5, 0.25, 0.25))
+    dm.setup()
+    names = {k: [Path(s.image_path).name for s in v] for k, v in dm.splits.items()}
+    assert names["test"] == [e["filename"] for e in test]  # the file's list, in its order
+    # train:val = 0.5:0.25 of train.json's 6 (hand: val = round(6 / 3) = 2, train 4), disjoint.
+    assert (len(names["train"]), len(names["val"])) == (4, 2)
+    assert set(names["train"]) | set(names["val"]) == train_names
+    assert not set(names["train"]) & set(names["val"])
+    assert "test.json" not in dm.index.unlabelled and len(dm.dataset("real")) == 2
+    # split="random" is asked for explicitly: every labelled sample of train and test, 9, is dealt.
+    rand = SpacecraftDataModule(root, image_size=(240, 150), split="random", split_fractions=(0.5, 0.25, 0.25))
+    rand.setup()
+    assert sum(len(v) for v in rand.splits.values()) == 9
+    with pytest.raises(ValueError, match=r"no val.*split_fractions=\(1\.0, 0\.0, 0\.0\)"):
+        SpacecraftDataModule(root, split_fractions=(1.0, 0.0, 0.0)).setup()
+
+
 # --- SPEED+ --------------------------------------------------------------------------------------
 
 

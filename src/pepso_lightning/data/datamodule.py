@@ -149,7 +149,9 @@ class SpacecraftDataModule(pl.LightningDataModule):
             torch.Generator per epoch) and the augmentation draws, each from its own stream of
             :mod:`pepso_lightning.seeds`; an integer >= 0.
         split: "files" = the folder's split files; "random" = a seeded split of all samples by
-            ``split_fractions``; "auto" = files if the folder has them, else random.
+            ``split_fractions``; "auto" = files if the folder has them, else random (a folder with
+            train and a labelled test list but no val keeps its test list and splits train alone
+            into train and val in ``split_fractions``' train:val ratio).
         num_folds, fold: K-fold cross-validation: the train+val samples are dealt into
             ``num_folds`` seeded folds; fold ``fold`` is validation, the rest training; test unchanged.
         augment: URSONet augmentation on the training split only, with probability ``augment_p``.
@@ -269,27 +271,27 @@ class SpacecraftDataModule(pl.LightningDataModule):
     # --- splitting -------------------------------------------------------------------------------
     def _make_splits(self, index: DatasetIndex) -> dict[str, list[PoseSample]]:
         # auto: the folder's lists when they give train and val (URSO split files, SPEED+'s synthetic
-        # lists); SPEED has train.json only, split at random then.
-        use_files = self.split == "files" or (self.split == "auto" and {"train", "val"} <= set(index.splits))
+        # lists); SPEED has train.json only, split at random then; a folder with train and a labelled
+        # test list but no val keeps its test list and draws val from train at random (a random split
+        # of every sample would put test samples into training).
+        given = set(index.splits)
+        use_files = self.split == "files" or (self.split == "auto" and {"train", "val"} <= given)
         if use_files:
             if not index.splits:
                 raise DatasetFormatError(f"{index.root}: split='files' but the folder has no split files")
             splits = dict(index.splits)
-        else:
-            n = len(index.samples)
-            order = torch.randperm(n, generator=torch_generator(self.seed, "data_split")).tolist()
+        elif self.split == "auto" and {"train", "test"} <= given:
             fr = self.split_fractions
-            n_val = max(int(fr[1] > 0), int(round(fr[1] * n)))
-            n_test = max(int(fr[2] > 0), int(round(fr[2] * n)))
-            n_train = n - n_val - n_test
-            if n_train < 1:
-                raise ValueError(f"{index.root}: {n} samples are too few for split_fractions={fr}")
-            parts = {
-                "train": order[:n_train],
-                "val": order[n_train : n_train + n_val],
-                "test": order[n_train + n_val :],
-            }
-            splits = {k: [index.samples[i] for i in sorted(v)] for k, v in parts.items() if v}
+            if fr[1] <= 0:
+                raise ValueError(
+                    f"{index.root}: the folder gives train and test lists but no val; split='auto' draws "
+                    f"val from train by split_fractions' train:val ratio, and split_fractions={fr} has no val"
+                )
+            ratio = fr[1] / (fr[0] + fr[1])
+            splits = self._random_split(index.root, index.splits["train"], (1.0 - ratio, ratio, 0.0))
+            splits["test"] = list(index.splits["test"])
+        else:
+            splits = self._random_split(index.root, index.samples, self.split_fractions)
         if self.num_folds is not None:
             pool = splits.get("train", []) + splits.get("val", [])
             if len(pool) < self.num_folds:
@@ -300,6 +302,21 @@ class SpacecraftDataModule(pl.LightningDataModule):
             splits["val"] = [pool[i] for i in sorted(val_ids)]
             splits["train"] = [pool[i] for i in range(len(pool)) if i not in val_ids]
         return splits
+
+    def _random_split(
+        self, root: Path, samples: list[PoseSample], fractions: tuple[float, float, float]
+    ) -> dict[str, list[PoseSample]]:
+        """A seeded split of ``samples`` by ``fractions`` (train, val, test), each part in file order."""
+        n = len(samples)
+        order = torch.randperm(n, generator=torch_generator(self.seed, "data_split")).tolist()
+        fr = fractions
+        n_val = max(int(fr[1] > 0), int(round(fr[1] * n)))
+        n_test = max(int(fr[2] > 0), int(round(fr[2] * n)))
+        n_train = n - n_val - n_test
+        if n_train < 1:
+            raise ValueError(f"{root}: {n} samples are too few for split_fractions={self.split_fractions}")
+        parts = {"train": order[:n_train], "val": order[n_train : n_train + n_val], "test": order[n_train + n_val :]}
+        return {k: [samples[i] for i in sorted(v)] for k, v in parts.items() if v}
 
     # --- Lightning hooks ---------------------------------------------------------------------------
     def _synthetic_dir(self) -> Path:
