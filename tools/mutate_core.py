@@ -337,6 +337,7 @@ EX = "src/pepso_lightning/runs/export.py"
 PR = "src/pepso_lightning/runs/predictions.py"
 CV = "src/pepso_lightning/data/conventions.py"
 FM = "src/pepso_lightning/data/formats.py"
+DM = "src/pepso_lightning/data/datamodule.py"
 FI = "src/pepso_lightning/files.py"
 
 
@@ -636,6 +637,16 @@ MODULE_GROUPS: list[tuple[tuple[str, ...], list[tuple[str, str, str, str]]]] = [
             ),
             ("distCoeffs dropped", FM, "return k, size, _read_dist_coeffs(camera)", "return k, size, None"),
             ("SPEED+ without camera.json accepted", FM, "    if speedplus_keys:", "    if False:"),
+        ],
+    ),
+    (
+        ("tests/data/test_datamodule.py", "tests/data/test_speed_reference.py", DM),
+        [
+            ("auto deals a labelled test list", DM, 'elif self.split == "auto" and {"train", "test"} <= given:', "elif False:"),
+            ("val ratio inverted", DM, "ratio = fr[1] / (fr[0] + fr[1])", "ratio = fr[0] / (fr[0] + fr[1])"),
+            ("auto takes files without val", DM, '{"train", "val"} <= given', '"train" in given'),
+            ("split parts out of file order", DM, "[samples[i] for i in sorted(v)]", "[samples[i] for i in v]"),
+            ("folds leave val out", DM, 'pool = splits.get("train", []) + splits.get("val", [])', 'pool = splits.get("train", [])'),
         ],
     ),
     (

@@ -243,6 +243,7 @@ def test_speed_labelled_test_list_stays_the_test_split_under_auto(tmp_path):
     (root / "test.json").write_text(json.dumps(test))
     _gray_jpgs(root / "images" / "test", test)
     train_names = {e["filename"] for e in json.loads((root / "train.json").read_text())}
+    assert len(train_names) == 6
     dm = SpacecraftDataModule(root, image_size=(240, 150), batch_size=2, split_fractions=(0.5, 0.25, 0.25))
     dm.setup()
     names = {k: [Path(s.image_path).name for s in v] for k, v in dm.splits.items()}
@@ -250,6 +251,9 @@ def test_speed_labelled_test_list_stays_the_test_split_under_auto(tmp_path):
     # train:val = 0.5:0.25 of train.json's 6 (hand: val = round(6 / 3) = 2, train 4), disjoint.
     assert (len(names["train"]), len(names["val"])) == (4, 2)
     assert set(names["train"]) | set(names["val"]) == train_names
+    order = [e["filename"] for e in json.loads((root / "train.json").read_text())]
+    for part in ("train", "val"):  # each part in train.json's order, as the predictions are written
+        assert names[part] == [n for n in order if n in set(names[part])]
     assert not set(names["train"]) & set(names["val"])
     assert "test.json" not in dm.index.unlabelled and len(dm.dataset("real")) == 2
     # split="random" is asked for explicitly: every labelled sample of train and test, 9, is dealt.
