@@ -642,11 +642,21 @@ MODULE_GROUPS: list[tuple[tuple[str, ...], list[tuple[str, str, str, str]]]] = [
     (
         ("tests/data/test_datamodule.py", "tests/data/test_speed_reference.py", DM),
         [
-            ("auto deals a labelled test list", DM, 'elif self.split == "auto" and {"train", "test"} <= given:', "elif False:"),
+            (
+                "auto deals a labelled test list",
+                DM,
+                'elif self.split == "auto" and {"train", "test"} <= given:',
+                "elif False:",
+            ),
             ("val ratio inverted", DM, "ratio = fr[1] / (fr[0] + fr[1])", "ratio = fr[0] / (fr[0] + fr[1])"),
             ("auto takes files without val", DM, '{"train", "val"} <= given', '"train" in given'),
             ("split parts out of file order", DM, "[samples[i] for i in sorted(v)]", "[samples[i] for i in v]"),
-            ("folds leave val out", DM, 'pool = splits.get("train", []) + splits.get("val", [])', 'pool = splits.get("train", [])'),
+            (
+                "folds leave val out",
+                DM,
+                'pool = splits.get("train", []) + splits.get("val", [])',
+                'pool = splits.get("train", [])',
+            ),
         ],
     ),
     (
