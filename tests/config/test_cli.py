@@ -71,6 +71,42 @@ def test_the_cpu_recipe_is_read_from_soyuz_cpu_yaml():
     assert not (conf / "model" / "cpu.yaml").exists() and not (conf / "data" / "default.yaml").exists()
 
 
+def test_the_keypoint_config_is_the_demo_keypoint_model_on_the_cpu_recipe():
+    # conf/soyuz_keypoints_cpu.yaml: what `pepso demo --model keypoints` trains, for `pepso fit`.
+    from pepso_lightning.data.keypoints import SOYUZ_KEYPOINTS
+    from pepso_lightning.runs.demo_methods import keypoint_model_kwargs
+    from pepso_lightning.runs.recipe import CpuRecipe
+
+    keypoints = yaml.safe_load((ROOT / "conf" / "soyuz_keypoints_cpu.yaml").read_text())
+    cpu = yaml.safe_load((ROOT / "conf" / "soyuz_cpu.yaml").read_text())
+    assert keypoints["model"]["class_path"] == "pepso_lightning.pose.KeypointPoseNet"
+    demo = keypoint_model_kwargs(CpuRecipe.load(), len(SOYUZ_KEYPOINTS))
+    assert keypoints["model"]["init_args"] == {**demo, "image_size": list(demo["image_size"])}
+    assert keypoints["data"] == {**cpu["data"], "keypoints": True}
+    callbacks = keypoints["trainer"].pop("callbacks")
+    cpu_callbacks = cpu["trainer"].pop("callbacks")
+    assert keypoints["trainer"] == cpu["trainer"] and keypoints["seed_everything"] == cpu["seed_everything"]
+    assert [c["class_path"] for c in callbacks] == [c["class_path"] for c in cpu_callbacks]
+    assert callbacks[1]["init_args"] == {**cpu_callbacks[1]["init_args"], "fitness_keys": ["loss"]}
+
+
+def test_the_keypoint_model_fits_and_predicts_through_the_cli(tmp_path, capsys):
+    tiny = [*TINY, "--trainer.enable_progress_bar=false", "--trainer.enable_model_summary=false"]
+    cli.main(["fit", "-c", "soyuz_keypoints_cpu", "--trainer.max_epochs=1", *tiny])
+    ckpt = tmp_path / "lightning_logs" / "version_0" / "checkpoints" / "last.ckpt"
+    out = tmp_path / "predictions"
+    args = ["--ckpt_path", str(ckpt), "--predictions.output_dir", str(out)]
+    cli.main(["predict", "-c", "soyuz_keypoints_cpu", *tiny, *args])
+    header = (out / "keypoints.csv").read_text().splitlines()[0].split(",")
+    assert header[:2] == ["filename", "pose_found"] and len(header) == 2 + 3 * 12  # u, v, confidence each
+    assert (out / "predictions.csv").is_file()
+    # Data with another number of keypoints than the model's: bad input, named (exit 2).
+    capsys.readouterr()
+    mismatch = ["fit", "-c", "soyuz_keypoints_cpu", "--model.num_keypoints=8", "--trainer.fast_dev_run=true"]
+    assert cli.main([*mismatch, *TINY]) == 2
+    assert "num_keypoints=8) got batches whose 'keypoints' has 12 keypoints" in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("config", ["soyuz.yaml", "soyuz_cpu.yaml"])
 def test_the_callbacks_shorthand_tunes_the_swarm(config, capsys):
     # jsonargparse applies `--trainer.callbacks.init_args.X` to the last callback of the list.
@@ -93,7 +129,10 @@ def test_print_config_shows_the_callback_and_links_image_size(capsys):
     config = yaml.safe_load(capsys.readouterr().out)
     (pso,) = [c for c in config["trainer"]["callbacks"] if c["class_path"].endswith("PSOSlackCallback")]
     assert pso["init_args"]["omega"] == 0.3 and pso["init_args"]["omega_damp"] == 0.5
-    assert config["model"]["backbone"] == "resnet50" and config["model"]["image_size"] == [640, 480]
+    # A config without the model's class_path is URSONet's arguments; the printed config names the class.
+    assert config["model"]["class_path"] == "pepso_lightning.pose.URSONet"
+    model = config["model"]["init_args"]
+    assert model["backbone"] == "resnet50" and model["image_size"] == [640, 480]
     assert config["seed_everything"] == 0
     plugins = config["trainer"]["plugins"]
     plugins = plugins if isinstance(plugins, list) else [plugins]
@@ -196,7 +235,7 @@ def test_packaged_configs_by_name_and_pepso_config(capsys):
     with pytest.raises(SystemExit) as exit_:
         cli.main(["fit", "-c", "soyuz", "--print_config"])
     assert exit_.value.code == 0
-    assert yaml.safe_load(capsys.readouterr().out)["model"]["backbone"] == "resnet50"
+    assert yaml.safe_load(capsys.readouterr().out)["model"]["init_args"]["backbone"] == "resnet50"
     with pytest.raises(SystemExit):
         cli.main(["config", "nope"])
     assert "invalid choice: 'nope'" in capsys.readouterr().err

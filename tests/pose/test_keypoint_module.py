@@ -204,6 +204,17 @@ def test_a_batch_without_keypoints_names_what_to_pass():
         model.compute_losses({"image": b["image"]}, None)
 
 
+def test_data_with_another_number_of_keypoints_is_refused_by_name():
+    # 8 data points into num_keypoints=4: a plain reshape would make [8, 4, 3] of a [4, 8, 3] batch.
+    model = KeypointPoseNet(**{**TINY, "num_keypoints": 4}).eval()
+    b = batch()
+    message = r"num_keypoints=4\) got batches whose '{}' has 8 keypoints; set num_keypoints=8"
+    with pytest.raises(ValueError, match=message.format("keypoints")):
+        model.compute_losses(b, None)
+    with pytest.raises(ValueError, match=message.format("keypoints_3d")):
+        model.predict_step({k: b[k] for k in ("image", "camera_matrix", "keypoints_3d")}, 0)
+
+
 @pytest.mark.parametrize(
     ("change", "message"),
     [

@@ -1,8 +1,10 @@
-"""LightningCLI for the URSONet pose model and the spacecraft DataModule.
+"""LightningCLI for the pose models (URSONet by default, ``KeypointPoseNet``, any LightningModule by
+``--model CLASS_PATH``) and the spacecraft DataModule.
 
     pepso fit -c conf/soyuz.yaml
     lightning fit -c conf/soyuz.yaml --trainer.fast_dev_run=true
     pepso fit -c soyuz_cpu                       # a config shipped in the package, by name
+    pepso fit -c soyuz_keypoints_cpu             # keypoints + PnP: the demo's keypoint recipe
     pepso predict -c soyuz_cpu --ckpt_path last.ckpt --predictions.overlays 8
 
 ``PSOSlackCallback`` is configured under ``trainer.callbacks`` like any Lightning callback; leave it
@@ -16,13 +18,14 @@ import inspect
 import logging
 import os
 import shutil
+import traceback
 import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Any
 
-from lightning.pytorch import Trainer
+from lightning.pytorch import LightningModule, Trainer
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 from lightning.pytorch.loggers import CSVLogger, TensorBoardLogger
@@ -201,7 +204,10 @@ class PepsoCLI(LightningCLI):
         super().__init__(*args, **kwargs)
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
-        parser.link_arguments("model.image_size", "data.image_size")
+        # Any LightningModule by class_path; a config whose model has no class_path is URSONet's
+        # arguments (conf/soyuz.yaml), and keypoints + PnP is `class_path: pepso_lightning.pose.KeypointPoseNet`.
+        parser.set_defaults({"model": {"class_path": f"{URSONet.__module__}.{URSONet.__qualname__}"}})
+        parser.link_arguments("model.init_args.image_size", "data.image_size")
 
     def _prepare_subcommand_parser(self, klass: type, subcommand: str, **kwargs: Any) -> LightningArgumentParser:
         parser = super()._prepare_subcommand_parser(klass, subcommand, **kwargs)
@@ -237,10 +243,13 @@ class PepsoCLI(LightningCLI):
         try:
             super().instantiate_classes()
         except (ValueError, TypeError) as error:
-            if isinstance(error, InputError):  # the dataset errors too
-                raise
+            cause = _constructor_error(error)
+            if isinstance(cause, InputError):  # the dataset errors too
+                raise cause from None
+            if not isinstance(cause, (ValueError, TypeError)):  # a failed download, or a bug: as raised
+                raise cause from None
             # A value a constructor refuses (its message names the argument): bad input, one line.
-            raise InputError(" ".join(str(error).split())) from error
+            raise InputError(" ".join(str(cause).split())) from error
 
     def instantiate_trainer(self, **kwargs: Any) -> Trainer:
         # A wrong data folder is reported before the trainer exists (its banners, its log folder).
@@ -283,6 +292,20 @@ class PepsoCLI(LightningCLI):
         self.command_run.started(self.trainer)
 
 
+def _constructor_error(error: BaseException) -> BaseException:
+    """The constructor's own error under jsonargparse's wrapping: a subclass-mode model that refuses a
+    value (or fails to load its weights) comes back as jsonargparse's ValueError "Does not validate
+    against any of the Union subtypes ...", raised from the constructor's error."""
+    while error.__cause__ is not None and _raised_in_jsonargparse(error):
+        error = error.__cause__
+    return error
+
+
+def _raised_in_jsonargparse(error: BaseException) -> bool:
+    frames = traceback.extract_tb(error.__traceback__)
+    return bool(frames) and f"{os.sep}jsonargparse{os.sep}" in frames[-1].filename
+
+
 def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
     """Runs the CLI on ``argv`` (``[subcommand, ...]``; None = the command line)."""
     parser_kwargs: dict[str, Any] = {"parser_mode": "omegaconf"}
@@ -298,8 +321,9 @@ def main(argv: Sequence[str] | None = None, prog: str | None = None) -> int:
 
 def _cli(argv: Sequence[str] | None, parser_kwargs: dict[str, Any], run: CommandRun) -> None:
     PepsoCLI(
-        URSONet,
+        LightningModule,
         SpacecraftDataModule,
+        subclass_mode_model=True,
         args=None if argv is None else [os.fspath(a) for a in expand_packaged_configs(list(argv))],
         save_config_kwargs={"overwrite": True},
         trainer_defaults={

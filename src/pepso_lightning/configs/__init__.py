@@ -3,7 +3,7 @@
 ``pepso fit -c soyuz_cpu`` takes one by name; ``pepso config soyuz > soyuz.yaml`` prints one to edit.
 
 >>> names()
-['soyuz', 'soyuz_cpu']
+['soyuz', 'soyuz_cpu', 'soyuz_keypoints_cpu']
 >>> packaged_config_path("soyuz_cpu.yaml").name, packaged_config_path("no_such_config")
 ('soyuz_cpu.yaml', None)
 """

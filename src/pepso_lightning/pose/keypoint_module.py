@@ -34,6 +34,7 @@ from lightning.pytorch.utilities.parsing import AttributeDict
 from torch import Tensor
 from torchmetrics import MetricCollection
 
+from pepso_lightning.errors import InputError
 from pepso_lightning.pose.heatmaps import decode_heatmaps, gaussian_heatmaps, heatmap_loss
 from pepso_lightning.pose.keypoint_metrics import KeypointError, PoseFoundRate
 from pepso_lightning.pose.keypoint_network import HEATMAP_STRIDES, HeatmapNet
@@ -230,11 +231,22 @@ class KeypointPoseNet(pl.LightningModule):
                 "keypoints: SpacecraftDataModule(keypoints=True) or keypoints=<file>)"
             )
 
+    def _check_count(self, count: int, key: str) -> None:
+        # A reshape of K data points into num_keypoints can succeed on the wrong numbers.
+        if count != self.hp.num_keypoints:
+            raise InputError(
+                f"KeypointPoseNet(num_keypoints={self.hp.num_keypoints}) got batches whose {key!r} has {count} "
+                f"keypoints; set num_keypoints={count} (the data's keypoint model) or give the data "
+                f"{self.hp.num_keypoints} keypoints"
+            )
+
     # ------------------------------------------------------------------------- pose
     def _body_points(self, batch: Mapping[str, Any] | None) -> Tensor:
         """The body points ``[K, 3]``: the batch's (remembered on first sight) or the model's own."""
         if batch is not None and "keypoints_3d" in batch:
-            points = torch.as_tensor(batch["keypoints_3d"], dtype=torch.float64).reshape(-1, self.hp.num_keypoints, 3)
+            points = torch.as_tensor(batch["keypoints_3d"], dtype=torch.float64)
+            self._check_count(points.shape[-2] if points.dim() >= 2 else -1, "keypoints_3d")
+            points = points.reshape(-1, self.hp.num_keypoints, 3)
             if bool(torch.isnan(self.keypoints_3d).any()):
                 self.keypoints_3d.copy_(points[0].to(self.keypoints_3d.device))
             return points[0].cpu()
@@ -285,6 +297,7 @@ class KeypointPoseNet(pl.LightningModule):
     def compute_losses(self, batch: Mapping[str, Any], slack: Tensor | None) -> tuple[dict[str, Tensor], Tensor]:
         """``{"loss": ...}`` (the heatmap loss, weighted per sample by a ``loss_weight`` slack) and the heatmaps."""
         self._require(batch, _KEYPOINT_KEYS)
+        self._check_count(int(batch["keypoints"].shape[1]), "keypoints")
         heatmaps = self(batch["image"], slack)
         visible = torch.as_tensor(batch["keypoint_visible"], device=heatmaps.device).bool()
         target = gaussian_heatmaps(

@@ -1,0 +1,1 @@
+../src/pepso_lightning/configs/soyuz_keypoints_cpu.yaml

@@ -1,0 +1,44 @@
+# The demo's keypoint model (pepso demo --model keypoints) on the CPU recipe's data and budget:
+# keypoints + PnP on the renderer's 12 Soyuz body points (keypoints_3d.csv beside gt.csv).
+#   pepso fit -c soyuz_keypoints_cpu
+#   pepso predict -c soyuz_keypoints_cpu --ckpt_path lightning_logs/version_0/checkpoints/last.ckpt
+seed_everything: 0
+trainer:
+  accelerator: cpu
+  devices: 1
+  max_epochs: 16
+  deterministic: true
+  callbacks:
+    - class_path: lightning.pytorch.callbacks.ModelCheckpoint
+      init_args:
+        save_last: true
+    - class_path: pepso_lightning.PSOSlackCallback
+      init_args:
+        omega: 0.3
+        omega_damp: 0.5
+        # The keypoint model logs one loss, the heatmap loss: a particle's fitness is that loss.
+        fitness_keys: [loss]
+model:
+  class_path: pepso_lightning.pose.KeypointPoseNet
+  init_args:
+    num_keypoints: 12
+    backbone: resnet18_half
+    image_size: [128, 96]
+    # Simple Baselines' Adam at 1e-3 and stride-4 heatmaps, a head narrowed to 64 channels for a
+    # 2-core CPU, sigma 3 cells and a 3 px RANSAC threshold: the demo's choices (runs/demo_methods.py).
+    heatmap_stride: 4
+    head_channels: 64
+    heatmap_sigma: 3.0
+    lr: 0.001
+    lr_scheduler: cosine
+    min_keypoint_confidence: 0.1
+    min_keypoints: 6
+    pnp_reprojection_px: 3.0
+data:
+  data_dir: null
+  batch_size: 8
+  keypoints: true
+  synthetic_n: 1200
+  synthetic_variant: easy
+  synthetic_max_angle_deg: 30.0
+  synthetic_depth_range: [5.0, 15.0]
