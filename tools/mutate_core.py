@@ -338,6 +338,8 @@ PR = "src/pepso_lightning/runs/predictions.py"
 CV = "src/pepso_lightning/data/conventions.py"
 FM = "src/pepso_lightning/data/formats.py"
 DM = "src/pepso_lightning/data/datamodule.py"
+CLI_FIT = "src/pepso_lightning/cli/fit.py"
+KPM = "src/pepso_lightning/pose/keypoint_module.py"
 FI = "src/pepso_lightning/files.py"
 
 
@@ -656,6 +658,31 @@ MODULE_GROUPS: list[tuple[tuple[str, ...], list[tuple[str, str, str, str]]]] = [
                 DM,
                 'pool = splits.get("train", []) + splits.get("val", [])',
                 'pool = splits.get("train", [])',
+            ),
+        ],
+    ),
+    (
+        ("tests/config/test_cli.py", CLI_FIT),
+        [
+            ("subclass errors not unwrapped", CLI_FIT, "        error = error.__cause__\n", "        break\n"),
+            (
+                "download failure made a plain input error",
+                CLI_FIT,
+                "if not isinstance(cause, (ValueError, TypeError)):",
+                "if False:",
+            ),
+            ("model class_path default dropped", CLI_FIT, 'parser.set_defaults({"model"', 'dict({"model"'),
+        ],
+    ),
+    (
+        ("tests/pose/test_keypoint_module.py", KPM),
+        [
+            ("keypoint count unchecked", KPM, "if count != self.hp.num_keypoints:", "if False:"),
+            (
+                "body points count unchecked",
+                KPM,
+                '            self._check_count(points.shape[-2] if points.dim() >= 2 else -1, "keypoints_3d")\n',
+                "",
             ),
         ],
     ),
