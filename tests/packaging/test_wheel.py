@@ -60,6 +60,7 @@ def test_wheel_runs_the_readme_commands_from_an_empty_folder(tmp_path):
     for packaged in (
         "pepso_lightning/configs/soyuz.yaml",
         "pepso_lightning/configs/soyuz_cpu.yaml",
+        "pepso_lightning/configs/soyuz_keypoints_cpu.yaml",
         "pepso_lightning/configs/hydra/config.yaml",
         "pepso_lightning/configs/hydra/experiment/optuna_omega.yaml",
     ):
