@@ -672,6 +672,13 @@ MODULE_GROUPS: list[tuple[tuple[str, ...], list[tuple[str, str, str, str]]]] = [
                 "if False:",
             ),
             ("model class_path default dropped", CLI_FIT, 'parser.set_defaults({"model"', 'dict({"model"'),
+            (
+                "checkpoint's model class not inferred",
+                CLI_FIT,
+                '"class_path": checkpoint_model_class(ckpt, hparams, configured)',
+                '"class_path": configured',
+            ),
+            ("checkpoint hyper-parameters all taken", CLI_FIT, "return sorted(set(hparams) - set(init))", "return []"),
         ],
     ),
     (

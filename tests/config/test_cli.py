@@ -107,6 +107,39 @@ def test_the_keypoint_model_fits_and_predicts_through_the_cli(tmp_path, capsys):
     assert "num_keypoints=8) got batches whose 'keypoints' has 12 keypoints" in capsys.readouterr().err
 
 
+
+def test_predict_takes_the_model_class_from_a_checkpoint_made_outside_the_cli(tmp_path, capsys):
+    # A script's (or the demo's) keypoint checkpoint names no class; its hyper-parameters are
+    # KeypointPoseNet's arguments, not the default URSONet's: predict loads it as KeypointPoseNet.
+    import lightning.pytorch as pl
+    import torch
+
+    from pepso_lightning.data import SpacecraftDataModule
+    from pepso_lightning.pose import KeypointPoseNet
+    from support import quiet_trainer
+
+    pl.seed_everything(0, verbose=False)
+    data = dict(synthetic_n=24, synthetic_size=(64, 48), image_size=(64, 48))
+    model = KeypointPoseNet(num_keypoints=12, backbone="mobilenet_v3_small", image_size=(64, 48), head_channels=8)
+    trainer = quiet_trainer(max_epochs=1, limit_train_batches=1, limit_val_batches=0)
+    trainer.fit(model, datamodule=SpacecraftDataModule(None, batch_size=4, keypoints=True, **data))
+    ckpt = tmp_path / "keypoints.ckpt"
+    trainer.save_checkpoint(ckpt)
+    assert "_class_path" not in torch.load(ckpt, weights_only=True)["hyper_parameters"]
+    out = tmp_path / "predictions"
+    args = ["--ckpt_path", str(ckpt), "--data.synthetic_n=24", "--data.synthetic_size=[64,48]"]
+    with pytest.warns(UserWarning, match=r"a pepso_lightning\.pose\.KeypointPoseNet checkpoint.*not the configured"):
+        assert cli.main(["predict", *args, "--predictions.output_dir", str(out)]) == 0
+    assert (out / "keypoints.csv").read_text().splitlines()[0].startswith("filename,pose_found,u0,v0,confidence0")
+    # Hyper-parameters that no pose model takes: bad input, naming them.
+    saved = torch.load(ckpt, weights_only=True)
+    saved["hyper_parameters"]["no_such_argument"] = 1
+    torch.save(saved, tmp_path / "other.ckpt")
+    capsys.readouterr()
+    assert cli.main(["predict", "--ckpt_path", str(tmp_path / "other.ckpt"), *args[2:]]) == 2
+    err = capsys.readouterr().err
+    assert "'no_such_argument'" in err and "no pose model" in err and "--model CLASS_PATH" in err
+
 @pytest.mark.parametrize("config", ["soyuz.yaml", "soyuz_cpu.yaml"])
 def test_the_callbacks_shorthand_tunes_the_swarm(config, capsys):
     # jsonargparse applies `--trainer.callbacks.init_args.X` to the last callback of the list.

@@ -14,6 +14,7 @@ out for the conventional method. ``predict`` writes the poses in the dataset's o
 
 from __future__ import annotations
 
+import importlib
 import inspect
 import logging
 import os
@@ -33,7 +34,7 @@ from lightning.pytorch.utilities import rank_zero_warn
 
 from pepso_lightning.data import SpacecraftDataModule
 from pepso_lightning.errors import InputError, as_input_error
-from pepso_lightning.pose import URSONet
+from pepso_lightning.pose import KeypointPoseNet, URSONet
 from pepso_lightning.runs.predictions import PosePredictionWriter
 
 #: The DataModule's arguments that say which images are served, split how, in which convention:
@@ -119,6 +120,45 @@ def check_checkpoint_path(ckpt: Any) -> None:
             f"--ckpt_path {ckpt}: file not found; expected a checkpoint file "
             "(e.g. lightning_logs/version_0/checkpoints/last.ckpt)"
         )
+
+
+#: The pose models a checkpoint that names no class can be of, told apart by the arguments its
+#: hyper-parameters give (URSONet's num_bins, KeypointPoseNet's num_keypoints ...).
+POSE_MODELS = {"pepso_lightning.pose.URSONet": URSONet, "pepso_lightning.pose.KeypointPoseNet": KeypointPoseNet}
+
+
+def _not_taken(class_path: str, hparams: Mapping[str, Any]) -> list[str]:
+    """The keys of ``hparams`` that the class at ``class_path`` does not take as arguments (all of
+    them when there is no such class)."""
+    module, _, name = class_path.rpartition(".")
+    try:
+        init = inspect.signature(getattr(importlib.import_module(module), name).__init__).parameters
+    except (ImportError, AttributeError, ValueError, TypeError):
+        return sorted(hparams)
+    if any(p.kind is p.VAR_KEYWORD for p in init.values()):
+        return []
+    return sorted(set(hparams) - set(init))
+
+
+def checkpoint_model_class(ckpt: Path | str, hparams: Mapping[str, Any], configured: str) -> str:
+    """The class path to load the hyper-parameters ``hparams`` of a checkpoint that names no class
+    into: ``configured`` when it takes them all, else the one pose model of :data:`POSE_MODELS` that
+    does; bad input when none does.
+
+    >>> checkpoint_model_class("k.ckpt", {"num_keypoints": 12, "heatmap_stride": 4}, "pepso_lightning.pose.URSONet")
+    'pepso_lightning.pose.KeypointPoseNet'
+    """
+    unknown = _not_taken(configured, hparams)
+    if not unknown:
+        return configured
+    fitting = [path for path in POSE_MODELS if not _not_taken(path, hparams)]
+    if len(fitting) == 1:
+        return fitting[0]
+    raise InputError(
+        f"--ckpt_path {ckpt}: its hyper-parameters {unknown} are no arguments of the configured {configured}, "
+        f"and no pose model ({', '.join(POSE_MODELS)}) takes all of them; name the checkpoint's model with "
+        "--model CLASS_PATH or -c the config it was trained with"
+    )
 
 
 class _HoldBack(logging.Filter):
@@ -214,6 +254,33 @@ class PepsoCLI(LightningCLI):
         if subcommand == "predict":  # only predict gets the writer (and its options)
             parser.add_lightning_class_args(PosePredictionWriter, "predictions")
         return parser
+
+    def _parse_ckpt_path(self) -> None:
+        # Lightning's own reads the checkpoint's hyper-parameters into the model's arguments; a module
+        # made outside the CLI (the demo's, a script's) records no class, and jsonargparse reads its
+        # hyper-parameters as the default class's, URSONet's. Here the class is named: the checkpoint's,
+        # else the configured one when it takes them, else the one pose model that does.
+        subcommand = self.config.get("subcommand")
+        ckpt = subcommand and self.config[subcommand].get("ckpt_path")
+        if not ckpt or not Path(ckpt).is_file():
+            return
+        import torch
+
+        hparams = dict(torch.load(ckpt, weights_only=True, map_location="cpu").get("hyper_parameters") or {})
+        hparams.pop("_instantiator", None)
+        if not hparams:
+            return
+        if "_class_path" in hparams:  # made by LightningCLI in subclass mode
+            model = {"class_path": hparams.pop("_class_path"), "dict_kwargs": hparams}
+        else:
+            configured = self.config[subcommand].model.class_path
+            model = {"class_path": checkpoint_model_class(ckpt, hparams, configured), "init_args": hparams}
+            if model["class_path"] != configured:
+                rank_zero_warn(
+                    f"--ckpt_path {ckpt}: a {model['class_path']} checkpoint (its hyper-parameters are that "
+                    f"model's arguments), not the configured {configured}: {subcommand} with {model['class_path']}"
+                )
+        self.config = self.parser.parse_object({subcommand: {"model": model}}, self.config)
 
     def before_instantiate_classes(self) -> None:
         config = self.config[str(self.subcommand)]
