@@ -107,7 +107,6 @@ def test_the_keypoint_model_fits_and_predicts_through_the_cli(tmp_path, capsys):
     assert "num_keypoints=8) got batches whose 'keypoints' has 12 keypoints" in capsys.readouterr().err
 
 
-
 def test_predict_takes_the_model_class_from_a_checkpoint_made_outside_the_cli(tmp_path, capsys):
     # A script's (or the demo's) keypoint checkpoint names no class; its hyper-parameters are
     # KeypointPoseNet's arguments, not the default URSONet's: predict loads it as KeypointPoseNet.
@@ -139,6 +138,7 @@ def test_predict_takes_the_model_class_from_a_checkpoint_made_outside_the_cli(tm
     assert cli.main(["predict", "--ckpt_path", str(tmp_path / "other.ckpt"), *args[2:]]) == 2
     err = capsys.readouterr().err
     assert "'no_such_argument'" in err and "no pose model" in err and "--model CLASS_PATH" in err
+
 
 @pytest.mark.parametrize("config", ["soyuz.yaml", "soyuz_cpu.yaml"])
 def test_the_callbacks_shorthand_tunes_the_swarm(config, capsys):
