@@ -107,6 +107,15 @@ def test_the_keypoint_model_fits_and_predicts_through_the_cli(tmp_path, capsys):
     assert "num_keypoints=8) got batches whose 'keypoints' has 12 keypoints" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    ("model", "argument"), [("URSONet", "--model.num_bins"), ("KeypointPoseNet", "--model.num_keypoints")]
+)
+def test_model_help_lists_a_models_arguments(capsys, model, argument):
+    with pytest.raises(SystemExit) as exit_:
+        cli.main(["fit", "--model.help", model])
+    assert exit_.value.code == 0 and argument in capsys.readouterr().out
+
+
 def test_predict_takes_the_model_class_from_a_checkpoint_made_outside_the_cli(tmp_path, capsys):
     # A script's (or the demo's) keypoint checkpoint names no class; its hyper-parameters are
     # KeypointPoseNet's arguments, not the default URSONet's: predict loads it as KeypointPoseNet.
