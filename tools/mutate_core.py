@@ -668,8 +668,8 @@ MODULE_GROUPS: list[tuple[tuple[str, ...], list[tuple[str, str, str, str]]]] = [
             (
                 "download failure made a plain input error",
                 CLI_FIT,
-                "if not isinstance(cause, (ValueError, TypeError)):",
-                "if False:",
+                "if isinstance(cause, InputError) or not isinstance(cause, (ValueError, TypeError)):",
+                "if isinstance(cause, InputError):",
             ),
             ("model class_path default dropped", CLI_FIT, 'parser.set_defaults({"model"', 'dict({"model"'),
             (

@@ -34,7 +34,6 @@ from lightning.pytorch.utilities import rank_zero_warn
 
 from pepso_lightning.data import SpacecraftDataModule
 from pepso_lightning.errors import InputError, as_input_error
-from pepso_lightning.pose import KeypointPoseNet, URSONet
 from pepso_lightning.runs.predictions import PosePredictionWriter
 
 #: The DataModule's arguments that say which images are served, split how, in which convention:
@@ -124,7 +123,9 @@ def check_checkpoint_path(ckpt: Any) -> None:
 
 #: The pose models a checkpoint that names no class can be of, told apart by the arguments its
 #: hyper-parameters give (URSONet's num_bins, KeypointPoseNet's num_keypoints ...).
-POSE_MODELS = {"pepso_lightning.pose.URSONet": URSONet, "pepso_lightning.pose.KeypointPoseNet": KeypointPoseNet}
+POSE_MODELS = ("pepso_lightning.pose.URSONet", "pepso_lightning.pose.KeypointPoseNet")
+#: The model of a config whose ``model:`` names no class_path (conf/soyuz.yaml, soyuz_cpu.yaml).
+DEFAULT_MODEL = POSE_MODELS[0]
 
 
 def _not_taken(class_path: str, hparams: Mapping[str, Any]) -> list[str]:
@@ -241,12 +242,13 @@ class PepsoCLI(LightningCLI):
 
     def __init__(self, *args: Any, command_run: CommandRun | None = None, **kwargs: Any) -> None:
         self.command_run = command_run if command_run is not None else CommandRun()
+        self._checkpoint_records: dict[str, dict[str, Any]] = {}
         super().__init__(*args, **kwargs)
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         # Any LightningModule by class_path; a config whose model has no class_path is URSONet's
         # arguments (conf/soyuz.yaml), and keypoints + PnP is `class_path: pepso_lightning.pose.KeypointPoseNet`.
-        parser.set_defaults({"model": {"class_path": f"{URSONet.__module__}.{URSONet.__qualname__}"}})
+        parser.set_defaults({"model": {"class_path": DEFAULT_MODEL}})
         parser.link_arguments("model.init_args.image_size", "data.image_size")
 
     def _prepare_subcommand_parser(self, klass: type, subcommand: str, **kwargs: Any) -> LightningArgumentParser:
@@ -264,9 +266,7 @@ class PepsoCLI(LightningCLI):
         ckpt = subcommand and self.config[subcommand].get("ckpt_path")
         if not ckpt or not Path(ckpt).is_file():
             return
-        import torch
-
-        hparams = dict(torch.load(ckpt, weights_only=True, map_location="cpu").get("hyper_parameters") or {})
+        hparams = dict(self._checkpoint_record(ckpt).get("hyper_parameters") or {})
         hparams.pop("_instantiator", None)
         if not hparams:
             return
@@ -289,10 +289,21 @@ class PepsoCLI(LightningCLI):
         if self.subcommand in ("validate", "test", "predict") and ckpt and Path(ckpt).is_file():
             self._data_from_checkpoint(config, Path(ckpt))
 
-    def _data_from_checkpoint(self, config: Any, ckpt: Path) -> None:
-        import torch
+    def _checkpoint_record(self, ckpt: str | Path) -> dict[str, Any]:
+        """The checkpoint's hyper-parameters (the model's and the DataModule's), read from the file once:
+        the model's class and the data both come from them."""
+        key = os.fspath(ckpt)
+        if key not in self._checkpoint_records:
+            import torch
 
-        saved = torch.load(ckpt, weights_only=True, map_location="cpu").get("datamodule_hyper_parameters") or {}
+            saved = torch.load(key, weights_only=True, map_location="cpu")
+            self._checkpoint_records[key] = {
+                name: saved.get(name) for name in ("hyper_parameters", "datamodule_hyper_parameters")
+            }
+        return self._checkpoint_records[key]
+
+    def _data_from_checkpoint(self, config: Any, ckpt: Path) -> None:
+        saved = self._checkpoint_record(ckpt).get("datamodule_hyper_parameters") or {}
         data = config.get("data")
         if not saved or data is None:
             return
@@ -311,9 +322,8 @@ class PepsoCLI(LightningCLI):
             super().instantiate_classes()
         except (ValueError, TypeError) as error:
             cause = _constructor_error(error)
-            if isinstance(cause, InputError):  # the dataset errors too
-                raise cause from None
-            if not isinstance(cause, (ValueError, TypeError)):  # a failed download, or a bug: as raised
+            # Bad input already (the dataset errors too), a failed download or a bug: as raised.
+            if isinstance(cause, InputError) or not isinstance(cause, (ValueError, TypeError)):
                 raise cause from None
             # A value a constructor refuses (its message names the argument): bad input, one line.
             raise InputError(" ".join(str(cause).split())) from error

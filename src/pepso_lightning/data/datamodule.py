@@ -309,9 +309,8 @@ class SpacecraftDataModule(pl.LightningDataModule):
         """A seeded split of ``samples`` by ``fractions`` (train, val, test), each part in file order."""
         n = len(samples)
         order = torch.randperm(n, generator=torch_generator(self.seed, "data_split")).tolist()
-        fr = fractions
-        n_val = max(int(fr[1] > 0), int(round(fr[1] * n)))
-        n_test = max(int(fr[2] > 0), int(round(fr[2] * n)))
+        n_val = max(int(fractions[1] > 0), int(round(fractions[1] * n)))
+        n_test = max(int(fractions[2] > 0), int(round(fractions[2] * n)))
         n_train = n - n_val - n_test
         if n_train < 1:
             raise ValueError(f"{root}: {n} samples are too few for split_fractions={self.split_fractions}")
