@@ -138,6 +138,17 @@ def test_the_estimator_takes_its_pnp_settings_confidences_and_distortion(exporte
     onnx.save(model, str(tmp_path / "five.onnx"))
     five = KeypointOnnxPoseEstimator(tmp_path / "five.onnx")
     assert (five.settings.min_keypoints, five.settings.reprojection_px) == (5, 2.5)
+    assert five.settings.fallback_reprojection_px is None
+    # The fallback threshold comes from the metadata too; a file written before it existed has none.
+    for prop in model.metadata_props:
+        prop.value = {"pnp_fallback_reprojection_px": "6.5"}.get(prop.key, prop.value)
+    onnx.save(model, str(tmp_path / "fallback.onnx"))
+    assert KeypointOnnxPoseEstimator(tmp_path / "fallback.onnx").settings.fallback_reprojection_px == 6.5
+    kept = [prop for prop in model.metadata_props if prop.key != "pnp_fallback_reprojection_px"]
+    del model.metadata_props[:]
+    model.metadata_props.extend(kept)
+    onnx.save(model, str(tmp_path / "older.onnx"))
+    assert KeypointOnnxPoseEstimator(tmp_path / "older.onnx").settings.fallback_reprojection_px is None
     assert five.poses(maps, K)[2][0].found
     # Distorted keypoints (k1 = 3: x'' = x' (1 + k1 r^2), OpenCV's model) give the pose with the distortion.
     dist = np.array([3.0, 0.0, 0.0, 0.0, 0.0])

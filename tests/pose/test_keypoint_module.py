@@ -229,6 +229,11 @@ def test_data_with_another_number_of_keypoints_is_refused_by_name():
         (dict(keypoints_3d=[[0.0, 0.0, 0.0]]), r"keypoints_3d must be None or \[num_keypoints, 3\] = \[8, 3\]"),
         (dict(min_keypoints=2), "min_keypoints must be an integer >= 4"),
         (dict(lr_scheduler="step"), "lr_scheduler must be one of"),
+        (
+            dict(pnp_reprojection_px=3.0, pnp_fallback_reprojection_px=3.0),
+            r"pnp_fallback_reprojection_px must be None or a number of pixels > pnp_reprojection_px = 3.0, got 3.0",
+        ),
+        (dict(pnp_fallback_reprojection_px=True), "pnp_fallback_reprojection_px must be None or a number"),
     ],
 )
 def test_bad_arguments_are_named(change, message):
@@ -257,7 +262,11 @@ def test_the_pnp_settings_and_the_export_metadata_are_the_arguments_given():
     assert model.pnp_settings == PnPSettings(min_confidence=0.3, min_keypoints=5, reprojection_px=3.5)
     meta = model.export_metadata()
     assert (meta["min_keypoint_confidence"], meta["min_keypoints"], meta["pnp_reprojection_px"]) == ("0.3", "5", "3.5")
+    assert meta["pnp_fallback_reprojection_px"] == "None"
     assert json.loads(meta["keypoints_3d"]) == BODY.tolist()
+    wider = KeypointPoseNet(**TINY, pnp_reprojection_px=3.5, pnp_fallback_reprojection_px=8, keypoints_3d=BODY.tolist())
+    assert wider.pnp_settings == PnPSettings(reprojection_px=3.5, fallback_reprojection_px=8.0)
+    assert wider.export_metadata()["pnp_fallback_reprojection_px"] == "8.0"
 
 
 def test_the_loss_targets_are_gaussians_of_heatmap_sigma_cells():

@@ -257,3 +257,51 @@ def test_mismatched_shapes_are_named():
         solve_pnp(np.zeros((5, 2)), np.zeros((6, 3)), K)
     with pytest.raises(ValueError, match=r"confidence must be \[K\] = \[5\]"):
         solve_pnp(np.zeros((5, 2)), np.zeros((5, 3)), K, confidence=np.ones(4))
+
+
+def _roughly_right_keypoints(seed: int, noise_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """(keypoints of a random pose, each moved by Gaussian noise of ``noise_px``, the true position)."""
+    rng = np.random.default_rng(seed)
+    rotation, _, t = random_pose(rng)
+    return project(BODY, rotation, t, K) + rng.normal(scale=noise_px, size=(len(BODY), 2)), t
+
+
+@pytest.mark.parametrize(
+    ("first_px", "alone_reason"),
+    # Every keypoint about 3 px off (seed 11): within 0.5 px RANSAC finds no pose at all, within 2 px
+    # one with 5 inliers (printed by OpenCV 4.x for these keypoints), both too few for 8.
+    [(0.5, "found no pose from 12 keypoints within 0.5 px"), (2.0, "5 RANSAC inliers within 2 px; needs 8")],
+)
+def test_a_frame_with_too_few_inliers_is_tried_again_at_the_fallback_threshold(first_px, alone_reason):
+    uv, t = _roughly_right_keypoints(11, 3.0)
+    alone = solve_pnp(uv, BODY, K, settings=PnPSettings(min_keypoints=8, reprojection_px=first_px))
+    assert not alone.found and alone_reason in alone.reason and math.isnan(alone.reprojection_px)
+    retried = solve_pnp(
+        uv, BODY, K, settings=PnPSettings(min_keypoints=8, reprojection_px=first_px, fallback_reprojection_px=12.0)
+    )
+    assert retried.found and retried.reprojection_px == 12.0 and retried.used >= 8
+    # The pose is the least-squares pose of (nearly) all keypoints: metres, not the wrong pose.
+    assert np.abs(retried.position - t).max() < 0.1 * t[2]
+    # A wider threshold that still keeps too few says that both were tried.
+    still = solve_pnp(
+        uv, BODY, K, settings=PnPSettings(min_keypoints=12, reprojection_px=first_px, fallback_reprojection_px=2.5)
+    )
+    assert not still.found and f"within {first_px:g} or 2.5 px" in still.reason
+
+
+def test_a_frame_posed_at_the_first_threshold_never_sees_the_fallback():
+    uv, _ = _roughly_right_keypoints(12, 0.5)
+    first = solve_pnp(uv, BODY, K, settings=PnPSettings(reprojection_px=3.0))
+    with_fallback = solve_pnp(uv, BODY, K, settings=PnPSettings(reprojection_px=3.0, fallback_reprojection_px=50.0))
+    assert first.found and first.reprojection_px == 3.0 and with_fallback.reprojection_px == 3.0
+    np.testing.assert_array_equal(with_fallback.position, first.position)
+    np.testing.assert_array_equal(with_fallback.quaternion, first.quaternion)
+    assert with_fallback.used == first.used
+
+
+@pytest.mark.parametrize("fallback", [3.0, 2.0, float("nan"), float("inf"), True, "8"])
+def test_a_fallback_threshold_not_wider_than_the_first_is_named(fallback):
+    with pytest.raises(
+        ValueError, match=r"fallback_reprojection_px must be None or a number of pixels > reprojection_px = 3"
+    ):
+        PnPSettings(reprojection_px=3.0, fallback_reprojection_px=fallback)

@@ -76,6 +76,15 @@ def _check_arguments(a: Mapping[str, Any]) -> None:
     check_positive("hypothesis_weight", a["hypothesis_weight"], allow_zero=True)
     for i, permutation in enumerate(a["keypoint_symmetries"] or ()):
         check_symmetry_permutation(f"keypoint_symmetries[{i}]", permutation, k)
+    fallback = a["pnp_fallback_reprojection_px"]
+    if fallback is not None and not (
+        isinstance(fallback, int | float) and not isinstance(fallback, bool) and fallback > a["pnp_reprojection_px"]
+    ):
+        raise invalid_argument(
+            "pnp_fallback_reprojection_px",
+            f"None or a number of pixels > pnp_reprojection_px = {a['pnp_reprojection_px']!r}",
+            fallback,
+        )
     points = a["keypoints_3d"]
     if points is not None and np.asarray(points, dtype=np.float64).shape != (k, 3):
         raise ValueError(
@@ -106,6 +115,9 @@ class KeypointPoseNet(PoseModel):
         min_keypoint_confidence: keypoints whose heatmap peak is below this are left out of PnP.
         min_keypoints: a frame with fewer confident keypoints (or RANSAC inliers) gets no pose.
         pnp_reprojection_px: RANSAC's inlier threshold, pixels of the served image.
+        pnp_fallback_reprojection_px: None, or a wider threshold (pixels, > ``pnp_reprojection_px``)
+            RANSAC tries once more on a frame that kept fewer than ``min_keypoints`` inliers (see
+            :mod:`.pnp`).
         keypoints_3d: the body points ``[K, 3]`` (metres, the package's body frame); None: taken from
             the first training batch that carries ``keypoints_3d`` (and saved in checkpoints).
         slack_mode, slack_key, slack_scale, slack_temperature, eval_slack: as URSONet's.
@@ -165,6 +177,7 @@ class KeypointPoseNet(PoseModel):
         min_keypoint_confidence: float = 0.1,
         min_keypoints: int = 6,
         pnp_reprojection_px: float = 8.0,
+        pnp_fallback_reprojection_px: float | None = None,
         keypoints_3d: Sequence[Sequence[float]] | None = None,
         slack_mode: str = "input",
         slack_key: str = SLACK_KEY,
@@ -192,7 +205,14 @@ class KeypointPoseNet(PoseModel):
         self.save_hyperparameters()
         #: The hypotheses of a frame: the identity, then each symmetry's permutation.
         self.hypothesis_orders = [list(range(num_keypoints)), *(keypoint_symmetries or [])]
-        self.pnp_settings = PnPSettings(min_keypoint_confidence, min_keypoints, pnp_reprojection_px)
+        self.pnp_settings = PnPSettings(
+            min_keypoint_confidence,
+            min_keypoints,
+            pnp_reprojection_px,
+            fallback_reprojection_px=None
+            if pnp_fallback_reprojection_px is None
+            else float(pnp_fallback_reprojection_px),
+        )
         self.net = HeatmapNet(
             backbone, num_keypoints, image_size, heatmap_stride, head_channels,
             slack_input=SLACK_COUPLINGS[slack_mode].head_input, slack_scale=slack_scale,
@@ -396,6 +416,7 @@ class KeypointPoseNet(PoseModel):
             "min_keypoint_confidence": repr(float(hp.min_keypoint_confidence)),
             "min_keypoints": str(hp.min_keypoints),
             "pnp_reprojection_px": repr(float(hp.pnp_reprojection_px)),
+            "pnp_fallback_reprojection_px": repr(self.pnp_settings.fallback_reprojection_px),
             "pose": "PnP of keypoints_3d: position metres, camera frame x right, y down, z forward; "
             "quaternion (x, y, z, w) body -> camera, w >= 0",
             "backbone": str(hp.backbone),

@@ -7,7 +7,11 @@ image; the pose that projects them there is found with OpenCV (https://docs.open
 2. a frame with fewer than ``min_keypoints`` left gets no pose: it is *reported* (``found`` False,
    the position and quaternion NaN, ``reason`` saying why), never guessed;
 3. ``cv2.solvePnPRansac(..., flags=cv2.SOLVEPNP_EPNP)`` (Lepetit, Moreno-Noguer and Fua 2009, EPnP,
-   in OpenCV's RANSAC) gives a first pose and the inliers within ``reprojection_px`` pixels;
+   in OpenCV's RANSAC) gives a first pose and the inliers within ``reprojection_px`` pixels; where it
+   keeps fewer than ``min_keypoints`` inliers and ``fallback_reprojection_px`` is set, RANSAC runs once
+   more at that wider threshold (a tight threshold gives the better poses on average, a wider one poses
+   the frames whose keypoints are all roughly right but few exactly: ``PnPResult.reprojection_px`` says
+   which threshold posed a frame);
 4. ``cv2.solvePnPRefineLM`` refines it on the inliers, with the camera's intrinsics and distortion.
 
 OpenCV's pose (``rvec``, ``tvec``) maps a body point ``p`` to the camera frame as
@@ -44,11 +48,18 @@ class PnPSettings:
         reprojection_px: RANSAC's inlier threshold, pixels of the image the keypoints are in.
         iterations: RANSAC iterations.
         refine_iterations: Levenberg-Marquardt iterations at most.
+        fallback_reprojection_px: None, or a wider threshold (pixels, > ``reprojection_px``) RANSAC
+            tries a frame at once more when fewer than ``min_keypoints`` inliers fall within
+            ``reprojection_px``.
 
     >>> PnPSettings(min_keypoints=3)
     Traceback (most recent call last):
     ...
     ValueError: min_keypoints must be an integer >= 4 (EPnP needs 4 points), got 3
+    >>> PnPSettings(reprojection_px=3.0, fallback_reprojection_px=2.0)
+    Traceback (most recent call last):
+    ...
+    ValueError: fallback_reprojection_px must be None or a number of pixels > reprojection_px = 3, got 2.0
     """
 
     min_confidence: float = 0.1
@@ -56,6 +67,7 @@ class PnPSettings:
     reprojection_px: float = 8.0
     iterations: int = 100
     refine_iterations: int = 100
+    fallback_reprojection_px: float | None = None
 
     def __post_init__(self) -> None:
         if not math.isfinite(self.min_confidence):
@@ -64,6 +76,17 @@ class PnPSettings:
             raise ValueError(f"min_keypoints must be an integer >= 4 (EPnP needs 4 points), got {self.min_keypoints!r}")
         if not (math.isfinite(self.reprojection_px) and self.reprojection_px > 0):
             raise ValueError(f"reprojection_px must be a positive number of pixels, got {self.reprojection_px!r}")
+        fallback = self.fallback_reprojection_px
+        if fallback is not None and not (
+            isinstance(fallback, int | float)
+            and not isinstance(fallback, bool)
+            and math.isfinite(fallback)
+            and fallback > self.reprojection_px
+        ):
+            raise ValueError(
+                f"fallback_reprojection_px must be None or a number of pixels > reprojection_px = "
+                f"{self.reprojection_px:g}, got {fallback!r}"
+            )
         for name in ("iterations", "refine_iterations"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
@@ -76,7 +99,9 @@ class PnPResult:
 
     ``position`` [3] metres and ``quaternion`` [4] (x, y, z, w; ``w >= 0``) in the package's
     convention, NaN when ``found`` is False; ``used`` the keypoints kept (confident and RANSAC
-    inliers); ``reason`` empty when found, else what was missing.
+    inliers); ``reason`` empty when found, else what was missing; ``reprojection_px`` the RANSAC
+    threshold whose inliers posed the frame (``PnPSettings.reprojection_px``, or its
+    ``fallback_reprojection_px``), NaN when ``found`` is False.
     """
 
     position: np.ndarray
@@ -84,6 +109,7 @@ class PnPResult:
     found: bool
     used: int
     reason: str = ""
+    reprojection_px: float = math.nan
 
 
 def rotation_vector_to_quaternion(rvec: np.ndarray) -> np.ndarray:
@@ -161,24 +187,34 @@ def solve_pnp(
 def _ransac_and_refine(
     object_points: np.ndarray, image_points: np.ndarray, k: np.ndarray, dist: np.ndarray | None, settings: PnPSettings
 ) -> PnPResult:
-    """EPnP in RANSAC, then Levenberg-Marquardt on the inliers (steps 3-4 of the module docstring)."""
-    ok, rvec, tvec, inliers = cv2.solvePnPRansac(
-        object_points,
-        image_points,
-        k,
-        dist,
-        iterationsCount=settings.iterations,
-        reprojectionError=settings.reprojection_px,
-        confidence=0.99,
-        flags=cv2.SOLVEPNP_EPNP,
-    )
+    """EPnP in RANSAC (at the fallback threshold too when set), then Levenberg-Marquardt on the inliers
+    (steps 3-4 of the module docstring)."""
+    thresholds = [settings.reprojection_px]
+    if settings.fallback_reprojection_px is not None:
+        thresholds.append(float(settings.fallback_reprojection_px))
+    for threshold in thresholds:
+        ok, rvec, tvec, inliers = cv2.solvePnPRansac(
+            object_points,
+            image_points,
+            k,
+            dist,
+            iterationsCount=settings.iterations,
+            reprojectionError=threshold,
+            confidence=0.99,
+            flags=cv2.SOLVEPNP_EPNP,
+        )
+        if ok and inliers is not None and len(inliers) >= settings.min_keypoints:
+            break
+    tried = " or ".join(f"{t:g}" for t in thresholds)
     if not ok or inliers is None:
-        return _not_found(len(image_points), f"RANSAC (EPnP) found no pose from {len(image_points)} keypoints")
+        return _not_found(
+            len(image_points), f"RANSAC (EPnP) found no pose from {len(image_points)} keypoints within {tried} px"
+        )
     inliers = np.asarray(inliers, dtype=np.intp).reshape(-1)  # OpenCV's int32 column as an index array
     if len(inliers) < settings.min_keypoints:
         return _not_found(
             len(inliers),
-            f"{len(inliers)} RANSAC inliers within {settings.reprojection_px:g} px; needs {settings.min_keypoints}",
+            f"{len(inliers)} RANSAC inliers within {tried} px; needs {settings.min_keypoints}",
         )
     # Stop on the iteration count or a step of machine precision: a looser epsilon (1e-12) stops
     # Levenberg-Marquardt around 1e-6 deg from the exact pose on noise-free keypoints.
@@ -189,7 +225,7 @@ def _ransac_and_refine(
         return _not_found(
             len(inliers), f"the pose found puts the spacecraft behind the camera (z = {position[2]:.3g} m)"
         )
-    return PnPResult(position, rotation_vector_to_quaternion(rvec), True, len(inliers))
+    return PnPResult(position, rotation_vector_to_quaternion(rvec), True, len(inliers), "", threshold)
 
 
 def solve_pnp_batch(

@@ -9,7 +9,8 @@ its neutral value (zeros in the ``"input"`` coupling; no offset; ``eval_slack="n
 
 Its metadata carry what the pose needs besides the camera: ``heatmap_stride``, ``keypoints_3d``
 (JSON ``[[x, y, z], ...]``, metres, the package's body frame), ``min_keypoint_confidence``,
-``min_keypoints`` and ``pnp_reprojection_px``. :class:`KeypointOnnxPoseEstimator` reads them, runs the
+``min_keypoints``, ``pnp_reprojection_px`` and ``pnp_fallback_reprojection_px`` (``None`` or pixels; an
+export made before it existed has none and reads as ``None``). :class:`KeypointOnnxPoseEstimator` reads them, runs the
 model in onnxruntime, decodes the heatmaps (:func:`~pepso_lightning.pose.heatmaps.decode_heatmaps`)
 and solves PnP (:func:`~pepso_lightning.pose.pnp.solve_pnp_batch`, OpenCV) with the intrinsics (and
 distortion) of the images given.
@@ -58,8 +59,12 @@ class KeypointOnnxPoseEstimator:
             )
         self.stride = int(meta["heatmap_stride"])
         self.keypoints_3d = np.asarray(json.loads(meta["keypoints_3d"]), dtype=np.float64)
+        fallback = meta.get("pnp_fallback_reprojection_px", "None")  # absent from exports before it existed
         self.settings = PnPSettings(
-            float(meta["min_keypoint_confidence"]), int(meta["min_keypoints"]), float(meta["pnp_reprojection_px"])
+            float(meta["min_keypoint_confidence"]),
+            int(meta["min_keypoints"]),
+            float(meta["pnp_reprojection_px"]),
+            fallback_reprojection_px=None if fallback == "None" else float(fallback),
         )
 
     def heatmaps(self, images: np.ndarray) -> np.ndarray:
