@@ -315,6 +315,43 @@ def test_publish_replaces_its_own_section_and_keeps_the_others(tmp_path):
     assert third.count("<!-- pepso study section:") == 2
 
 
+def test_a_third_study_gets_its_own_section_and_figure_folder(tmp_path):
+    # The eq6 study is a mechanism preset whose report draws a figure of the mechanism study's name:
+    # publishing it must replace neither the mechanism section nor its figure.
+    from pepso_lightning.study.protocol import StudyRequest
+    from pepso_lightning.study.report import publish_report
+
+    page = tmp_path / "docs" / "RESULTS.md"
+    page.parent.mkdir()
+    for name, text, pixels in (("mech", "mechanism v1", b"mech png"), ("eq6", "eq6 v1", b"eq6 png")):
+        (tmp_path / name / "figures").mkdir(parents=True)
+        (tmp_path / name / "report.md").write_text(f"# {name} study\n\n{text}\n\n![esa](figures/by_seed.png)\n")
+        (tmp_path / name / "figures" / "by_seed.png").write_bytes(pixels)
+    assert [StudyRequest(n, tmp_path).published_section for n in ("mechanism", "eq6", "cpu")] == [
+        "mechanism",
+        "eq6",
+        "table1",
+    ]
+    publish_report(tmp_path / "mech", page, section="mechanism")
+    publish_report(tmp_path / "eq6", page, section="eq6")
+    text = page.read_text()
+    assert "mechanism v1" in text and "eq6 v1" in text and text.count("<!-- pepso study section:") == 2
+    assert text.index("eq6 v1") < text.index("mechanism v1")  # the newer study on top
+    assert "](results_figures/eq6/by_seed.png)" in text and "](results_figures/by_seed.png)" in text
+    assert (page.parent / "results_figures" / "by_seed.png").read_bytes() == b"mech png"
+    assert (page.parent / "results_figures" / "eq6" / "by_seed.png").read_bytes() == b"eq6 png"
+    # Republished, a section keeps its place.
+    (tmp_path / "mech" / "report.md").write_text("# mech study\n\nmechanism v2\n")
+    publish_report(tmp_path / "mech", page, section="mechanism")
+    again = page.read_text()
+    assert "mechanism v1" not in again and again.index("eq6 v1") < again.index("mechanism v2")
+    # A study published later still goes on top of the earlier ones.
+    (tmp_path / "later").mkdir()
+    (tmp_path / "later" / "report.md").write_text("# later study\n\nlater v1\n")
+    publish_report(tmp_path / "later", page, section="later")
+    assert page.read_text().index("later v1") < page.read_text().index("eq6 v1")
+
+
 def test_publish_needs_a_report(tmp_path):
     from pepso_lightning.study.report import publish_report
 

@@ -181,6 +181,19 @@ class StudyRequest:
     def mechanism(self) -> bool:
         return self.preset_name in MECHANISM_PRESETS
 
+    @property
+    def published_section(self) -> str:
+        """The section of a ``--publish`` page this study's report replaces: ``"table1"`` for every
+        Table 1 preset, ``"mechanism"`` for the mechanism study's, else the preset's own name (the
+        eq6 study, a mechanism preset too, must not replace the mechanism study's section).
+
+        >>> [StudyRequest(name, Path("s")).published_section for name in ("cpu", "mechanism-tiny", "eq6")]
+        ['table1', 'mechanism', 'eq6']
+        """
+        if not self.mechanism:
+            return "table1"
+        return "mechanism" if self.preset_name in ("mechanism", "mechanism-tiny") else self.preset_name
+
     def preset(self) -> StudyPreset | MechanismPreset:
         """The named preset with the changes applied (InputError: a change it does not take)."""
         if self.mechanism:
@@ -279,9 +292,8 @@ def run_request(
         report = write_report(preset, runs, study, invocation)
     log(f"report: {report}")
     if publish is not None:
-        # One page holds a section per kind of study; publishing replaces only this kind's.
-        section = "mechanism" if request.mechanism else "table1"
-        log(f"published: {publish_report(study, publish, section=section)}")
+        # One page holds a section per study; publishing replaces only this one's.
+        log(f"published: {publish_report(study, publish, section=request.published_section)}")
     return report
 
 

@@ -303,6 +303,8 @@ PAPER_CHANGES = (
 
 
 SECTION_MARK = "<!-- pepso study section: {} -->"
+#: The two studies a results page held first, in their order; their figures sit in the page's figure folder itself.
+_FIRST_SECTIONS = ("mechanism", "table1")
 
 
 def _split_sections(text: str) -> tuple[str, dict[str, str]]:
@@ -328,10 +330,13 @@ def publish_report(study_dir: str | Path, page: str | Path, section: str = "tabl
     """Puts ``report.md`` into ``page`` (e.g. ``docs/RESULTS.md``) as its section ``section``, the
     figures beside the page.
 
-    A page holds one section per kind of study ("table1", "mechanism"): publishing replaces its own
-    section and keeps the others (a page written before sections existed is kept as "table1"). The
-    figures go to ``<page stem>_figures/`` next to the page and the links are rewritten to point
-    there; nothing else in the report's text changes. The page is written atomically.
+    A page holds one section per study ("table1", "mechanism", "eq6", ...): publishing replaces its
+    own section and keeps the others (a page written before sections existed is kept as "table1");
+    the sections other than "mechanism" and "table1" come first, newest studies on top. The figures
+    go to ``<page stem>_figures/`` next to the page (``<page stem>_figures/<section>/`` for a section
+    other than those two, whose figures could share a file name with theirs) and the links are
+    rewritten to point there; nothing else in the report's text changes. The page is written
+    atomically.
     """
     import shutil
 
@@ -342,24 +347,27 @@ def publish_report(study_dir: str | Path, page: str | Path, section: str = "tabl
     if not report.is_file():
         raise FileNotFoundError(f"{report}: no report to publish; run the study (or --report-only) first")
     figures = page.parent / f"{page.stem.lower()}_figures"
+    if section not in _FIRST_SECTIONS:
+        figures = figures / section
     figures.mkdir(parents=True, exist_ok=True)
     for png in sorted((study / FIGURES_DIR).glob("*.png")):
         shutil.copyfile(png, figures / png.name)
-    lines = report.read_text().replace(f"]({FIGURES_DIR}/", f"]({figures.name}/").split("\n")
+    link = figures.relative_to(page.parent).as_posix()
+    lines = report.read_text().replace(f"]({FIGURES_DIR}/", f"]({link}/").split("\n")
     note = (
         f"*Written by `pepso study --publish` from `{report}`: the numbers are the run's, unedited. "
         "Rebuild with the same command and `--report-only --publish`.*"
     )
     body = _demote("\n".join([lines[0], "", note, *lines[1:]]).strip())
     head, sections = _split_sections(page.read_text()) if page.is_file() else ("", {})
-    sections[section] = body
+    # A section published for the first time goes on top; a republished one keeps its place.
+    sections = sections | {section: body} if section in sections else {section: body, **sections}
     head = head or (
         "# Results\n\nThe published studies, each written by `pepso study --publish` from its run "
         "folders: the PE-PSO mechanism study and the Table 1 study (the paper's protocol)."
     )
-    order = [k for k in ("mechanism", "table1") if k in sections] + [
-        k for k in sections if k not in ("mechanism", "table1")
-    ]
+    newer = [k for k in sections if k not in _FIRST_SECTIONS]
+    order = newer + [k for k in _FIRST_SECTIONS if k in sections]
     text = "\n\n".join([head, *(SECTION_MARK.format(k) + "\n\n" + sections[k] for k in order)]) + "\n"
     write_text_atomic(page, text)
     return page
