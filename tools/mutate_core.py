@@ -1296,6 +1296,30 @@ MODULE_GROUPS: list[tuple[tuple[str, ...], list[tuple[str, str, str, str]]]] = [
             ),
             ("pnp inlier count unchecked", PNP, "    if len(inliers) < settings.min_keypoints:\n", "    if False:\n"),
             (
+                "pnp fallback threshold never tried",
+                PNP,
+                "        thresholds.append(float(settings.fallback_reprojection_px))\n",
+                "        pass\n",
+            ),
+            (
+                "pnp first threshold's too few inliers accepted as a pose",
+                PNP,
+                "if ok and inliers is not None and len(inliers) >= settings.min_keypoints:",
+                "if ok and inliers is not None:",
+            ),
+            (
+                "pnp pose credited to the first threshold",
+                PNP,
+                ', True, len(inliers), "", threshold)',
+                ', True, len(inliers), "", settings.reprojection_px)',
+            ),
+            (
+                "pnp fallback as tight as the first threshold accepted",
+                PNP,
+                "and fallback > self.reprojection_px",
+                "and fallback >= self.reprojection_px",
+            ),
+            (
                 "pnp pose behind the camera accepted",
                 PNP,
                 "    if not np.isfinite(position).all() or position[2] <= 0:\n",
@@ -1364,8 +1388,14 @@ MODULE_GROUPS: list[tuple[tuple[str, ...], list[tuple[str, str, str, str]]]] = [
             (
                 "keypoint RANSAC threshold not passed on",
                 KPM,
-                "PnPSettings(min_keypoint_confidence, min_keypoints, pnp_reprojection_px)",
-                "PnPSettings(min_keypoint_confidence, min_keypoints)",
+                'a["min_keypoints"],\n        a["pnp_reprojection_px"],',
+                'a["min_keypoints"],',
+            ),
+            (
+                "keypoint fallback RANSAC threshold not passed on",
+                KPM,
+                "fallback_reprojection_px=None if fallback is None else float(fallback),",
+                "fallback_reprojection_px=None,",
             ),
             (
                 "keypoint targets of the default sigma",

@@ -92,6 +92,17 @@ def _check_arguments(a: Mapping[str, Any]) -> None:
         )
 
 
+def _pnp_settings(a: Mapping[str, Any]) -> PnPSettings:
+    """The :class:`~.pnp.PnPSettings` of :class:`KeypointPoseNet`'s arguments ``a`` (checked before)."""
+    fallback = a["pnp_fallback_reprojection_px"]
+    return PnPSettings(
+        a["min_keypoint_confidence"],
+        a["min_keypoints"],
+        a["pnp_reprojection_px"],
+        fallback_reprojection_px=None if fallback is None else float(fallback),
+    )
+
+
 def _keypoint_metric_collection(prefix: str) -> MetricCollection:
     """``<prefix>keypoint_error_px`` and ``<prefix>pose_found_rate``; update with ``keypoints_pred=,
     keypoints_true=, visible=, found=``."""
@@ -205,14 +216,7 @@ class KeypointPoseNet(PoseModel):
         self.save_hyperparameters()
         #: The hypotheses of a frame: the identity, then each symmetry's permutation.
         self.hypothesis_orders = [list(range(num_keypoints)), *(keypoint_symmetries or [])]
-        self.pnp_settings = PnPSettings(
-            min_keypoint_confidence,
-            min_keypoints,
-            pnp_reprojection_px,
-            fallback_reprojection_px=None
-            if pnp_fallback_reprojection_px is None
-            else float(pnp_fallback_reprojection_px),
-        )
+        self.pnp_settings = _pnp_settings(self.hparams)
         self.net = HeatmapNet(
             backbone, num_keypoints, image_size, heatmap_stride, head_channels,
             slack_input=SLACK_COUPLINGS[slack_mode].head_input, slack_scale=slack_scale,
