@@ -5,6 +5,7 @@ itself writes, and the parameters and dependencies the real submission path hand
 from __future__ import annotations
 
 import re
+import signal
 
 import pytest
 
@@ -129,8 +130,14 @@ def test_a_killed_job_is_made_again_alone_when_the_study_is_submitted_again(tmp_
             return job
 
     monkeypatch.setattr(cluster, "_executor", Killer)
-    with pytest.raises(cluster.StudyJobsFailed, match=r"1 of 3 runs failed: conventional/seed0 \(job \d+, log "):
-        cluster.submit_runs(runs, tmp_path, launcher="submitit_local", jobs=2)
+    # submitit's local cancel is a SIGINT. A shell's background job (nohup ... &) starts with SIGINT
+    # ignored and its children inherit that, so the job would run on: give them the default.
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with pytest.raises(cluster.StudyJobsFailed, match=r"1 of 3 runs failed: conventional/seed0 \(job \d+, log "):
+            cluster.submit_runs(runs, tmp_path, launcher="submitit_local", jobs=2)
+    finally:
+        signal.signal(signal.SIGINT, previous)
     monkeypatch.setattr(cluster, "_executor", real)
     lines: list[str] = []
     times = cluster.submit_runs(runs, tmp_path, launcher="submitit_local", jobs=2, log=lines.append)
