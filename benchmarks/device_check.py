@@ -485,8 +485,25 @@ def check_paper_setup(ctx: Context) -> dict[str, Any]:
         "bare_images_per_s": round(result["bare"], 2),
         "efficiency": round(result["efficiency"], 4),
         "ratio_to_paper": round(result["ratio_to_paper"], 2),
+        **paper_study_hours(result["steady"]),
     }
     return verdict(result)
+
+
+def paper_study_hours(images_per_s: float, batch_size: int = 4) -> dict[str, float]:
+    """What ``pepso study --preset paper`` would take at ``images_per_s`` (batches of ``batch_size``, the
+    paper's 4): one epoch of a grid run in seconds, one grid run and the grid with its hard pretraining
+    in hours (the K-fold study aside), from the preset's own sizes."""
+    from pepso_lightning.study.presets import get_preset
+
+    paper = get_preset("paper")
+    assert paper.limit_train_batches is not None  # the paper preset fixes its batches per epoch
+    epoch_s = paper.limit_train_batches * batch_size / images_per_s
+    return {
+        "paper_epoch_s": round(epoch_s, 1),
+        "paper_run_hours": round(epoch_s * paper.epochs / 3600, 2),
+        "paper_grid_hours": round(paper.grid_training_batches() * batch_size / images_per_s / 3600, 1),
+    }
 
 
 def check_pipeline_efficiency(ctx: Context) -> dict[str, Any]:

@@ -120,3 +120,14 @@ def test_a_check_keeps_the_frames_of_the_package_and_the_benchmarks_by_where_the
     assert not module._is_project_frame("/home/someone/pepso-lightning/tests/test_device_check.py")
     assert not module._is_project_frame(str(ROOT / "tests" / "test_device_check.py"))
     assert not module._is_project_frame("/usr/lib/python3/site-packages/torch/nn/modules/module.py")
+
+
+def test_the_paper_study_is_sized_from_a_measured_rate():
+    # By hand: the paper preset is 5 cases x 3 seeds x 2 initialisations of 100 epochs, plus the hard
+    # pretraining's 100 epochs, each of 1000 batches of 4 images. At 40 images/s one epoch (4000 images)
+    # takes 100 s, a run 100 x 100 s = 2.78 h, the grid 3100 epochs x 100 s = 86.1 h.
+    assert load_module().paper_study_hours(40.0) == {
+        "paper_epoch_s": 100.0,
+        "paper_run_hours": 2.78,
+        "paper_grid_hours": 86.1,
+    }

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 
@@ -57,6 +58,8 @@ def test_cpu_preset_follows_the_demo_config():
     paper = compose_run_config(plan_runs(get_preset("paper"), "/tmp/unused")[1].overrides)
     assert paper.model.backbone == "resnet50" and list(paper.model.image_size) == [640, 480]
     assert paper.trainer.max_epochs == 100 and paper.trainer.limit_train_batches == 1000
+    # the paper (and URSONet) start from COCO weights: a COCO detector's ResNet-50 body, not ImageNet's
+    assert paper.model.weights == "MaskRCNN_ResNet50_FPN_Weights.COCO_V1"
 
 
 @pytest.mark.parametrize(
@@ -472,3 +475,13 @@ def test_the_papers_single_runs_stand_beside_a_prediction_interval():
     )
     narrow = {**row, "prediction_low": -0.1, "prediction_high": 0.1}  # +-0.8% of 12
     assert "is outside our 95% prediction interval" in paper_beside_us([narrow])[-1]
+
+
+def test_a_presets_training_batches_are_its_grid_and_its_pretraining():
+    # By hand: 2 cases x 2 seeds x 2 inits x 3 epochs = 24 epochs, plus 5 epochs of hard pretraining, x 7 batches.
+    preset = StudyPreset(name="x", cases=("c1", "c3"), seeds=(0, 1), epochs=3, pretrain_epochs=5, limit_train_batches=7)
+    assert preset.grid_training_batches() == (24 + 5) * 7
+    # without the hard initialisation there is no pretraining: 2 x 2 x 1 x 3 = 12 epochs
+    assert dataclasses.replace(preset, inits=("user",)).grid_training_batches() == 12 * 7
+    with pytest.raises(ValueError, match="limit_train_batches=None"):
+        dataclasses.replace(preset, limit_train_batches=None).grid_training_batches()

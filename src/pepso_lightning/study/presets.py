@@ -71,6 +71,24 @@ class StudyPreset:
     #: None, or a scoring rule reported beside the ESA score (:mod:`pepso_lightning.study.scoring`).
     score: str | None = None
 
+    def grid_training_batches(self) -> int:
+        """The training batches of the grid runs and of the hard pretraining (the K-fold study aside),
+        ``limit_train_batches`` an epoch: divided by a device's measured batches per second, the
+        time the preset's main study takes on that device.
+
+        >>> preset = StudyPreset(name="x", cases=("c1", "c3"), inits=("user",), epochs=2, limit_train_batches=10)
+        >>> preset.grid_training_batches()  # 2 cases x 3 seeds x 1 init x 2 epochs x 10 batches
+        120
+        """
+        if self.limit_train_batches is None:
+            raise ValueError(
+                f"preset {self.name!r} has limit_train_batches=None (every batch of the data): its batches "
+                "per epoch follow the dataset, not the preset"
+            )
+        pretraining = self.pretrain_epochs if "hard" in self.inits else 0
+        grid_epochs = len(self.cases) * len(self.seeds) * len(self.inits) * self.epochs
+        return (grid_epochs + pretraining) * self.limit_train_batches
+
     def __post_init__(self) -> None:
         unknown = [c for c in (*self.cases, *self.kfold_cases) if c not in CASE_LABELS]
         if unknown:
@@ -154,11 +172,16 @@ def _cpu() -> StudyPreset:
     return StudyPreset(name="cpu", base_overrides=_demo_overrides(), notes=CPU_BUDGET_NOTE)
 
 
+#: The paper preset's starting weights: a COCO detector's ResNet-50 body (pose/weights.py loads it).
+PAPER_WEIGHTS = "MaskRCNN_ResNet50_FPN_Weights.COCO_V1"
+
+
 def _paper() -> StudyPreset:
-    # Table 1 cases over 3 seeds (the paper: one run each); model.weights=IMAGENET1K_V2 stands in for COCO.
+    # Table 1 cases over 3 seeds (the paper: one run each), from COCO weights as the paper and URSONet
+    # start: Mask R-CNN's COCO-trained ResNet-50 body (fetched by torchvision on first use).
     return StudyPreset(
         name="paper",
-        base_overrides=("model=resnet50", "trainer=gpu", "model.weights=IMAGENET1K_V2", "data.num_workers=4"),
+        base_overrides=("model=resnet50", "trainer=gpu", f"model.weights={PAPER_WEIGHTS}", "data.num_workers=4"),
         notes="the paper's budget; needs a GPU (trainer=gpu, 16-mixed)",
         **_sizes("paper"),
     )
