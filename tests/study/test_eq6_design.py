@@ -91,3 +91,26 @@ def test_the_tiny_eq6_study_runs_and_reports_every_domain(tmp_path, monkeypatch)
     report = (tmp_path / "s" / "report.md").read_text()
     assert "Holm-adjusted as one family of 3" in report and "ESA score, sunlamp_like" in report
     assert "`pso_input` - `conventional_input` (test_lightbox_like/esa_score) (2 pairs)" in report
+
+
+def test_the_record_names_the_pairs_whose_arms_ran_on_different_machines():
+    from pepso_lightning.study.invocation import machine_lines
+
+    def record(kernel, load):
+        return {"machine": f"AMD EPYC, 2 logical cores, no GPU, load average {load}; Linux {kernel}, Python 3.11.7"}
+
+    # seed 0: both arms on kernel 6.18 (different loads: one machine); seed 1: the treatment on 7.3
+    provenance = {
+        "pso_input/seed0": record("6.18", "4.75 4.44 2.87"),
+        "conventional_input/seed0": record("6.18", "1.62 1.00 0.50"),
+        "pso_input/seed1": record("7.3", "2.00 2.00 2.00"),
+        "conventional_input/seed1": record("6.18", "2.10 2.00 1.90"),
+        "shuffled_input/seed1": record("7.3", "2.00 2.00 2.00"),
+    }
+    text = "\n".join(record_lines(EQ6_DESIGN, provenance, 2))
+    assert "The runs ran on 2 machines" in text
+    assert "Linux 6.18, Python 3.11.7: 3 runs" in text and "Linux 7.3, Python 3.11.7: 2 runs" in text
+    pairs = "Of the 2 pairs of pso_input - conventional_input, 1 had its two arms made on different machines (seed 1)"
+    assert pairs in text
+    one_machine = {k: v for k, v in provenance.items() if k.endswith("seed0")}
+    assert machine_lines(one_machine, ("pso_input", "conventional_input")) == []  # the load is not the machine

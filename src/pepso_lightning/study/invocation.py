@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -185,6 +186,58 @@ def provenance_lines(records: Mapping[str, Mapping[str, Any] | None]) -> list[st
     for code, ids in groups.items():
         lines.append(f"- {code}: {len(ids)} run{'s' if len(ids) != 1 else ''} ({_run_ranges(ids)})")
     return [*lines, ""]
+
+
+def machine_of(record: Mapping[str, Any]) -> str:
+    """A provenance record's machine without its load average (which changes from run to run).
+
+    >>> machine_of({"machine": "AMD EPYC, no GPU, load average 4.75 4.44 2.87; Linux 6.1, Python 3.11"})
+    'AMD EPYC, no GPU; Linux 6.1, Python 3.11'
+    """
+    return re.sub(r", load average [0-9. ]+;", ";", str(record.get("machine", "unknown")))
+
+
+def machine_lines(records: Mapping[str, Mapping[str, Any] | None], pair: tuple[str, str]) -> list[str]:
+    """When the runs ran on more than one machine: each machine and its runs, and the seeds whose two
+    arms of ``pair`` (treatment, control) ran on different machines. The same seed on the same commit
+    gives the same run on one machine, not necessarily on another (its arithmetic may round otherwise,
+    and training makes the difference grow), so in such a pair the arms differ in the machine too.
+
+    >>> records = {f"{arm}/seed{s}": {"machine": m} for arm, s, m in
+    ...            [("t", 0, "A"), ("c", 0, "A"), ("t", 1, "B"), ("c", 1, "A")]}
+    >>> machines, pairs = machine_lines(records, ("t", "c"))[0].split(". Of ")
+    >>> machines.split(": ", 1)[1]
+    'A: 3 runs (t seed 0; c seeds 0-1); B: 1 run (t seed 1)'
+    >>> pairs.split(":")[0]
+    'the 2 pairs of t - c, 1 had its two arms made on different machines (seed 1)'
+    """
+    machines: dict[str, list[str]] = {}
+    for run_id, record in records.items():
+        if record:
+            machines.setdefault(machine_of(record), []).append(run_id)
+    if len(machines) < 2:
+        return []
+    where = {run_id: machine for machine, ids in machines.items() for run_id in ids}
+    treatment, control = pair
+    seeds = sorted(
+        int(run_id.rpartition("/seed")[2])
+        for run_id in where
+        if run_id.startswith(f"{treatment}/seed") and f"{control}/{run_id.partition('/')[2]}" in where
+    )
+    split = [s for s in seeds if where[f"{treatment}/seed{s}"] != where[f"{control}/seed{s}"]]
+    listed = "; ".join(
+        f"{machine}: {len(ids)} run{'s' if len(ids) != 1 else ''} ({_run_ranges(ids)})"
+        for machine, ids in machines.items()
+    )
+    named = f" ({'seed' if len(split) == 1 else 'seeds'} {', '.join(map(str, split))})" if split else ""
+    return [
+        f"The runs ran on {len(machines)} machines (as their provenance records describe them, the load aside): "
+        f"{listed}. Of the {len(seeds)} pairs of {treatment} - {control}, {len(split)} had its two arms made on "
+        f"different machines{named}: the same seed on the same commit gives the same run on one machine, not "
+        "necessarily on another (its arithmetic may round otherwise, and training makes the difference grow), so "
+        "those pairs differ in the machine too.",
+        "",
+    ]
 
 
 def _run_ranges(run_ids: Sequence[str]) -> str:

@@ -33,7 +33,7 @@ from typing import Any
 
 from pepso_lightning.runs.figures import figure, legend
 from pepso_lightning.runs.layout import FIGURES_DIR, pso_history_path, study_run_dir
-from pepso_lightning.study.invocation import Invocation, report_head, write_study_files
+from pepso_lightning.study.invocation import Invocation, machine_lines, report_head, write_study_files
 from pepso_lightning.study.presets import _demo_overrides, _tiny, check_seeds_and_counts
 from pepso_lightning.study.report import (
     PAPER_CHANGES,
@@ -802,7 +802,7 @@ def record_lines(design: Design, provenance: dict[str, dict[str, Any] | None], p
         else "No report of partial results was committed while the study ran."
     )
     final = f" This report holds {pairs} pairs." if pairs is not None else ""
-    return ["## The record", "", named, "", committed + final, ""]
+    return ["## The record", "", named, "", *machine_lines(provenance, design.primary), committed + final, ""]
 
 
 def _allowed(row: dict[str, Any]) -> str:
