@@ -18,6 +18,7 @@ KEPT = (
     ("table1", ["--preset", "cpu"]),
     ("mechanism", ["--preset", "mechanism", "--seeds", *map(str, range(57))]),
     ("eq6-pilot", ["--preset", "eq6-pilot", "--seeds", *map(str, range(1000, 1008))]),
+    ("eq6", ["--preset", "eq6"]),
 )
 
 

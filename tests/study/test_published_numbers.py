@@ -1,6 +1,6 @@
 """The README's study sections quote the studies' reports word for word: every decimal number there
 appears, as written, in a report that a command printed (docs/RESULTS.md, the mechanism study's
-report kept in studies/mechanism, the pilot's page, or the first mechanism study's page)."""
+report kept in studies/mechanism, the pilots' pages, the first mechanism study's page, or the eq6 study's report)."""
 
 import re
 from pathlib import Path
@@ -13,6 +13,7 @@ SOURCES = (
     "docs/PILOT.md",
     "docs/MECHANISM_SIX_ARMS.md",
     "studies/eq6-pilot/report.md",
+    "studies/eq6/report.md",
 )
 #: A decimal number with its sign and per cent sign, not part of a word, a version or a path.
 NUMBER = re.compile(r"(?<![\w.])[-+]?\d+\.\d+%?(?![\w.]*\w)")
