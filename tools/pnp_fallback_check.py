@@ -7,6 +7,12 @@ keypoint method's ``final.ckpt``). The fallback acts in PnP only, after training
 method are the same weights on the same test images: they differ in that one setting. For each seed,
 method and test domain it prints the share of images posed, the share of posed images more than 90 deg
 off and the ESA score (over the posed images), without and with the fallback.
+
+Run it with the torch thread count the demo ran with (the demo takes torch's default, 2 on a 2-core
+machine): the heatmaps' last bits follow the thread count, and on a borderline frame they decide
+RANSAC's inliers. On the demo's seed 0 (2026-12-25) the keypoint model's test ESA with the fallback
+was 0.3600 with 2 threads, as the demo printed, and 0.3465 with OMP_NUM_THREADS=1 (the same test
+loss, one frame posed another way).
 """
 
 from __future__ import annotations
