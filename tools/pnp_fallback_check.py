@@ -12,7 +12,7 @@ Run it with the torch thread count the demo ran with (the demo takes torch's def
 machine): the heatmaps' last bits follow the thread count, and on a borderline frame they decide
 RANSAC's inliers. On the demo's seed 0 (2026-12-25) the keypoint model's test ESA with the fallback
 was 0.3600 with 2 threads, as the demo printed, and 0.3465 with OMP_NUM_THREADS=1 (the same test
-loss, one frame posed another way).
+loss; RANSAC posed some borderline frames otherwise).
 """
 
 from __future__ import annotations
