@@ -1316,8 +1316,8 @@ MODULE_GROUPS: list[tuple[tuple[str, ...], list[tuple[str, str, str, str]]]] = [
             (
                 "pnp fallback as tight as the first threshold accepted",
                 PNP,
-                "and fallback > self.reprojection_px",
-                "and fallback >= self.reprojection_px",
+                "and fallback > first_px",
+                "and fallback >= first_px",
             ),
             (
                 "pnp pose behind the camera accepted",

@@ -48,7 +48,7 @@ from pepso_lightning.pose.keypoint_network import HEATMAP_STRIDES, HeatmapNet
 from pepso_lightning.pose.losses import weighted_mean
 from pepso_lightning.pose.metrics import check_score_rule, pose_metric_collection
 from pepso_lightning.pose.network import BACKBONES
-from pepso_lightning.pose.pnp import PnPSettings, solve_pnp_batch
+from pepso_lightning.pose.pnp import PnPSettings, is_fallback_threshold, solve_pnp_batch
 from pepso_lightning.pose.slack_modes import SLACK_COUPLINGS
 from pepso_lightning.pose.weights import load_backbone_weights
 
@@ -77,9 +77,7 @@ def _check_arguments(a: Mapping[str, Any]) -> None:
     for i, permutation in enumerate(a["keypoint_symmetries"] or ()):
         check_symmetry_permutation(f"keypoint_symmetries[{i}]", permutation, k)
     fallback = a["pnp_fallback_reprojection_px"]
-    if fallback is not None and not (
-        isinstance(fallback, int | float) and not isinstance(fallback, bool) and fallback > a["pnp_reprojection_px"]
-    ):
+    if not is_fallback_threshold(fallback, a["pnp_reprojection_px"]):
         raise invalid_argument(
             "pnp_fallback_reprojection_px",
             f"None or a number of pixels > pnp_reprojection_px = {a['pnp_reprojection_px']!r}",

@@ -27,14 +27,39 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
 
-__all__ = ["PnPResult", "PnPSettings", "rotation_vector_to_quaternion", "solve_pnp", "solve_pnp_batch"]
+__all__ = [
+    "PnPResult",
+    "PnPSettings",
+    "is_fallback_threshold",
+    "rotation_vector_to_quaternion",
+    "solve_pnp",
+    "solve_pnp_batch",
+]
 
 #: EPnP inside OpenCV's RANSAC needs at least 4 correspondences.
 MIN_PNP_POINTS = 4
+
+
+def is_fallback_threshold(fallback: Any, first_px: float) -> bool:
+    """Whether ``fallback`` can be the fallback RANSAC threshold beside a first one of ``first_px``
+    pixels: None (no fallback), or a finite number of pixels wider than ``first_px``.
+
+    >>> [is_fallback_threshold(v, 3.0) for v in (None, 8, 3.0, float("inf"), True)]
+    [True, True, False, False, False]
+    """
+    if fallback is None:
+        return True
+    return (
+        isinstance(fallback, int | float)
+        and not isinstance(fallback, bool)
+        and math.isfinite(fallback)
+        and fallback > first_px
+    )
 
 
 @dataclass(frozen=True)
@@ -77,12 +102,7 @@ class PnPSettings:
         if not (math.isfinite(self.reprojection_px) and self.reprojection_px > 0):
             raise ValueError(f"reprojection_px must be a positive number of pixels, got {self.reprojection_px!r}")
         fallback = self.fallback_reprojection_px
-        if fallback is not None and not (
-            isinstance(fallback, int | float)
-            and not isinstance(fallback, bool)
-            and math.isfinite(fallback)
-            and fallback > self.reprojection_px
-        ):
+        if not is_fallback_threshold(fallback, self.reprojection_px):
             raise ValueError(
                 f"fallback_reprojection_px must be None or a number of pixels > reprojection_px = "
                 f"{self.reprojection_px:g}, got {fallback!r}"
