@@ -2,11 +2,12 @@
 
     python tools/pnp_fallback_check.py runs/demo-seeds --fallback 8
 
-``RESULTS`` is what ``pepso demo --model keypoints --seeds ...`` wrote (``seed<N>/results.json`` and each
-keypoint method's ``final.ckpt``). The fallback acts in PnP only, after training, so the two rows of a
-method are the same weights on the same test images: they differ in that one setting. For each seed,
-method and test domain it prints the share of images posed, the share of posed images more than 90 deg
-off and the ESA score (over the posed images), without and with the fallback.
+``RESULTS`` is what ``pepso demo --model keypoints --seeds ...`` (or ``--model both``) wrote
+(``seed<N>/results.json`` and each keypoint method's ``final.ckpt``; other families' rows are skipped).
+The fallback acts in PnP only, after training, so the two rows of a method are the same weights on the
+same test images: they differ in that one setting. For each seed, method and test domain it prints the
+share of images posed, the share of posed images more than 90 deg off and the ESA score (over the posed
+images), without and with the fallback.
 
 Run it with the torch thread count the demo ran with (the demo takes torch's default, 2 on a 2-core
 machine): the heatmaps' last bits follow the thread count, and on a borderline frame they decide
@@ -43,6 +44,7 @@ def test_metrics(checkpoint: Path, datamodule: Any, fallback_px: float | None) -
 
 
 def main() -> None:
+    from pepso_lightning.pose import KeypointPoseNet
     from pepso_lightning.runs.demo import _datamodules
     from pepso_lightning.runs.recipe import DemoConfig
 
@@ -61,6 +63,8 @@ def main() -> None:
         cfg = DemoConfig(**recorded)
         datamodule = _datamodules(cfg, Path(summary["dataset"]))(True)
         for method, run in summary["runs"].items():
+            if method not in KeypointPoseNet.demo_rows:  # --model both: URSONet's rows have no PnP
+                continue
             checkpoint = Path(run["checkpoint"])
             for fallback in (None, args.fallback):
                 m = test_metrics(checkpoint, datamodule, fallback)

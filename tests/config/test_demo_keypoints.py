@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import csv
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import pytest
+import torch
 
 from pepso_lightning import PSOSlackCallback, cli
 from pepso_lightning.pose import KeypointPoseNet, URSONet
@@ -26,6 +31,8 @@ def test_the_methods_of_each_model_choice():
     model = keypoints.make_model(12)
     assert isinstance(model, KeypointPoseNet) and model.hparams.num_keypoints == 12 and keypoints.keypoints
     assert model.hparams.slack_mode == URSONet().hparams.slack_mode  # the same coupling as the recipe's URSONet
+    # soyuz_keypoints_cpu.yaml's PnP: 3 px, then 8 px for the frames left unposed (docs/pnp_fallback/)
+    assert (model.hparams.pnp_reprojection_px, model.hparams.pnp_fallback_reprojection_px) == (3.0, 8.0)
     (callback,) = keypoints_pso.callbacks()
     assert isinstance(callback, PSOSlackCallback) and callback.fitness_keys == ("loss",)  # no Eq. 5 terms
     assert pso.callbacks()[0].fitness_keys == ("loss", "loss_position", "loss_orientation")
@@ -76,3 +83,29 @@ def test_demo_with_keypoints_runs_end_to_end_at_toy_size(tmp_path, capsys):
         assert rows and {r["pose_found"] for r in rows} <= {"0", "1"}
         assert 0 <= results["runs"][name]["test"]["test/pose_found_rate"] <= 1
     assert (out / "slack_trajectories.png").stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_the_fallback_check_tests_each_keypoint_checkpoint_without_and_with_the_fallback(tmp_path, capsys):
+    out = tmp_path / "seeds"
+    arguments = ["demo", "--model", "both", "--n", "40", "--size", "64x48", "--epochs", "1", "--seeds", "0"]
+    arguments += ["--limit-train-batches", "2", "--out", str(out), "--cache-dir", str(tmp_path / "cache")]
+    assert cli.main([*arguments, "--no-progress"]) == 0
+    capsys.readouterr()
+    tool = Path(__file__).parents[2] / "tools" / "pnp_fallback_check.py"
+    env = {**os.environ, "OMP_NUM_THREADS": str(torch.get_num_threads())}  # the demo's thread count here
+    printed = subprocess.run(
+        [sys.executable, str(tool), str(out), "--fallback", "8"], capture_output=True, text=True, check=True, env=env
+    ).stdout
+    rows = [line.split(" | ") for line in printed.splitlines()[2:]]
+    # URSONet's rows are skipped; each keypoint method: 3 domains, without and with the fallback
+    assert [(r[1], r[3]) for r in rows[::3]] == [(m, f) for m in KeypointPoseNet.demo_rows for f in ("off", "8 px")]
+    assert [r[2] for r in rows] == ["test", "test_lightbox_like", "test_sunlamp_like"] * 4
+    demo = json.loads((out / "seed0" / "results.json").read_text())["runs"]
+    for row in rows:
+        if row[2] == "test" and row[3] == "8 px":  # the demo's own setting: its own numbers, to the digit
+            assert float(row[4]) == round(demo[row[1]]["test"]["test/pose_found_rate"], 4)
+            if row[6] != "nan":
+                assert float(row[6]) == round(demo[row[1]]["test"]["test/esa_score"], 4)
+    failed = subprocess.run([sys.executable, str(tool), str(tmp_path / "cache")], capture_output=True, text=True)
+    assert failed.returncode != 0 and f"{tmp_path / 'cache'}: no seed<N>/results.json" in failed.stderr
