@@ -41,9 +41,10 @@ model:
     min_keypoints: 6
     pnp_reprojection_px: 3.0
     # Frames RANSAC leaves unposed at 3 px get a second try at 8 px (the class default, not tuned):
-    # over seeds 0-2 it posed 100% of the test images in all six demo runs (97.5-100% without), with
-    # at most 0.8% of the posed frames' poses changed and each seed's test ESA still below URSONet's
-    # (docs/pnp_fallback/, the rule written before the runs in its README).
+    # over seeds 0-2 it posed 100% of the test images in all six demo runs (97.5-100% without), at most
+    # 0.8% of the posed ones more than 90 deg off and each seed's test ESA still below URSONet's
+    # (docs/pnp_fallback/, the rule written before the runs in its README). Its price: on the shifted
+    # domains it poses many more frames at a worse score (README, the demo's seeds table).
     pnp_fallback_reprojection_px: 8.0
 data:
   data_dir: null
