@@ -184,7 +184,7 @@ def provenance_lines(records: Mapping[str, Mapping[str, Any] | None]) -> list[st
         return []
     lines = ["Code that made the runs:", ""]
     for code, ids in groups.items():
-        lines.append(f"- {code}: {len(ids)} run{'s' if len(ids) != 1 else ''} ({_run_ranges(ids)})")
+        lines.append(f"- {code}: {_counted_runs(ids)}")
     return [*lines, ""]
 
 
@@ -225,10 +225,7 @@ def machine_lines(records: Mapping[str, Mapping[str, Any] | None], pair: tuple[s
         if run_id.startswith(f"{treatment}/seed") and f"{control}/{run_id.partition('/')[2]}" in where
     )
     split = [s for s in seeds if where[f"{treatment}/seed{s}"] != where[f"{control}/seed{s}"]]
-    listed = "; ".join(
-        f"{machine}: {len(ids)} run{'s' if len(ids) != 1 else ''} ({_run_ranges(ids)})"
-        for machine, ids in machines.items()
-    )
+    listed = "; ".join(f"{machine}: {_counted_runs(ids)}" for machine, ids in machines.items())
     named = f" ({'seed' if len(split) == 1 else 'seeds'} {', '.join(map(str, split))})" if split else ""
     return [
         f"The runs ran on {len(machines)} machines (as their provenance records describe them, the load aside): "
@@ -238,6 +235,11 @@ def machine_lines(records: Mapping[str, Mapping[str, Any] | None], pair: tuple[s
         "those pairs differ in the machine too.",
         "",
     ]
+
+
+def _counted_runs(run_ids: Sequence[str]) -> str:
+    """``run_ids`` counted and named by seed ranges: "3 runs (a seeds 0-1, 3)", "1 run (b seed 0)"."""
+    return f"{len(run_ids)} run{'s' if len(run_ids) != 1 else ''} ({_run_ranges(run_ids)})"
 
 
 def _run_ranges(run_ids: Sequence[str]) -> str:
